@@ -1,0 +1,19 @@
+defaults:
+  - robot: ddmr
+  - scenario: paper
+  - cost: paper
+  - experiment: pipeline
+  - _self_
+
+seed: 0
+tau_max: 0.2        # torque bound |tau_i| <= tau_max (N m), the set U
+figures: true
+
+hydra:
+  run:
+    dir: runs/${now:%Y-%m-%d}/${now:%H-%M-%S}
+  sweep:
+    dir: runs/multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
+    subdir: ${hydra.job.num}_${hydra.job.override_dirname}
+  job:
+    chdir: false

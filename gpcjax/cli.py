@@ -1,0 +1,35 @@
+"""Thin Hydra entry point: config → typed parameters → plain function calls."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import hydra
+from omegaconf import DictConfig, OmegaConf
+
+import gpcjax  # noqa: F401  (float64)
+from gpcjax.config import ConfigError, parse
+
+CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
+
+
+def run_from_config(cfg: dict, run_dir: Path) -> dict:
+    """Validate ``cfg`` and run its experiment into ``run_dir``."""
+    from gpcjax.experiments import pipeline
+
+    rp = parse(cfg)
+    return pipeline.run(rp, run_dir)
+
+
+@hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="config")
+def main(cfg: DictConfig) -> float | None:
+    plain = OmegaConf.to_container(cfg, resolve=True)
+    run_dir = Path(hydra.core.hydra_config.HydraConfig.get().runtime.output_dir)
+    try:
+        metrics = run_from_config(plain, run_dir)
+    except ConfigError as e:
+        print(f"config error: {e}", file=sys.stderr)
+        sys.exit(2)
+    cl = metrics.get("closed_loop", {})
+    return cl.get("cost_ratio_median")

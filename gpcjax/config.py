@@ -1,0 +1,214 @@
+"""Turn a plain (Hydra-composed) config mapping into typed parameters, checking every value.
+
+Hydra stays at the edge: :mod:`gpcjax.cli` converts the ``DictConfig`` to a ``dict`` and calls
+:func:`parse`; the numerical core only ever sees the NamedTuples / dataclasses built here. A bad
+value raises :class:`ConfigError` with one line naming the key and what is allowed, before any
+compute.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import typing
+from collections.abc import Callable, Mapping
+from typing import Any
+
+from gpcjax import dynamics, scenarios
+from gpcjax.cost import CostParams
+
+
+class ConfigError(ValueError):
+    """A configuration value is missing, of the wrong type, or out of range."""
+
+
+Check = Callable[[Any], str | None]
+
+
+def positive(v: Any) -> str | None:
+    return None if v > 0 else "must be > 0"
+
+
+def nonnegative(v: Any) -> str | None:
+    return None if v >= 0 else "must be >= 0"
+
+
+def one_of(*allowed: Any) -> Check:
+    return lambda v: None if v in allowed else f"must be one of {list(allowed)}"
+
+
+def _fields(cls) -> dict[str, tuple[Any, Any]]:
+    """name -> (annotation, default) for a NamedTuple or dataclass."""
+    hints = typing.get_type_hints(cls)
+    if dataclasses.is_dataclass(cls):
+        return {f.name: (hints[f.name], f.default) for f in dataclasses.fields(cls) if f.init and f.repr}
+    return {n: (hints[n], cls._field_defaults.get(n)) for n in cls._fields}
+
+
+def _coerce(key: str, ann: Any, v: Any) -> Any:
+    origin = typing.get_origin(ann)
+    if ann is float:
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise ConfigError(f"{key}: expected a number, got {v!r}")
+        if not math.isfinite(v):
+            raise ConfigError(f"{key}: must be finite, got {v!r}")
+        return float(v)
+    if ann is int:
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise ConfigError(f"{key}: expected an integer, got {v!r}")
+        return v
+    if ann is bool:
+        if not isinstance(v, bool):
+            raise ConfigError(f"{key}: expected true or false, got {v!r}")
+        return v
+    if ann is str:
+        if not isinstance(v, str):
+            raise ConfigError(f"{key}: expected a string, got {v!r}")
+        return v
+    if origin is tuple:
+        if isinstance(v, (str, bytes)) or not isinstance(v, (list, tuple)):
+            raise ConfigError(f"{key}: expected a list, got {v!r}")
+        args = typing.get_args(ann)
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_coerce(f"{key}[{i}]", args[0], x) for i, x in enumerate(v))
+        if len(args) != len(v):
+            raise ConfigError(f"{key}: expected {len(args)} values, got {len(v)}")
+        return tuple(_coerce(f"{key}[{i}]", a, x) for i, (a, x) in enumerate(zip(args, v)))
+    if origin in (typing.Union, getattr(__import__("types"), "UnionType", None)):
+        args = typing.get_args(ann)
+        if v is None and type(None) in args:
+            return None
+        for a in args:
+            if a is type(None):
+                continue
+            try:
+                return _coerce(key, a, v)
+            except ConfigError:
+                pass
+        raise ConfigError(f"{key}: {v!r} is not a valid {ann}")
+    return v
+
+
+def build(cls, section: Mapping[str, Any] | None, prefix: str, checks: Mapping[str, Check] = {}):
+    """Instantiate ``cls`` (NamedTuple or dataclass) from ``section``, checking keys and values."""
+    section = dict(section or {})
+    fields = _fields(cls)
+    unknown = sorted(set(section) - set(fields))
+    if unknown:
+        raise ConfigError(f"{prefix}.{unknown[0]}: unknown key; allowed: {sorted(fields)}")
+    kwargs = {}
+    for name, (ann, _default) in fields.items():
+        if name not in section:
+            continue
+        key = f"{prefix}.{name}"
+        v = _coerce(key, ann, section[name])
+        if name in checks:
+            msg = checks[name](v)
+            if msg:
+                raise ConfigError(f"{key}: {msg}, got {v!r}")
+        kwargs[name] = v
+    return cls(**kwargs)
+
+
+ROBOT_CHECKS: dict[str, Check] = {f: positive for f in dynamics.DDMRParams._fields}
+SCENARIO_CHECKS: dict[str, Check] = {
+    "dt": positive,
+    "duration": positive,
+    "pad": nonnegative,
+    "collision_radius": positive,
+    "meet_window": lambda w: None if 0 <= w[0] <= w[1] <= 1 else "must satisfy 0 <= lo <= hi <= 1",
+    "trajectories": lambda ts: next(
+        (
+            f"unknown trajectory {t!r}; allowed: {list(scenarios.TRAJECTORY_NAMES)}"
+            for t in ts
+            if t not in scenarios.TRAJECTORY_NAMES
+        ),
+        None if len(ts) >= 2 else "needs at least two trajectories",
+    ),
+}
+COST_CHECKS: dict[str, Check] = {
+    "q_pos": nonnegative,
+    "q_theta": nonnegative,
+    "q_vel": nonnegative,
+    "q_omega": nonnegative,
+    "q_c": nonnegative,
+    "k": positive,
+    "r_th": positive,
+}
+
+
+def parse_robot(section: Mapping[str, Any] | None) -> dynamics.DDMRParams:
+    return build(dynamics.DDMRParams, section, "robot", ROBOT_CHECKS)
+
+
+def parse_scenario(section: Mapping[str, Any] | None) -> scenarios.ScenarioParams:
+    section = dict(section or {})
+    section.pop("envs", None)
+    sp = build(scenarios.ScenarioParams, section, "scenario", SCENARIO_CHECKS)
+    if abs(sp.n_steps * sp.dt - sp.duration) > 1e-9 * sp.duration:
+        raise ConfigError(f"scenario.duration: must be a multiple of scenario.dt={sp.dt}, got {sp.duration}")
+    return sp
+
+
+def parse_env_selection(section: Mapping[str, Any] | None, sp: scenarios.ScenarioParams) -> list[int] | None:
+    """``scenario.envs``: null (all), or a list of indices / ``"robot|obstacle"`` names."""
+    envs = (section or {}).get("envs")
+    if envs is None:
+        return None
+    if isinstance(envs, (int, str)):
+        envs = [envs]
+    names = scenarios.env_names(sp)
+    out = []
+    for i, e in enumerate(envs):
+        if isinstance(e, bool) or not isinstance(e, (int, str)):
+            raise ConfigError(f"scenario.envs[{i}]: expected an index or a 'robot|obstacle' name, got {e!r}")
+        if isinstance(e, str):
+            if e not in names:
+                raise ConfigError(f"scenario.envs[{i}]: unknown environment {e!r}")
+            e = names.index(e)
+        if not 0 <= e < len(names):
+            raise ConfigError(f"scenario.envs[{i}]: index {e} out of range [0, {len(names) - 1}]")
+        out.append(e)
+    return out
+
+
+def parse_cost(section: Mapping[str, Any] | None) -> CostParams:
+    return build(CostParams, section, "cost", COST_CHECKS)
+
+
+@dataclasses.dataclass(frozen=True)
+class RunParams:
+    """Everything a run needs, typed and checked (built by :func:`parse`)."""
+
+    robot: dynamics.DDMRParams
+    scenario: scenarios.ScenarioParams
+    cost: CostParams
+    envs: list[int] | None
+    tau_max: float
+    seed: int
+    experiment: str
+    figures: bool
+
+
+EXPERIMENTS = ("pipeline", "smoke")
+
+
+def parse(cfg: Mapping[str, Any]) -> RunParams:
+    """Check a whole config mapping (as composed by Hydra) and return :class:`RunParams`."""
+    sp = parse_scenario(cfg.get("scenario"))
+    tau_max = _coerce("tau_max", float, cfg.get("tau_max", 0.2))
+    if tau_max <= 0:
+        raise ConfigError(f"tau_max: must be > 0, got {tau_max!r}")
+    exp = (cfg.get("experiment") or {}).get("name", "pipeline")
+    if exp not in EXPERIMENTS:
+        raise ConfigError(f"experiment.name: must be one of {list(EXPERIMENTS)}, got {exp!r}")
+    return RunParams(
+        robot=parse_robot(cfg.get("robot")),
+        scenario=sp,
+        cost=parse_cost(cfg.get("cost")),
+        envs=parse_env_selection(cfg.get("scenario"), sp),
+        tau_max=tau_max,
+        seed=_coerce("seed", int, cfg.get("seed", 0)),
+        experiment=exp,
+        figures=_coerce("figures", bool, cfg.get("figures", True)),
+    )

@@ -1,0 +1,68 @@
+"""Running cost of the closed loop: tracking (``eq:jx``) plus collision (``eq:jc``).
+
+The MPC's objective (``eq:opt``) sums this cost over its horizon; the switching rule
+(``eq:cg``) evaluates the same function on the GPC's closed loop; the simulator records it.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+Array = jax.Array
+
+
+class CostParams(NamedTuple):
+    """Weights of the running cost.
+
+    ``Q_x = diag(q_pos, q_pos, q_theta, q_vel, q_vel, q_omega)`` weighs the tracking error
+    ``(x − x_r, y − y_r, wrap(θ − θ_r), ẋ − ẋ_r, ẏ − ẏ_r, θ̇ − θ̇_r)``; the collision term is
+    ``q_c / (1 + exp(k (d − r_th)))`` with ``d`` the robot–obstacle distance.
+    """
+
+    q_pos: float = 10.0
+    q_theta: float = 1.0
+    q_vel: float = 1.0
+    q_omega: float = 0.1
+    q_c: float = 50.0
+    k: float = 20.0
+    r_th: float = 0.5
+
+
+def wrap_angle(a: Array) -> Array:
+    """Angle wrapped to (−π, π]."""
+    return jnp.arctan2(jnp.sin(a), jnp.cos(a))
+
+
+def tracking_error(x: Array, ref_row: Array) -> Array:
+    """Tracking error (6,) of robot state ``x`` (10,) against one reference row (8,)."""
+    return jnp.stack(
+        [
+            x[0] - ref_row[0],
+            x[1] - ref_row[1],
+            wrap_angle(x[2] - ref_row[2]),
+            x[5] - ref_row[3],
+            x[6] - ref_row[4],
+            x[7] - ref_row[5],
+        ]
+    )
+
+
+def tracking_cost(cp: CostParams, x: Array, ref_row: Array) -> Array:
+    """``J_x = ‖x − x_r‖²_{Q_x}`` (``eq:jx``), scalar."""
+    e = tracking_error(x, ref_row)
+    w = jnp.array([cp.q_pos, cp.q_pos, cp.q_theta, cp.q_vel, cp.q_vel, cp.q_omega])
+    return jnp.sum(w * e**2)
+
+
+def collision_cost(cp: CostParams, x: Array, obstacle_xy: Array) -> Array:
+    """``J_c = Q_c / (1 + exp(k (d − r_th)))`` (``eq:jc``) for one obstacle, scalar."""
+    d = jnp.sqrt(jnp.sum((x[:2] - obstacle_xy) ** 2) + 1e-12)
+    return cp.q_c * jax.nn.sigmoid(-cp.k * (d - cp.r_th))
+
+
+def running_cost(cp: CostParams, x: Array, ref_row: Array, obstacle_xy: Array) -> Array:
+    """``C(x_t, x_{r,t}, e_t) = J_x + J_c`` (``eq:opt``, ``eq:cg``), scalar."""
+    return tracking_cost(cp, x, ref_row) + collision_cost(cp, x, obstacle_xy)
