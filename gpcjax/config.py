@@ -116,6 +116,7 @@ SCENARIO_CHECKS: dict[str, Check] = {
     "duration": positive,
     "pad": nonnegative,
     "collision_radius": positive,
+    "clear_start": nonnegative,
     "meet_window": lambda w: None if 0 <= w[0] <= w[1] <= 1 else "must satisfy 0 <= lo <= hi <= 1",
     "trajectories": lambda ts: next(
         (

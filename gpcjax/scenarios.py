@@ -133,6 +133,8 @@ class ScenarioParams:
         pad: preview rows after the end of the run (≥ the longest MPC horizon / GP preview).
         meet_window: the obstacle meets the reference at ``t*`` in this fraction of the run.
         collision_radius: robot–obstacle centre distance counted as a collision (m).
+        clear_start: the obstacle keeps ``2·collision_radius + 0.5`` m off the reference
+            during the first ``clear_start`` seconds.
         trajectories: names of the trajectories used (default: all ten).
     """
 
@@ -141,6 +143,7 @@ class ScenarioParams:
     pad: int = 40
     meet_window: tuple[float, float] = (0.25, 0.75)
     collision_radius: float = 0.3
+    clear_start: float = 3.0
     trajectories: tuple[str, ...] = TRAJECTORY_NAMES
     trajectory_overrides: tuple[Trajectory, ...] = field(default=(), repr=False)
 
@@ -201,8 +204,9 @@ def _meet_fraction(k: int, n: int, window: tuple[float, float]) -> float:
     return window[0] + (window[1] - window[0]) * g
 
 
-def make_envs(sp: ScenarioParams = ScenarioParams()) -> Envs:
-    """Build every environment of ``sp`` as one :class:`Envs` batch (deterministic)."""
+def make_envs(sp: ScenarioParams = ScenarioParams(), robot: dynamics.DDMRParams = dynamics.DDMRParams()) -> Envs:
+    """Build every environment of ``sp`` as one :class:`Envs` batch (deterministic); the robot
+    starts on its reference, moving with it (wheel rates from ``robot``'s geometry)."""
     trajs = _trajectories(sp)
     n, pad, dt, T = sp.n_steps, sp.pad, sp.dt, sp.duration
     refs = [reference(tr, dt, n, pad, T) for tr in trajs]
@@ -212,25 +216,59 @@ def make_envs(sp: ScenarioParams = ScenarioParams()) -> Envs:
     for tr in trajs:
         pos, vel, _ = _pos_vel_acc(tr, jnp.minimum(ts, n * dt), T)
         obs_pv.append((pos, jnp.where((ts > n * dt)[:, None], 0.0, vel)))
-    p = dynamics.DDMRParams()
     out: dict[str, list] = {k: [] for k in Envs._fields}
     for k, (i, j) in enumerate(env_pairs(len(trajs))):
-        t_meet = _meet_fraction(k, 0, sp.meet_window) * T
-        k_meet = int(round(t_meet / dt))
-        t_meet = k_meet * dt
-        # obstacle follows trajectory j, translated to stand on the reference at t*
+        # obstacle follows trajectory j, translated to stand on the reference at t*; t* is
+        # the first of a deterministic sequence that keeps the obstacle clear of the robot's
+        # first seconds (a collision at t = 0 could not be avoided by any controller)
         pos, vel = obs_pv[j]
-        shift = refs[i][k_meet, :2] - pos[k_meet]
+        for attempt in range(50):
+            k_meet = int(round(_meet_fraction(k + 97 * attempt, 0, sp.meet_window) * T / dt))
+            shift = refs[i][k_meet, :2] - pos[k_meet]
+            n_clear = min(k_meet, int(round(sp.clear_start / dt)) + 1)
+            gap = jnp.linalg.norm(pos[:n_clear] + shift - refs[i][:n_clear, :2], axis=1)
+            if float(gap.min()) > 2 * sp.collision_radius + 0.5:
+                break
+        t_meet = k_meet * dt
         out["obstacle"].append(jnp.column_stack([pos + shift, vel]))
-        r0 = refs[i][0]
-        speed0 = jnp.hypot(r0[3], r0[4])
-        out["x0"].append(dynamics.state_on_manifold(p, r0[:3], speed0, r0[5]))
+        out["x0"].append(_start_state(robot, refs[i][0]))
         out["ref"].append(refs[i])
         out["robot_traj"].append(i)
         out["obstacle_traj"].append(j)
         out["env_id"].append(k)
         out["t_meet"].append(t_meet)
     return Envs(**{k: jnp.asarray(np.stack([np.asarray(a) for a in v])) for k, v in out.items()})
+
+
+def time_shift(envs: Envs, start: Array, dt: float, robot: dynamics.DDMRParams = dynamics.DDMRParams()) -> Envs:
+    """The same environments started ``start`` (E,) steps later, the robot on its reference.
+
+    Rows before ``start`` are dropped and the arrays padded at the end by repeating their last
+    row, so shapes stay the same; ``t_meet`` moves accordingly. Used to start closed loops just
+    before an obstacle encounter, or in the second half of a run.
+    """
+    L = envs.ref.shape[1]
+    start = jnp.asarray(start)
+    idx = jnp.minimum(start[:, None] + jnp.arange(L)[None], L - 1)
+    ref = jnp.take_along_axis(envs.ref, idx[..., None], axis=1)
+    obstacle = jnp.take_along_axis(envs.obstacle, idx[..., None], axis=1)
+    x0 = jax.vmap(lambda r: _start_state(robot, r))(ref[:, 0])
+    return envs._replace(ref=ref, obstacle=obstacle, x0=x0, t_meet=envs.t_meet - start * dt)
+
+
+def _start_state(robot: dynamics.DDMRParams, ref_row: Array) -> Array:
+    """Robot state on a reference row, moving with it (forward speed and yaw rate)."""
+    return dynamics.state_on_manifold(robot, ref_row[:3], jnp.hypot(ref_row[3], ref_row[4]), ref_row[5])
+
+
+def check_finite(envs: Envs) -> None:
+    """Raise ``ValueError`` naming the first environment and field with NaN or inf."""
+    for name in ("ref", "obstacle", "x0"):
+        a = np.asarray(getattr(envs, name))
+        bad = ~np.isfinite(a.reshape(a.shape[0], -1)).all(axis=1)
+        if bad.any():
+            row = int(np.nonzero(bad)[0][0])
+            raise ValueError(f"environment {int(envs.env_id[row])} (batch row {row}): {name} contains NaN or inf")
 
 
 def select(envs: Envs, which: int | str | Sequence[int | str], sp: ScenarioParams = ScenarioParams()) -> Envs:

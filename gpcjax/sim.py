@@ -86,34 +86,108 @@ def observe(envs_row: Envs, x: Array, t: Array, preview: int) -> Observation:
     return Observation(x=x, ref=ref, obstacle=envs_row.obstacle[t], t=t)
 
 
+class Carry(NamedTuple):
+    """Closed-loop state between chunks (one env; batched by :func:`init_carry`):
+    robot state x (10,), the policy's state, the next step index t ()."""
+
+    x: Array
+    policy_state: Any
+    t: Array
+
+
+def _check_length(env: Envs, sp: SimParams) -> None:
+    if env.ref.shape[-2] < sp.n_steps + sp.preview + 1:
+        raise ValueError(
+            f"environment has {env.ref.shape[-2]} reference rows; n_steps + preview + 1 = "
+            f"{sp.n_steps + sp.preview + 1} needed (raise scenario.pad)"
+        )
+
+
+def _init_one(policy: Policy, params: Any, env: Envs, sp: SimParams) -> Carry:
+    t0 = jnp.asarray(0)
+    return Carry(env.x0, policy.init(params, observe(env, env.x0, t0, sp.preview)), t0)
+
+
+def _chunk_one(
+    policy: Policy,
+    params: Any,
+    env: Envs,
+    robot: dynamics.DDMRParams,
+    cost: CostParams,
+    sp: SimParams,
+    carry: Carry,
+    n: int,
+) -> tuple[Carry, Record]:
+    """``n`` closed-loop steps of one environment from ``carry``.
+
+    The returned record holds the steps' *pre-decision* states ``x_t`` (n, 10) (its ``x`` has
+    no final row; the final state is in the returned carry), the running cost at ``x_t``, and
+    ``ref``/``obstacle`` rows at t.
+    """
+
+    def body(c: Carry, _):
+        obs = observe(env, c.x, c.t, sp.preview)
+        tau, state, info = policy.apply(params, c.policy_state, obs)
+        ok = jnp.all(jnp.isfinite(tau))
+        tau = jnp.where(ok, jnp.clip(tau, -sp.tau_max, sp.tau_max), 0.0)
+        xn = dynamics.step(robot, c.x, tau, sp.dt, sp.form)
+        row = Record(
+            x=c.x,
+            tau=tau,
+            ref=obs.ref[0],
+            obstacle=obs.obstacle,
+            cost=running_cost(cost, c.x, obs.ref[0], obs.obstacle[:2]),
+            obs_ref=obs.ref,
+            tau_ok=ok,
+            info=info,
+        )
+        return Carry(xn, state, c.t + 1), row
+
+    return jax.lax.scan(body, carry, None, length=n)
+
+
+@partial(jax.jit, static_argnames=("policy", "sp"))
+def init_carry(policy: Policy, params: Any, envs: Envs, sp: SimParams) -> Carry:
+    """Initial closed-loop carry of every environment (leading axis E)."""
+    _check_length(envs, sp)
+    return jax.vmap(lambda e: _init_one(policy, params, e, sp))(envs)
+
+
+@partial(jax.jit, static_argnames=("policy", "sp", "n"))
+def rollout_chunk(
+    policy: Policy,
+    params: Any,
+    envs: Envs,
+    robot: dynamics.DDMRParams,
+    cost: CostParams,
+    sp: SimParams,
+    carry: Carry,
+    n: int,
+) -> tuple[Carry, Record]:
+    """``n`` steps of every environment from ``carry`` (for chunked, resumable runs)."""
+    return jax.vmap(lambda e, c: _chunk_one(policy, params, e, robot, cost, sp, c, n))(envs, carry)
+
+
+def _finish(rows: Record, final: Carry, env: Envs, cost: CostParams) -> Record:
+    """Whole-run record of one env from its per-step rows and the final carry: appends the
+    final state, its reference and obstacle rows and its running cost."""
+    ref_T, obs_T = env.ref[final.t], env.obstacle[final.t]
+    cost_T = running_cost(cost, final.x, ref_T, obs_T[:2])
+    return rows._replace(
+        x=jnp.concatenate([rows.x, final.x[None]]),
+        ref=jnp.concatenate([rows.ref, ref_T[None]]),
+        obstacle=jnp.concatenate([rows.obstacle, obs_T[None]]),
+        cost=jnp.concatenate([rows.cost, cost_T[None]]),
+    )
+
+
 def rollout_one(
     policy: Policy, params: Any, env: Envs, robot: dynamics.DDMRParams, cost: CostParams, sp: SimParams
 ) -> Record:
     """Closed loop of one environment (an unbatched ``Envs`` row) for ``sp.n_steps`` steps."""
-    if env.ref.shape[0] < sp.n_steps + sp.preview + 1:
-        raise ValueError(
-            f"environment has {env.ref.shape[0]} reference rows; n_steps + preview + 1 = "
-            f"{sp.n_steps + sp.preview + 1} needed (raise scenario.pad)"
-        )
-    obs0 = observe(env, env.x0, jnp.asarray(0), sp.preview)
-    state0 = policy.init(params, obs0)
-
-    def body(carry, t):
-        x, state = carry
-        obs = observe(env, x, t, sp.preview)
-        tau, state, info = policy.apply(params, state, obs)
-        ok = jnp.all(jnp.isfinite(tau))
-        tau = jnp.where(ok, jnp.clip(tau, -sp.tau_max, sp.tau_max), 0.0)
-        xn = dynamics.step(robot, x, tau, sp.dt, sp.form)
-        return (xn, state), (xn, tau, ok, obs.ref, info)
-
-    ts = jnp.arange(sp.n_steps)
-    _, (xs, taus, oks, obs_refs, infos) = jax.lax.scan(body, (env.x0, state0), ts)
-    xs = jnp.concatenate([env.x0[None], xs], axis=0)
-    refs = env.ref[: sp.n_steps + 1]
-    obst = env.obstacle[: sp.n_steps + 1]
-    costs = jax.vmap(partial(running_cost, cost))(xs, refs, obst[:, :2])
-    return Record(x=xs, tau=taus, ref=refs, obstacle=obst, cost=costs, obs_ref=obs_refs, tau_ok=oks, info=infos)
+    _check_length(env, sp)
+    final, rows = _chunk_one(policy, params, env, robot, cost, sp, _init_one(policy, params, env, sp), sp.n_steps)
+    return _finish(rows, final, env, cost)
 
 
 @partial(jax.jit, static_argnames=("policy", "sp"))
@@ -126,6 +200,12 @@ def rollout(
     environment axis (``jax.sharding``) are run in parallel on every device they live on.
     """
     return jax.vmap(lambda e: rollout_one(policy, params, e, robot, cost, sp))(envs)
+
+
+def concat_chunks(chunks: list[Record], final: Carry, envs: Envs, cost: CostParams) -> Record:
+    """Join batched chunk records (time axis 1) into a whole-run record like :func:`rollout`'s."""
+    rows = jax.tree.map(lambda *a: jnp.concatenate(a, axis=1), *chunks)
+    return jax.vmap(lambda r, c, e: _finish(r, c, e, cost))(rows, final, envs)
 
 
 def summarize(rec: Record, collision_radius: float) -> dict[str, Array]:

@@ -22,7 +22,7 @@ def log(msg: str) -> None:
 
 
 def build_envs(rp: RunParams) -> scenarios.Envs:
-    envs = scenarios.make_envs(rp.scenario)
+    envs = scenarios.make_envs(rp.scenario, rp.robot)
     if rp.envs is not None:
         envs = scenarios.select(envs, rp.envs, rp.scenario)
     return envs
