@@ -2,12 +2,14 @@ defaults:
   - robot: ddmr
   - scenario: paper
   - cost: paper
+  - mpc: default
   - experiment: pipeline
   - _self_
 
 seed: 0
 tau_max: 0.2        # torque bound |tau_i| <= tau_max (N m), the set U
 figures: true
+cache_dir: runs/cache   # data sets and the JAX compilation cache, shared by runs and sweeps
 
 hydra:
   run:

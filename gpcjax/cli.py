@@ -19,7 +19,17 @@ def run_from_config(cfg: dict, run_dir: Path) -> dict:
     from gpcjax.experiments import pipeline
 
     rp = parse(cfg)
+    enable_compilation_cache(rp.cache_dir / "jax")
     return pipeline.run(rp, run_dir)
+
+
+def enable_compilation_cache(path: Path) -> None:
+    """JAX's persistent compilation cache: sweeps and repeated runs reuse compiled MPC/GP code."""
+    import jax
+
+    path.mkdir(parents=True, exist_ok=True)
+    jax.config.update("jax_compilation_cache_dir", str(path.resolve()))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="config")

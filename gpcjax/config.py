@@ -12,9 +12,10 @@ import dataclasses
 import math
 import typing
 from collections.abc import Callable, Mapping
+from pathlib import Path
 from typing import Any
 
-from gpcjax import dynamics, scenarios
+from gpcjax import dynamics, mpc, scenarios
 from gpcjax.cost import CostParams
 
 
@@ -146,7 +147,9 @@ def parse_scenario(section: Mapping[str, Any] | None) -> scenarios.ScenarioParam
     section = dict(section or {})
     section.pop("envs", None)
     sp = build(scenarios.ScenarioParams, section, "scenario", SCENARIO_CHECKS)
-    if abs(sp.n_steps * sp.dt - sp.duration) > 1e-9 * sp.duration:
+    if sp.run_steps is not None and sp.run_steps < 1:
+        raise ConfigError(f"scenario.run_steps: must be >= 1 or null, got {sp.run_steps}")
+    if abs(round(sp.duration / sp.dt) * sp.dt - sp.duration) > 1e-9 * sp.duration:
         raise ConfigError(f"scenario.duration: must be a multiple of scenario.dt={sp.dt}, got {sp.duration}")
     return sp
 
@@ -177,6 +180,31 @@ def parse_cost(section: Mapping[str, Any] | None) -> CostParams:
     return build(CostParams, section, "cost", COST_CHECKS)
 
 
+MPC_CHECKS: dict[str, Check] = {
+    "horizon": lambda v: None if v >= 1 else "must be >= 1",
+    "solver": one_of(*mpc.SOLVERS),
+    "iters": lambda v: None if v >= 1 else "must be >= 1",
+    "tol": nonnegative,
+    "delta": nonnegative,
+    "r_u": nonnegative,
+    "r_du": nonnegative,
+    "lr": positive,
+}
+
+
+def parse_mpc(section: Mapping[str, Any] | None, dt: float, tau_max: float) -> tuple[mpc.MPCParams, int]:
+    """``mpc`` group → (MPCParams with the scenario's dt and the torque bound, chunk_steps)."""
+    section = dict(section or {})
+    chunk = _coerce("mpc.chunk_steps", int, section.pop("chunk_steps", 50))
+    if chunk < 1:
+        raise ConfigError(f"mpc.chunk_steps: must be >= 1, got {chunk}")
+    for k in ("dt", "tau_max"):
+        if k in section:
+            raise ConfigError(f"mpc.{k}: set {'scenario.dt' if k == 'dt' else 'tau_max'} instead")
+    mp = build(mpc.MPCParams, section, "mpc", MPC_CHECKS)._replace(dt=dt, tau_max=tau_max)
+    return mp, chunk
+
+
 @dataclasses.dataclass(frozen=True)
 class RunParams:
     """Everything a run needs, typed and checked (built by :func:`parse`)."""
@@ -185,10 +213,13 @@ class RunParams:
     scenario: scenarios.ScenarioParams
     cost: CostParams
     envs: list[int] | None
+    mpc: mpc.MPCParams
+    chunk_steps: int
     tau_max: float
     seed: int
     experiment: str
     figures: bool
+    cache_dir: Path
 
 
 EXPERIMENTS = ("pipeline", "smoke")
@@ -203,8 +234,13 @@ def parse(cfg: Mapping[str, Any]) -> RunParams:
     exp = (cfg.get("experiment") or {}).get("name", "pipeline")
     if exp not in EXPERIMENTS:
         raise ConfigError(f"experiment.name: must be one of {list(EXPERIMENTS)}, got {exp!r}")
+    mp, chunk = parse_mpc(cfg.get("mpc"), sp.dt, tau_max)
+    if sp.pad < mp.horizon:
+        raise ConfigError(f"scenario.pad: must be >= mpc.horizon={mp.horizon}, got {sp.pad}")
     return RunParams(
         robot=parse_robot(cfg.get("robot")),
+        mpc=mp,
+        chunk_steps=chunk,
         scenario=sp,
         cost=parse_cost(cfg.get("cost")),
         envs=parse_env_selection(cfg.get("scenario"), sp),
@@ -212,4 +248,5 @@ def parse(cfg: Mapping[str, Any]) -> RunParams:
         seed=_coerce("seed", int, cfg.get("seed", 0)),
         experiment=exp,
         figures=_coerce("figures", bool, cfg.get("figures", True)),
+        cache_dir=Path(_coerce("cache_dir", str, cfg.get("cache_dir", "runs/cache"))),
     )

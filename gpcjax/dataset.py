@@ -10,7 +10,7 @@ environments): a later run asking for the same settings loads it instead of rege
 Per step it stores the raw ingredients of the GP features (robot state, the reference rows
 ``t … t+N``, obstacle state), the label (applied torques), the running cost, the solver's
 iterations / converged / fallback flags and the solve time (the chunk's wall time per step,
-for the whole batch). :func:`training_arrays` turns them into ``(X, Y)`` for either frame.
+for the whole batch, compile time excluded). :func:`training_arrays` turns them into ``(X, Y)`` for either frame.
 """
 
 from __future__ import annotations
@@ -205,13 +205,15 @@ def _generate(spec, envs, out, chunk_steps, progress, stop_after):
     chunk_dir.mkdir(parents=True, exist_ok=True)
     write_json(out / "spec.json", spec.as_dict())
 
+    t_wall = time.perf_counter()
     envs_d = shard_envs(envs)
     carry = sim.init_carry(policy, params, envs_d, spm)
     template_rows = None
     chunks: list[dict] = []
     t_start = time.perf_counter()
     new_chunks, resumed = 0, 0
-    compute_s = 0.0
+    compute_s = compile_s = 0.0
+    compiled: dict[int, Any] = {}
     for ci, (a, b) in enumerate(bounds):
         path = chunk_dir / f"chunk_{ci:04d}.npz"
         if path.exists():
@@ -221,8 +223,15 @@ def _generate(spec, envs, out, chunk_steps, progress, stop_after):
             chunks.append(arrays)
             resumed += 1
             continue
+        carry = shard_envs(carry)  # the compiled chunk expects env-sharded inputs
+        if b - a not in compiled:  # ahead-of-time compile, timed apart from the solves
+            t0 = time.perf_counter()
+            compiled[b - a] = sim.rollout_chunk.lower(
+                policy, params, envs_d, spec.robot, spec.cost, spm, carry, b - a
+            ).compile()
+            compile_s += time.perf_counter() - t0
         t0 = time.perf_counter()
-        carry, rows = sim.rollout_chunk(policy, params, envs_d, spec.robot, spec.cost, spm, carry, b - a)
+        carry, rows = compiled[b - a](params, envs_d, spec.robot, spec.cost, carry)
         jax.block_until_ready(rows)
         el = time.perf_counter() - t0
         compute_s += el
@@ -278,6 +287,8 @@ def _generate(spec, envs, out, chunk_steps, progress, stop_after):
         "versions": _versions(),
         "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
         "compute_seconds_this_run": compute_s,
+        "wall_seconds_this_run": time.perf_counter() - t_wall,
+        "compile_seconds_this_run": compile_s,
         "chunks_resumed": resumed,
         "chunk_steps": chunk_steps,
         "devices": [str(d) for d in jax.devices()],

@@ -128,7 +128,7 @@ def predict_states(mp: MPCParams, robot: dynamics.DDMRParams, x0: Array, U: Arra
         xn = dynamics.step(robot, x, mp.tau_max * u, mp.dt)
         return xn, xn
 
-    return jax.lax.scan(body, x0, U, unroll=False)[1]
+    return jax.lax.scan(body, x0, U)[1]
 
 
 def ocp_cost(mp: MPCParams, robot: dynamics.DDMRParams, cp: CostParams, data: OCPData, U: Array) -> Array:

@@ -136,6 +136,8 @@ class ScenarioParams:
         clear_start: the obstacle keeps ``2·collision_radius + 0.5`` m off the reference
             during the first ``clear_start`` seconds.
         trajectories: names of the trajectories used (default: all ten).
+        run_steps: simulate only the first ``run_steps`` steps of each pass (the references keep
+            their speed; for quick runs). ``None``: the full pass.
     """
 
     dt: float = 0.1
@@ -147,9 +149,12 @@ class ScenarioParams:
     trajectories: tuple[str, ...] = TRAJECTORY_NAMES
     trajectory_overrides: tuple[Trajectory, ...] = field(default=(), repr=False)
 
+    run_steps: int | None = None
+
     @property
     def n_steps(self) -> int:
-        return int(round(self.duration / self.dt))
+        """Control steps simulated: ``run_steps`` if set, else one full pass ``duration / dt``."""
+        return self.run_steps if self.run_steps is not None else int(round(self.duration / self.dt))
 
 
 class Envs(NamedTuple):
@@ -223,7 +228,7 @@ def make_envs(sp: ScenarioParams = ScenarioParams(), robot: dynamics.DDMRParams 
         # first seconds (a collision at t = 0 could not be avoided by any controller)
         pos, vel = obs_pv[j]
         for attempt in range(50):
-            k_meet = int(round(_meet_fraction(k + 97 * attempt, 0, sp.meet_window) * T / dt))
+            k_meet = int(round(_meet_fraction(k + 97 * attempt, 0, sp.meet_window) * n))
             shift = refs[i][k_meet, :2] - pos[k_meet]
             n_clear = min(k_meet, int(round(sp.clear_start / dt)) + 1)
             gap = jnp.linalg.norm(pos[:n_clear] + shift - refs[i][:n_clear, :2], axis=1)

@@ -1,8 +1,11 @@
 # @package _global_
-# The whole pipeline on a tiny configuration (well under a minute).
+# The whole pipeline on a tiny configuration (well under a minute): 3 trajectories -> 6
+# environments, the first 6 s of each pass, the obstacle met between 3 and 5.4 s.
 experiment:
   name: smoke
 scenario:
-  duration: 6.0
+  run_steps: 60
   pad: 20
+  clear_start: 1.5
+  meet_window: [0.5, 0.9]
   trajectories: [lemniscate_1, ellipse_1, sine_1]

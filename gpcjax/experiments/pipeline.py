@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gpcjax import plots, scenarios, sim
+from gpcjax import dataset, plots, scenarios, sim
 from gpcjax.config import RunParams
 from gpcjax.policies import TRACKER, TrackerParams
 from gpcjax.runio import update_metrics, write_text
@@ -63,11 +63,75 @@ def scenario_stage(rp: RunParams, envs: scenarios.Envs, run_dir: Path) -> dict:
     return metrics
 
 
+SHOWCASE = ("ellipse_1|lemniscate_1", "sine_1|ellipse_1")  # the paper's Figs. env_5 and env_2
+
+
+def dataset_spec(rp: RunParams) -> dataset.DatasetSpec:
+    return dataset.DatasetSpec(
+        robot=rp.robot,
+        scenario=rp.scenario,
+        cost=rp.cost,
+        mpc=rp.mpc,
+        envs=None if rp.envs is None else tuple(rp.envs),
+    )
+
+
+def dataset_stage(rp: RunParams, run_dir: Path) -> tuple[dataset.Dataset, dict]:
+    """Generate (or reuse) the MPC data set; its quality metrics and figures."""
+    spec = dataset_spec(rp)
+    log(f"MPC data set {spec.key}: {rp.mpc.solver}, horizon {rp.mpc.horizon}, {rp.scenario.n_steps} steps")
+    folder = rp.cache_dir / "datasets" / spec.key
+    reused = (folder / "dataset.npz").exists()
+    ds = dataset.generate(spec, rp.cache_dir / "datasets", chunk_steps=rp.chunk_steps)
+    man = dataset.manifest(folder)
+    # seconds: the wall time of the run that generated it (this one unless reused)
+    metrics = dataset.summary_metrics(ds, man.get("wall_seconds_this_run"))
+    metrics["reused"] = reused
+    metrics["solve_ms_per_step_median"] = float(np.median(ds.solve_ms))
+    metrics["converged_share"] = float(ds.converged.mean())
+    metrics["fallback_steps"] = int(ds.fallback.sum())
+    from gpcjax.runio import write_json
+
+    write_json(run_dir / "dataset.json", {"path": str(folder), **man})
+    names = scenarios.env_names(rp.scenario)
+    bad = [names[int(e)] for e in ds.env_id[ds.collision]]
+    log(
+        f"MPC: {metrics['mpc_collisions']} collisions{(' in ' + ', '.join(bad)) if bad else ''}; "
+        f"tracking RMSE mean {metrics['mpc_tracking_rmse_mean']:.3f} m; "
+        f"min obstacle distance {metrics['mpc_min_obstacle_distance']:.3f} m"
+    )
+    if rp.figures:
+        figs = run_dir / "figures"
+        for name in SHOWCASE:
+            if name in names and names.index(name) in ds.env_id:
+                r = int(np.nonzero(ds.env_id == names.index(name))[0][0])
+                x = np.concatenate([ds.x[r], ds.x_final[r][None]])
+                plots.environment(
+                    ds.ref[r, :, 0],
+                    ds.obstacle[r],
+                    {"MPC": x},
+                    f"MPC: {name}",
+                    figs / f"mpc_{name.replace('|', '_vs_')}.png",
+                    rp.scenario.collision_radius,
+                )
+        plots.env_grid(
+            ds.ref[:, :, 0],
+            ds.obstacle,
+            ds.x,
+            [names[int(e)] for e in ds.env_id],
+            figs / "mpc_all_envs.png",
+            ds.collision,
+        )
+    update_metrics(run_dir, "dataset", metrics)
+    return ds, metrics
+
+
 def run(rp: RunParams, run_dir: Path) -> dict:
     run_dir = Path(run_dir)
     t0 = time.perf_counter()
     envs = build_envs(rp)
     out = {"scenario": scenario_stage(rp, envs, run_dir)}
+    ds, out["dataset"] = dataset_stage(rp, run_dir)
     lines = [
         "# gpcjax run",
         "",
@@ -80,6 +144,10 @@ def run(rp: RunParams, run_dir: Path) -> dict:
     ]
     lines += [f"| {k} | {v:.4g} |" if isinstance(v, float) else f"| {k} | {v} |" for k, v in out["scenario"].items()]
     lines += ["", "![trajectories](figures/trajectories.png)", "", "![environment](figures/environment_0.png)", ""]
+    lines += ["## MPC data set", "", "| key | value |", "|---|---|"]
+    lines += [f"| {k} | {v:.4g} |" if isinstance(v, float) else f"| {k} | {v} |" for k, v in out["dataset"].items()]
+    lines += ["", "![all environments](figures/mpc_all_envs.png)", ""]
+    lines += [f"![{n}](figures/mpc_{n.replace('|', '_vs_')}.png)" for n in SHOWCASE]
     write_text(run_dir / "report.md", "\n".join(lines))
     log(f"done in {time.perf_counter() - t0:.1f} s -> {run_dir}")
     return out

@@ -1,0 +1,289 @@
+"""Learning the GP: standardisation, ML-II with optax (Adam or L-BFGS) in a jitted ``lax.scan``,
+inducing-point initialisation, and the fitted multi-output model with its predictions.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from gpcjax.gp import kernels
+from gpcjax.gp import model as M
+
+Array = jax.Array
+
+KINDS = ("exact", "sgpr")
+
+
+@dataclass(frozen=True)
+class FitConfig:
+    """How to fit (``conf/gp/*.yaml`` mirrors it).
+
+    Attributes:
+        kind: ``exact`` (Cholesky; up to a few thousand points) or ``sgpr`` (Titsias).
+        kernel: one of :data:`gpcjax.gp.kernels.KERNELS`.
+        n_inducing: m for ``sgpr``.
+        inducing_init: ``kmeans`` or ``farthest`` (farthest-point subset).
+        learn_inducing: also optimise the inducing inputs.
+        optimizer: ``lbfgs`` (optax.lbfgs with its zoom line search) or ``adam``.
+        steps: optimiser steps. lr: Adam's step size. seed: subset / k-means seed.
+        max_exact: an ``exact`` fit on more points raises (O(n³)).
+    """
+
+    kind: str = "sgpr"
+    kernel: str = "rbf"
+    n_inducing: int = 512
+    inducing_init: str = "kmeans"
+    learn_inducing: bool = False
+    optimizer: str = "lbfgs"
+    steps: int = 60
+    lr: float = 0.05
+    seed: int = 0
+    max_exact: int = 5000
+
+
+# the fit configuration is static metadata of a GPModel pytree (hashable, no leaves)
+jax.tree_util.register_pytree_node(FitConfig, lambda c: ((), c), lambda c, _: c)
+
+
+class Scaler(NamedTuple):
+    """Per-column standardisation of inputs and outputs."""
+
+    x_mean: Array
+    x_std: Array
+    y_mean: Array
+    y_std: Array
+
+
+class GPModel(NamedTuple):
+    """A fitted GP over ``o`` outputs (leading axis o on ``predictor`` leaves)."""
+
+    config: FitConfig
+    scaler: Scaler
+    predictor: M.Predictor
+
+    @property
+    def input_dim(self) -> int:
+        return int(self.scaler.x_mean.shape[0])
+
+    @property
+    def n_outputs(self) -> int:
+        return int(self.scaler.y_mean.shape[0])
+
+
+class FitReport(NamedTuple):
+    objective: np.ndarray  # (steps+1, o): LML (or bound) per point of each output, before each step + final
+    seconds: float
+    n_train: int
+
+
+def check_training_data(X: np.ndarray, Y: np.ndarray) -> None:
+    """Raise ``ValueError`` naming rows with NaN/inf, or shape mismatches."""
+    X, Y = np.asarray(X), np.asarray(Y)
+    if X.ndim != 2 or Y.ndim != 2 or X.shape[0] != Y.shape[0]:
+        raise ValueError(f"training data: X must be (n, d) and Y (n, o) with the same n; got {X.shape}, {Y.shape}")
+    bad = ~(np.isfinite(X).all(axis=1) & np.isfinite(Y).all(axis=1))
+    if bad.any():
+        rows = np.nonzero(bad)[0]
+        raise ValueError(f"training data: {rows.size} rows contain NaN or inf, e.g. rows {rows[:10].tolist()}")
+
+
+def make_scaler(X: np.ndarray, Y: np.ndarray) -> Scaler:
+    xs = X.std(axis=0)
+    ys = Y.std(axis=0)
+    return Scaler(
+        x_mean=jnp.asarray(X.mean(axis=0)),
+        x_std=jnp.asarray(np.where(xs > 1e-12, xs, 1.0)),
+        y_mean=jnp.asarray(Y.mean(axis=0)),
+        y_std=jnp.asarray(np.where(ys > 1e-12, ys, 1.0)),
+    )
+
+
+def kmeans(X: Array, m: int, seed: int, iters: int = 15) -> Array:
+    """k-means centres (m, d) by Lloyd iterations from a random subset (empty clusters keep theirs)."""
+    key = jax.random.PRNGKey(seed)
+    C = X[jax.random.choice(key, X.shape[0], (m,), replace=False)]
+
+    def body(C, _):
+        d2 = jnp.sum(X**2, 1)[:, None] - 2 * X @ C.T + jnp.sum(C**2, 1)[None]
+        a = jnp.argmin(d2, axis=1)
+        onehot = jax.nn.one_hot(a, m, dtype=X.dtype)
+        cnt = onehot.sum(0)
+        newC = (onehot.T @ X) / jnp.maximum(cnt, 1.0)[:, None]
+        return jnp.where(cnt[:, None] > 0, newC, C), None
+
+    return jax.lax.scan(body, C, None, length=iters)[0]
+
+
+def farthest_points(X: Array, m: int, seed: int) -> Array:
+    """Greedy farthest-point subset (m, d), starting from a seeded random point."""
+    i0 = jax.random.randint(jax.random.PRNGKey(seed), (), 0, X.shape[0])
+
+    def body(carry, _):
+        dmin, idx = carry
+        j = jnp.argmax(dmin)
+        dmin = jnp.minimum(dmin, jnp.sum((X - X[j]) ** 2, axis=1))
+        return (dmin, idx), j
+
+    d0 = jnp.sum((X - X[i0]) ** 2, axis=1)
+    _, rest = jax.lax.scan(body, (d0, 0), None, length=m - 1)
+    return X[jnp.concatenate([i0[None], rest])]
+
+
+def init_raw(d: int, n_outputs: int) -> M.RawParams:
+    """Length scales √d (standardised inputs: unit-order scaled distances), unit signal variance,
+    noise variance 0.1, α = 1; stacked over outputs."""
+    one = M.unconstrain(jnp.full(d, np.sqrt(d)), 1.0, 0.1, 1.0)
+    return jax.tree.map(lambda a: jnp.broadcast_to(a, (n_outputs, *a.shape)), one)
+
+
+def objective(cfg: FitConfig, params, X: Array, y: Array) -> Array:
+    """Negative LML (or SGPR bound) per point of ONE output ``y`` (n,). ``params = (raw, Z)``."""
+    raw, Z = params
+    if cfg.kind == "exact":
+        return -M.exact_lml(cfg.kernel, raw, X, y) / X.shape[0]
+    return -M.sgpr_elbo(cfg.kernel, raw, Z, X, y) / X.shape[0]
+
+
+def _validate(cfg: FitConfig, n: int) -> None:
+    kernels.get(cfg.kernel)
+    if cfg.kind not in KINDS:
+        raise ValueError(f"gp.kind: must be one of {list(KINDS)}, got {cfg.kind!r}")
+    if cfg.optimizer not in ("lbfgs", "adam"):
+        raise ValueError(f"gp.optimizer: must be 'lbfgs' or 'adam', got {cfg.optimizer!r}")
+    if cfg.kind == "exact" and n > cfg.max_exact:
+        raise ValueError(f"gp.kind=exact on {n} points exceeds gp.max_exact={cfg.max_exact} (O(n³)); use sgpr")
+    if cfg.kind == "sgpr" and not 1 <= cfg.n_inducing <= n:
+        raise ValueError(f"gp.n_inducing: must be in [1, {n}], got {cfg.n_inducing}")
+    if cfg.inducing_init not in ("kmeans", "farthest"):
+        raise ValueError(f"gp.inducing_init: must be 'kmeans' or 'farthest', got {cfg.inducing_init!r}")
+
+
+def _optimise(cfg: FitConfig, params, X, Y, progress: bool):
+    """``cfg.steps`` optimiser steps for every output at once: the optimiser (and its state) is
+    ``vmap``-ped over outputs, so each output is fitted exactly as it would be alone. Jitted
+    scans of up to 10 steps, a progress line after each. ``params`` has a leading output axis."""
+    learn_Z = cfg.learn_inducing and cfg.kind == "sgpr"
+
+    def freeze(g):
+        return (g[0], g[1] if learn_Z else jnp.zeros_like(g[1]))
+
+    if cfg.optimizer == "adam":
+        opt = optax.adam(cfg.lr)
+
+        def step_one(carry, y):
+            p, s = carry
+            v, g = jax.value_and_grad(lambda q: objective(cfg, q, X, y))(p)
+            u, s = opt.update(freeze(g), s, p)
+            return (optax.apply_updates(p, u), s), v
+    else:
+        opt = optax.lbfgs()
+
+        def step_one(carry, y):
+            p, s = carry
+            loss = lambda q: objective(cfg, q, X, y)  # noqa: E731
+            v, g = optax.value_and_grad_from_state(loss)(p, state=s)
+            g = freeze(g)
+            u, s = opt.update(g, s, p, value=v, grad=g, value_fn=loss)
+            return (optax.apply_updates(p, u), s), v
+
+    Yt = Y.T  # (o, n)
+    chunk = next(c for c in (10, 5, 2, 1) if cfg.steps % c == 0)
+
+    @jax.jit
+    def run(carry):
+        return jax.lax.scan(lambda c, _: jax.vmap(step_one)(c, Yt), carry, None, length=chunk)
+
+    carry = (params, jax.vmap(opt.init)(params))
+    hist: list[np.ndarray] = []  # per-output objective before each step, then the final one
+    t0 = time.perf_counter()
+    while len(hist) < cfg.steps:
+        carry, vals = run(carry)
+        hist.extend(np.asarray(vals))
+        if progress:
+            el, done = time.perf_counter() - t0, len(hist)
+            print(
+                f"[gpcjax gp] step {done}/{cfg.steps}: objective/n per output = "
+                f"{np.array2string(-hist[-1], precision=4)} ({el:.1f} s, ETA {el / done * (cfg.steps - done):.0f} s)",
+                flush=True,
+            )
+    final = jax.jit(jax.vmap(lambda p, y: objective(cfg, p, X, y)))(carry[0], Yt)
+    hist.append(np.asarray(final))
+    return carry[0], np.asarray(hist)
+
+
+def fit(X: np.ndarray, Y: np.ndarray, cfg: FitConfig = FitConfig(), progress: bool = True) -> tuple[GPModel, FitReport]:
+    """Fit an independent GP per output column of ``Y`` (n, o) on inputs ``X`` (n, d)."""
+    check_training_data(X, Y)
+    _validate(cfg, X.shape[0])
+    t0 = time.perf_counter()
+    sc = make_scaler(np.asarray(X), np.asarray(Y))
+    Xs = (jnp.asarray(X) - sc.x_mean) / sc.x_std
+    Ys = (jnp.asarray(Y) - sc.y_mean) / sc.y_std
+    d, o = Xs.shape[1], Ys.shape[1]
+    if cfg.kind == "sgpr":
+        init = kmeans if cfg.inducing_init == "kmeans" else farthest_points
+        Z = jax.jit(init, static_argnums=(1, 2))(Xs, cfg.n_inducing, cfg.seed)
+    else:
+        Z = jnp.zeros((0, d))
+    Z = jnp.broadcast_to(Z, (o, *Z.shape))  # one set per output (each may be learnt)
+    params, hist = _optimise(cfg, (init_raw(d, o), Z), Xs, Ys, progress)
+    raw, Z = params
+    if cfg.kind == "exact":
+        pred = jax.jit(jax.vmap(lambda r, y: M.exact_predictor(cfg.kernel, r, Xs, y), in_axes=(0, 1)))(raw, Ys)
+    else:
+        pred = jax.jit(jax.vmap(lambda r, z, y: M.sgpr_predictor(cfg.kernel, r, z, Xs, y), in_axes=(0, 0, 1)))(
+            raw, Z, Ys
+        )
+    jax.block_until_ready(pred)
+    secs = time.perf_counter() - t0
+    if progress:
+        print(
+            f"[gpcjax gp] {cfg.kind}/{cfg.kernel} on {X.shape[0]} points: final objective/n per output = "
+            f"{np.array2string(-hist[-1], precision=5)}, {secs:.1f} s",
+            flush=True,
+        )
+    report = FitReport(objective=-hist, seconds=secs, n_train=X.shape[0])
+    return GPModel(config=cfg, scaler=sc, predictor=pred), report
+
+
+def predict_point(model: GPModel, x: Array) -> tuple[Array, Array, Array]:
+    """(mean (o,), latent var (o,), var with noise (o,)) at one raw input ``x`` (d,), raw units."""
+    sc = model.scaler
+    xs = (x - sc.x_mean) / sc.x_std
+    m, v, vn = jax.vmap(lambda p: M.predict_one(model.config.kernel, p, xs))(model.predictor)
+    return m * sc.y_std + sc.y_mean, v * sc.y_std**2, vn * sc.y_std**2
+
+
+def predict(model: GPModel, X: Array) -> tuple[Array, Array, Array]:
+    """Batched :func:`predict_point`: each of the three (n, o). A wrong input width raises with both shapes."""
+    X = jnp.asarray(X)
+    if X.ndim != 2 or X.shape[1] != model.input_dim:
+        raise ValueError(f"GP expects inputs (n, {model.input_dim}); got {tuple(X.shape)}")
+    return _predict_batch(model, X)
+
+
+@jax.jit
+def _predict_batch(model: GPModel, X: Array):
+    return jax.vmap(lambda x: predict_point(model, x))(X)
+
+
+def hyperparameters(model: GPModel) -> dict[str, np.ndarray]:
+    """Constrained hyperparameters per output (standardised units)."""
+    kp, noise = jax.vmap(M.constrain)(model.predictor.raw)
+    return {
+        "lengthscale": np.asarray(kp.lengthscale),
+        "variance": np.asarray(kp.variance),
+        "noise": np.asarray(noise),
+        "alpha": np.asarray(kp.alpha),
+    }
+
+
+def config_dict(cfg: FitConfig) -> dict:
+    return asdict(cfg)

@@ -1,0 +1,91 @@
+"""Stationary ARD kernels. Each evaluates ONE pair of points; :func:`gram` vmaps it twice.
+
+With the scaled distance ``r² = Σ_i (x_i − x'_i)² / ℓ_i²`` (``Φ = diag(ℓ)``):
+
+* ``rbf`` (the paper's ``eq:rbf``, with a signal variance σ_f²): ``σ_f² exp(−r²/2)``;
+* ``matern32``: ``σ_f² (1 + √3 r) exp(−√3 r)``;
+* ``matern52``: ``σ_f² (1 + √5 r + 5r²/3) exp(−√5 r)``;
+* ``rq`` (rational quadratic): ``σ_f² (1 + r²/(2α))^(−α)``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+Array = jax.Array
+
+KERNELS = ("rbf", "matern32", "matern52", "rq")
+
+
+class KernelParams(NamedTuple):
+    """Constrained (positive) kernel hyperparameters. lengthscale: (d,); variance, alpha: ()."""
+
+    lengthscale: Array
+    variance: Array
+    alpha: Array
+
+
+def _r2(p: KernelParams, x: Array, y: Array) -> Array:
+    if x.shape[-1] != p.lengthscale.shape[-1]:
+        raise ValueError(f"ARD length scales have dimension {p.lengthscale.shape[-1]}, inputs {x.shape[-1]}")
+    return jnp.sum(((x - y) / p.lengthscale) ** 2)
+
+
+def _safe_r(r2: Array) -> Array:
+    # sqrt with a finite gradient at r = 0 (the Matérn kernels are differentiable there)
+    safe = jnp.where(r2 > 1e-30, r2, 1.0)
+    return jnp.where(r2 > 1e-30, jnp.sqrt(safe), 0.0)
+
+
+def rbf(p: KernelParams, x: Array, y: Array) -> Array:
+    return p.variance * jnp.exp(-0.5 * _r2(p, x, y))
+
+
+def matern32(p: KernelParams, x: Array, y: Array) -> Array:
+    r = jnp.sqrt(3.0) * _safe_r(_r2(p, x, y))
+    return p.variance * (1.0 + r) * jnp.exp(-r)
+
+
+def matern52(p: KernelParams, x: Array, y: Array) -> Array:
+    r2 = _r2(p, x, y)
+    r = jnp.sqrt(5.0) * _safe_r(r2)
+    return p.variance * (1.0 + r + 5.0 * r2 / 3.0) * jnp.exp(-r)
+
+
+def rq(p: KernelParams, x: Array, y: Array) -> Array:
+    return p.variance * (1.0 + _r2(p, x, y) / (2.0 * p.alpha)) ** (-p.alpha)
+
+
+_KERNEL_FNS: dict[str, Callable[[KernelParams, Array, Array], Array]] = {
+    "rbf": rbf,
+    "matern32": matern32,
+    "matern52": matern52,
+    "rq": rq,
+}
+
+
+def get(name: str) -> Callable[[KernelParams, Array, Array], Array]:
+    """The pair kernel ``k(params, x, x')`` called ``name``; a ``ValueError`` lists the choices."""
+    if name not in _KERNEL_FNS:
+        raise ValueError(f"gp.kernel: must be one of {list(KERNELS)}, got {name!r}")
+    return _KERNEL_FNS[name]
+
+
+def gram(name: str, p: KernelParams, X1: Array, X2: Array) -> Array:
+    """Gram matrix (n1, n2) of kernel ``name`` between ``X1`` (n1, d) and ``X2`` (n2, d)."""
+    k = get(name)
+    if X1.shape[-1] != p.lengthscale.shape[-1] or X2.shape[-1] != p.lengthscale.shape[-1]:
+        raise ValueError(
+            f"ARD length scales have dimension {p.lengthscale.shape[-1]}, inputs {X1.shape} and {X2.shape}"
+        )
+    return jax.vmap(lambda a: jax.vmap(lambda b: k(p, a, b))(X2))(X1)
+
+
+def diag(name: str, p: KernelParams, X: Array) -> Array:
+    """``k(x, x)`` for each row of ``X`` (n,) — the prior variance (σ_f² for these kernels)."""
+    k = get(name)
+    return jax.vmap(lambda a: k(p, a, a))(X)
