@@ -3,6 +3,8 @@ defaults:
   - scenario: paper
   - cost: paper
   - mpc: default
+  - gp: sgpr
+  - gpc: default
   - experiment: pipeline
   - _self_
 

@@ -205,6 +205,57 @@ def parse_mpc(section: Mapping[str, Any] | None, dt: float, tau_max: float) -> t
     return mp, chunk
 
 
+def parse_gp(section: Mapping[str, Any] | None):
+    from gpcjax.features import FRAMES, FeatureSpec
+    from gpcjax.gp.fit import KINDS, FitConfig
+    from gpcjax.gp.kernels import KERNELS
+
+    section = dict(section or {})
+    feat = build(
+        FeatureSpec,
+        section.pop("features", None),
+        "gp.features",
+        {
+            "frame": one_of(*FRAMES),
+            "preview": lambda p: None if p and min(p) >= 0 else "needs offsets >= 0",
+        },
+    )
+    cfg = build(
+        FitConfig,
+        section,
+        "gp",
+        {
+            "kind": one_of(*KINDS),
+            "kernel": one_of(*KERNELS),
+            "n_inducing": positive,
+            "inducing_init": one_of("kmeans", "farthest"),
+            "optimizer": one_of("adam", "lbfgs"),
+            "steps": positive,
+            "lr": positive,
+            "max_exact": positive,
+            "hyper_subset": lambda v: None if v is None or v > 0 else "must be > 0 or null",
+        },
+    )
+    return cfg, feat
+
+
+def parse_gpc(section: Mapping[str, Any] | None):
+    from gpcjax.experiments.closed_loop import GPCParams
+
+    return build(
+        GPCParams,
+        section,
+        "gpc",
+        {
+            "split": one_of("env", "trajectory"),
+            "test_fraction": lambda v: None if 0 < v < 1 else "must be in (0, 1)",
+            "timing_envs": nonnegative,
+            "timing_steps": positive,
+            "std_gate": lambda v: None if v is None or v > 0 else "must be > 0 or null",
+        },
+    )
+
+
 @dataclasses.dataclass(frozen=True)
 class RunParams:
     """Everything a run needs, typed and checked (built by :func:`parse`)."""
@@ -215,6 +266,9 @@ class RunParams:
     envs: list[int] | None
     mpc: mpc.MPCParams
     chunk_steps: int
+    gp: Any
+    features: Any
+    gpc: Any
     tau_max: float
     seed: int
     experiment: str
@@ -235,12 +289,18 @@ def parse(cfg: Mapping[str, Any]) -> RunParams:
     if exp not in EXPERIMENTS:
         raise ConfigError(f"experiment.name: must be one of {list(EXPERIMENTS)}, got {exp!r}")
     mp, chunk = parse_mpc(cfg.get("mpc"), sp.dt, tau_max)
+    gp_cfg, feat = parse_gp(cfg.get("gp"))
+    if feat.max_preview > mp.horizon:
+        raise ConfigError(f"gp.features.preview: offsets up to {feat.max_preview} exceed mpc.horizon={mp.horizon}")
     if sp.pad < mp.horizon:
         raise ConfigError(f"scenario.pad: must be >= mpc.horizon={mp.horizon}, got {sp.pad}")
     return RunParams(
         robot=parse_robot(cfg.get("robot")),
         mpc=mp,
         chunk_steps=chunk,
+        gp=gp_cfg,
+        features=feat,
+        gpc=parse_gpc(cfg.get("gpc")),
         scenario=sp,
         cost=parse_cost(cfg.get("cost")),
         envs=parse_env_selection(cfg.get("scenario"), sp),

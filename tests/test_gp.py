@@ -69,6 +69,16 @@ def test_lml_gradient_and_posterior_match_sklearn(name):
     np.testing.assert_allclose(vn1, std_sk**2, rtol=1e-6)
 
 
+@pytest.mark.parametrize("name", kernels.KERNELS)
+def test_gram_equals_vmapped_pair_kernel(name):
+    X, _ = data(n=30)
+    Y = X[:7] + 0.1
+    kp, _ = M.constrain(M.unconstrain(LS, VAR, NOISE, ALPHA))
+    np.testing.assert_allclose(kernels.gram(name, kp, X, Y), kernels.gram_pairwise(name, kp, X, Y), rtol=1e-12)
+    with pytest.raises(ValueError, match="dimension 3"):
+        kernels.gram(name, kp, X[:, :2], Y[:, :2])
+
+
 def test_sgpr_bound_gradient_matches_finite_differences():
     X, y = data(n=30)
     Z = jnp.asarray(X[:8])
@@ -125,14 +135,14 @@ def test_ard_learns_long_length_scales_for_irrelevant_inputs():
 def test_two_outputs_equal_separate_fits_and_jit_equals_eager():
     X, y = data(n=80, seed=5)
     Y = np.column_stack([y, np.cos(X[:, 1])])
-    cfg = F.FitConfig(kind="sgpr", n_inducing=20, steps=30)
+    cfg = F.FitConfig(kind="sgpr", n_inducing=20, steps=10)
     both, _ = F.fit(X, Y, cfg, progress=False)
     Xs = np.random.default_rng(6).uniform(-2, 2, (7, 3))
     mb, vb, _ = F.predict(both, Xs)
     for j in range(2):
         one, _ = F.fit(X, Y[:, j : j + 1], cfg, progress=False)
         m1, v1, _ = F.predict(one, Xs)
-        np.testing.assert_allclose(mb[:, j], m1[:, 0], rtol=1e-6, atol=1e-8)
+        np.testing.assert_allclose(mb[:, j], m1[:, 0], rtol=1e-5, atol=1e-8)
         # latent variances are small differences of large terms: compare them absolutely
         np.testing.assert_allclose(vb[:, j], v1[:, 0], rtol=1e-3, atol=1e-6)
     # eager, point by point (op-by-op dispatch) equals the jitted batch

@@ -9,3 +9,11 @@ scenario:
   clear_start: 1.5
   meet_window: [0.5, 0.9]
   trajectories: [lemniscate_1, ellipse_1, sine_1]
+gp:
+  n_inducing: 32
+  steps: 20
+  hyper_subset: null
+gpc:
+  test_fraction: 0.34
+  timing_envs: 1
+  timing_steps: 20

@@ -126,12 +126,69 @@ def dataset_stage(rp: RunParams, run_dir: Path) -> tuple[dataset.Dataset, dict]:
     return ds, metrics
 
 
+def gpc_stage(rp: RunParams, ds: dataset.Dataset, envs: scenarios.Envs, run_dir: Path) -> dict:
+    """GP fit on the training environments, GPC and supervisor on held-out ones, timing."""
+    from gpcjax.experiments import closed_loop
+    from gpcjax.gp import checkpoint
+
+    res = closed_loop.evaluate(rp, ds, envs, rp.gp, rp.features, rp.gpc, log=log)
+    checkpoint.save(
+        res["model"],
+        run_dir / "gp_checkpoint",
+        metadata={
+            "features": rp.features._asdict(),
+            "tau_max": rp.tau_max,
+            "dataset": dataset_spec(rp).key,
+            "train_rows": res["train"].tolist(),
+        },
+    )
+    for k in ("gp", "closed_loop", "timing"):
+        update_metrics(run_dir, k, res[k])
+    if rp.figures:
+        figs = run_dir / "figures"
+        names = scenarios.env_names(rp.scenario)
+        test = res["test"]
+        r = int(test[0])
+        e = int(ds.env_id[r])
+        rec = res["rec_gpc"]
+        x_mpc = np.concatenate([ds.x[r], ds.x_final[r][None]])
+        plots.environment(
+            ds.ref[r, :, 0],
+            ds.obstacle[r],
+            {"MPC": x_mpc, "GPC": np.asarray(rec.x[0])},
+            f"held-out env {e}: {names[e]}",
+            figs / "gpc_vs_mpc_heldout.png",
+            rp.scenario.collision_radius,
+        )
+        t = ds.time
+        sd = np.sqrt(np.asarray(rec.info["var"][0]))
+        plots.time_series(
+            t,
+            [
+                ("τ1 (N·m)", {"MPC": ds.tau[r, :, 0], "GPC": np.asarray(rec.tau[0, :, 0])}),
+                ("τ2 (N·m)", {"MPC": ds.tau[r, :, 1], "GPC": np.asarray(rec.tau[0, :, 1])}),
+                ("GP variance", {"τ1": sd[:, 0] ** 2, "τ2": sd[:, 1] ** 2}),
+            ],
+            figs / "gpc_torques_heldout.png",
+            f"held-out env {e}: {names[e]} (GPC in closed loop)",
+        )
+        plots.histogram(
+            {"MPC": res["t_mpc"], "GPC": res["t_gpc"]},
+            "per-step compute (ms)",
+            figs / "timing_hist.png",
+            "per-step compute, one environment at a time",
+        )
+    return res
+
+
 def run(rp: RunParams, run_dir: Path) -> dict:
     run_dir = Path(run_dir)
     t0 = time.perf_counter()
     envs = build_envs(rp)
     out = {"scenario": scenario_stage(rp, envs, run_dir)}
     ds, out["dataset"] = dataset_stage(rp, run_dir)
+    res = gpc_stage(rp, ds, envs, run_dir)
+    out.update({k: res[k] for k in ("gp", "closed_loop", "timing")})
     lines = [
         "# gpcjax run",
         "",
@@ -148,6 +205,18 @@ def run(rp: RunParams, run_dir: Path) -> dict:
     lines += [f"| {k} | {v:.4g} |" if isinstance(v, float) else f"| {k} | {v} |" for k, v in out["dataset"].items()]
     lines += ["", "![all environments](figures/mpc_all_envs.png)", ""]
     lines += [f"![{n}](figures/mpc_{n.replace('|', '_vs_')}.png)" for n in SHOWCASE]
+    for sec in ("gp", "closed_loop", "timing"):
+        lines += ["", f"## {sec}", "", "| key | value |", "|---|---|"]
+        lines += [f"| {k} | {v:.4g} |" if isinstance(v, float) else f"| {k} | {v} |" for k, v in out[sec].items()]
+    lines += [
+        "",
+        "![gpc vs mpc](figures/gpc_vs_mpc_heldout.png)",
+        "",
+        "![torques](figures/gpc_torques_heldout.png)",
+        "",
+        "![timing](figures/timing_hist.png)",
+        "",
+    ]
     write_text(run_dir / "report.md", "\n".join(lines))
     log(f"done in {time.perf_counter() - t0:.1f} s -> {run_dir}")
     return out

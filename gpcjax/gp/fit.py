@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import asdict, dataclass
+from functools import partial
 from typing import NamedTuple
 
 import jax
@@ -34,6 +35,10 @@ class FitConfig:
         optimizer: ``lbfgs`` (optax.lbfgs with its zoom line search) or ``adam``.
         steps: optimiser steps. lr: Adam's step size. seed: subset / k-means seed.
         max_exact: an ``exact`` fit on more points raises (O(n³)).
+        hyper_subset: ML-II runs on a seeded random subset of this many points (``None``: all);
+            the final posterior (SGPR weights / exact Cholesky) always conditions on every point.
+            One SGPR value-and-gradient on 28,800 points with m = 512 costs ~1.2 s here, so
+            learning on all of them takes minutes; the subset keeps a fit near a minute.
     """
 
     kind: str = "sgpr"
@@ -41,11 +46,12 @@ class FitConfig:
     n_inducing: int = 512
     inducing_init: str = "kmeans"
     learn_inducing: bool = False
-    optimizer: str = "lbfgs"
-    steps: int = 60
+    optimizer: str = "adam"
+    steps: int = 150
     lr: float = 0.05
     seed: int = 0
     max_exact: int = 5000
+    hyper_subset: int | None = 6000
 
 
 # the fit configuration is static metadata of a GPModel pytree (hashable, no leaves)
@@ -80,7 +86,8 @@ class GPModel(NamedTuple):
 class FitReport(NamedTuple):
     objective: np.ndarray  # (steps+1, o): LML (or bound) per point of each output, before each step + final
     seconds: float
-    n_train: int
+    n_train: int  # points the posterior conditions on
+    n_hyper: int  # points the hyperparameters were learnt on
 
 
 def check_training_data(X: np.ndarray, Y: np.ndarray) -> None:
@@ -165,10 +172,10 @@ def _validate(cfg: FitConfig, n: int) -> None:
         raise ValueError(f"gp.inducing_init: must be 'kmeans' or 'farthest', got {cfg.inducing_init!r}")
 
 
-def _optimise(cfg: FitConfig, params, X, Y, progress: bool):
-    """``cfg.steps`` optimiser steps for every output at once: the optimiser (and its state) is
-    ``vmap``-ped over outputs, so each output is fitted exactly as it would be alone. Jitted
-    scans of up to 10 steps, a progress line after each. ``params`` has a leading output axis."""
+def _optimise(cfg: FitConfig, params, X, y, progress: bool, label: str = ""):
+    """``cfg.steps`` optimiser steps for ONE output ``y`` (n,): jitted scans of up to 10 steps,
+    a progress line after each. Outputs are fitted one after another by :func:`fit` (a ``vmap``
+    of this loop over the two torques stalled XLA's CPU compiler at m = 512 here)."""
     learn_Z = cfg.learn_inducing and cfg.kind == "sgpr"
 
     def freeze(g):
@@ -177,7 +184,7 @@ def _optimise(cfg: FitConfig, params, X, Y, progress: bool):
     if cfg.optimizer == "adam":
         opt = optax.adam(cfg.lr)
 
-        def step_one(carry, y):
+        def step(carry, X, y):
             p, s = carry
             v, g = jax.value_and_grad(lambda q: objective(cfg, q, X, y))(p)
             u, s = opt.update(freeze(g), s, p)
@@ -185,7 +192,7 @@ def _optimise(cfg: FitConfig, params, X, Y, progress: bool):
     else:
         opt = optax.lbfgs()
 
-        def step_one(carry, y):
+        def step(carry, X, y):
             p, s = carry
             loss = lambda q: objective(cfg, q, X, y)  # noqa: E731
             v, g = optax.value_and_grad_from_state(loss)(p, state=s)
@@ -193,29 +200,37 @@ def _optimise(cfg: FitConfig, params, X, Y, progress: bool):
             u, s = opt.update(g, s, p, value=v, grad=g, value_fn=loss)
             return (optax.apply_updates(p, u), s), v
 
-    Yt = Y.T  # (o, n)
     chunk = next(c for c in (10, 5, 2, 1) if cfg.steps % c == 0)
-
-    @jax.jit
-    def run(carry):
-        return jax.lax.scan(lambda c, _: jax.vmap(step_one)(c, Yt), carry, None, length=chunk)
-
-    carry = (params, jax.vmap(opt.init)(params))
-    hist: list[np.ndarray] = []  # per-output objective before each step, then the final one
+    run = _runner(step, chunk)
+    carry = (params, opt.init(params))
+    hist: list[float] = []  # objective before each step, then the final one
     t0 = time.perf_counter()
     while len(hist) < cfg.steps:
-        carry, vals = run(carry)
-        hist.extend(np.asarray(vals))
+        carry, vals = run(carry, X, y)
+        hist.extend(np.asarray(vals).tolist())
         if progress:
             el, done = time.perf_counter() - t0, len(hist)
             print(
-                f"[gpcjax gp] step {done}/{cfg.steps}: objective/n per output = "
-                f"{np.array2string(-hist[-1], precision=4)} ({el:.1f} s, ETA {el / done * (cfg.steps - done):.0f} s)",
+                f"[gpcjax gp]{label} step {done}/{cfg.steps}: objective/n = {-hist[-1]:.5f} "
+                f"({el:.1f} s, ETA {el / done * (cfg.steps - done):.0f} s)",
                 flush=True,
             )
-    final = jax.jit(jax.vmap(lambda p, y: objective(cfg, p, X, y)))(carry[0], Yt)
-    hist.append(np.asarray(final))
+    hist.append(float(_final_objective(cfg, carry[0], X, y)))
     return carry[0], np.asarray(hist)
+
+
+def _runner(step, chunk: int):
+    # the data go in as arguments: closed-over arrays would become compile-time constants
+    @jax.jit
+    def run(carry, X, y):
+        return jax.lax.scan(lambda c, _: step(c, X, y), carry, None, length=chunk)
+
+    return run
+
+
+@partial(jax.jit, static_argnums=0)
+def _final_objective(cfg, params, X, y):
+    return objective(cfg, params, X, y)
 
 
 def fit(X: np.ndarray, Y: np.ndarray, cfg: FitConfig = FitConfig(), progress: bool = True) -> tuple[GPModel, FitReport]:
@@ -232,15 +247,19 @@ def fit(X: np.ndarray, Y: np.ndarray, cfg: FitConfig = FitConfig(), progress: bo
         Z = jax.jit(init, static_argnums=(1, 2))(Xs, cfg.n_inducing, cfg.seed)
     else:
         Z = jnp.zeros((0, d))
-    Z = jnp.broadcast_to(Z, (o, *Z.shape))  # one set per output (each may be learnt)
-    params, hist = _optimise(cfg, (init_raw(d, o), Z), Xs, Ys, progress)
-    raw, Z = params
-    if cfg.kind == "exact":
-        pred = jax.jit(jax.vmap(lambda r, y: M.exact_predictor(cfg.kernel, r, Xs, y), in_axes=(0, 1)))(raw, Ys)
-    else:
-        pred = jax.jit(jax.vmap(lambda r, z, y: M.sgpr_predictor(cfg.kernel, r, z, Xs, y), in_axes=(0, 0, 1)))(
-            raw, Z, Ys
-        )
+    n = Xs.shape[0]
+    Xh, Yh = Xs, Ys
+    if cfg.hyper_subset is not None and cfg.hyper_subset < n:
+        sub = np.random.default_rng(cfg.seed).choice(n, cfg.hyper_subset, replace=False)
+        Xh, Yh = Xs[sub], Ys[sub]
+    raw0 = jax.tree.map(lambda a: a[0], init_raw(d, o))
+    preds, hists = [], []
+    for j in range(o):  # an independent GP per output, each with its own hyperparameters
+        (raw, Zj), hist = _optimise(cfg, (raw0, Z), Xh, Yh[:, j], progress, f" output {j}")
+        preds.append(_predictor(cfg, raw, Zj, Xs, Ys[:, j]))
+        hists.append(hist)
+    hist = np.stack(hists, axis=1)
+    pred = jax.tree.map(lambda *a: jnp.stack(a), *preds)
     jax.block_until_ready(pred)
     secs = time.perf_counter() - t0
     if progress:
@@ -249,8 +268,16 @@ def fit(X: np.ndarray, Y: np.ndarray, cfg: FitConfig = FitConfig(), progress: bo
             f"{np.array2string(-hist[-1], precision=5)}, {secs:.1f} s",
             flush=True,
         )
-    report = FitReport(objective=-hist, seconds=secs, n_train=X.shape[0])
+    n_hyper = min(n, cfg.hyper_subset) if cfg.hyper_subset is not None else n
+    report = FitReport(objective=-hist, seconds=secs, n_train=n, n_hyper=n_hyper)
     return GPModel(config=cfg, scaler=sc, predictor=pred), report
+
+
+@partial(jax.jit, static_argnums=0)
+def _predictor(cfg: FitConfig, raw, Z, X, y) -> M.Predictor:
+    if cfg.kind == "exact":
+        return M.exact_predictor(cfg.kernel, raw, X, y)
+    return M.sgpr_predictor(cfg.kernel, raw, Z, X, y)
 
 
 def predict_point(model: GPModel, x: Array) -> tuple[Array, Array, Array]:

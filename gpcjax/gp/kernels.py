@@ -41,47 +41,68 @@ def _safe_r(r2: Array) -> Array:
     return jnp.where(r2 > 1e-30, jnp.sqrt(safe), 0.0)
 
 
-def rbf(p: KernelParams, x: Array, y: Array) -> Array:
-    return p.variance * jnp.exp(-0.5 * _r2(p, x, y))
+# Each kernel is a profile of the scaled squared distance r²; ``pair(name)`` is the
+# single-pair kernel k(p, x, x'), ``gram`` evaluates the same profile on a matrix of r².
 
 
-def matern32(p: KernelParams, x: Array, y: Array) -> Array:
-    r = jnp.sqrt(3.0) * _safe_r(_r2(p, x, y))
+def _rbf(p: KernelParams, r2: Array) -> Array:
+    return p.variance * jnp.exp(-0.5 * r2)
+
+
+def _matern32(p: KernelParams, r2: Array) -> Array:
+    r = jnp.sqrt(3.0) * _safe_r(r2)
     return p.variance * (1.0 + r) * jnp.exp(-r)
 
 
-def matern52(p: KernelParams, x: Array, y: Array) -> Array:
-    r2 = _r2(p, x, y)
+def _matern52(p: KernelParams, r2: Array) -> Array:
     r = jnp.sqrt(5.0) * _safe_r(r2)
     return p.variance * (1.0 + r + 5.0 * r2 / 3.0) * jnp.exp(-r)
 
 
-def rq(p: KernelParams, x: Array, y: Array) -> Array:
-    return p.variance * (1.0 + _r2(p, x, y) / (2.0 * p.alpha)) ** (-p.alpha)
+def _rq(p: KernelParams, r2: Array) -> Array:
+    return p.variance * (1.0 + r2 / (2.0 * p.alpha)) ** (-p.alpha)
 
 
-_KERNEL_FNS: dict[str, Callable[[KernelParams, Array, Array], Array]] = {
-    "rbf": rbf,
-    "matern32": matern32,
-    "matern52": matern52,
-    "rq": rq,
+_PROFILES: dict[str, Callable[[KernelParams, Array], Array]] = {
+    "rbf": _rbf,
+    "matern32": _matern32,
+    "matern52": _matern52,
+    "rq": _rq,
 }
 
 
-def get(name: str) -> Callable[[KernelParams, Array, Array], Array]:
-    """The pair kernel ``k(params, x, x')`` called ``name``; a ``ValueError`` lists the choices."""
-    if name not in _KERNEL_FNS:
+def _profile(name: str) -> Callable[[KernelParams, Array], Array]:
+    if name not in _PROFILES:
         raise ValueError(f"gp.kernel: must be one of {list(KERNELS)}, got {name!r}")
-    return _KERNEL_FNS[name]
+    return _PROFILES[name]
+
+
+def get(name: str) -> Callable[[KernelParams, Array, Array], Array]:
+    """The single-pair kernel ``k(params, x, x')`` called ``name``; a ``ValueError`` lists the choices."""
+    prof = _profile(name)
+    return lambda p, x, y: prof(p, _r2(p, x, y))
 
 
 def gram(name: str, p: KernelParams, X1: Array, X2: Array) -> Array:
-    """Gram matrix (n1, n2) of kernel ``name`` between ``X1`` (n1, d) and ``X2`` (n2, d)."""
-    k = get(name)
+    """Gram matrix (n1, n2) of kernel ``name`` between ``X1`` (n1, d) and ``X2`` (n2, d).
+
+    The same profile as :func:`get`, on ``r² = |a|² + |b|² − 2 a·b`` with ``a = x/ℓ``: memory
+    O(n1 n2) instead of the O(n1 n2 d) a doubly ``vmap``-ped pair kernel needs under autodiff
+    (28,800 × 512 × 24 doubles would not fit). Tests check it equals the vmapped pair kernel.
+    """
+    prof = _profile(name)
     if X1.shape[-1] != p.lengthscale.shape[-1] or X2.shape[-1] != p.lengthscale.shape[-1]:
         raise ValueError(
             f"ARD length scales have dimension {p.lengthscale.shape[-1]}, inputs {X1.shape} and {X2.shape}"
         )
+    A, B = X1 / p.lengthscale, X2 / p.lengthscale
+    r2 = jnp.sum(A**2, 1)[:, None] + jnp.sum(B**2, 1)[None, :] - 2.0 * A @ B.T
+    return prof(p, jnp.maximum(r2, 0.0))
+
+
+def gram_pairwise(name: str, p: KernelParams, X1: Array, X2: Array) -> Array:
+    """Reference Gram matrix: the pair kernel ``vmap``-ped twice (small inputs only)."""
+    k = get(name)
     return jax.vmap(lambda a: jax.vmap(lambda b: k(p, a, b))(X2))(X1)
 
 

@@ -10,7 +10,8 @@ GP per torque with its own hyperparameters.
 
       F = log N(y | 0, Q_nn + σ²I) − tr(K_nn − Q_nn) / (2σ²),   Q_nn = K_nm K_mm⁻¹ K_mn,
 
-  computed in O(n m²) with ``A = L⁻¹K_mn/σ`` (``K_mm = L Lᵀ``) and ``B = I + A Aᵀ = L_B L_Bᵀ``.
+  computed in O(n m²) from ``K_mn K_nm`` (see :func:`_sgpr_terms`; ``K_mm = L Lᵀ``,
+  ``A = L⁻¹K_mn/σ``, ``B = I + A Aᵀ = L_B L_Bᵀ``).
 
 Both posteriors are reduced to one predictor (:class:`Predictor`) with
 ``mean(x) = k(x)ᵀ w`` and ``var(x) = k(x, x) − k(x)ᵀ W k(x)`` over a set of support points
@@ -107,20 +108,26 @@ def exact_posterior(kernel: str, raw: RawParams, X: Array, y: Array, Xs: Array) 
 # --------------------------------------------------------------------------- sparse (SGPR)
 
 
-def _sgpr_terms(kernel: str, raw: RawParams, Z: Array, X: Array):
+def _sgpr_terms(kernel: str, raw: RawParams, Z: Array, X: Array, y: Array):
+    """The m × m quantities of SGPR without any n-column triangular solve:
+    ``P = K_mn K_nm`` and ``b = K_mn y`` are two matrix products (fast), then
+    ``A Aᵀ = L⁻¹ P L⁻ᵀ / σ²``, ``B = I + A Aᵀ = L_B L_Bᵀ`` and ``c = L_B⁻¹ L⁻¹ b / σ²``."""
     kp, noise = constrain(raw)
     m = Z.shape[0]
     L = cholesky(kernels.gram(kernel, kp, Z, Z) + 1e-8 * kp.variance * jnp.eye(m))
-    A = _tri(L, kernels.gram(kernel, kp, Z, X)) / jnp.sqrt(noise)
-    LB = cholesky(jnp.eye(m) + A @ A.T)
-    return kp, noise, L, A, LB
+    Kmn = kernels.gram(kernel, kp, Z, X)
+    Linv_P = _tri(L, Kmn @ Kmn.T)
+    AAt = _tri(L, Linv_P.T) / noise
+    AAt = 0.5 * (AAt + AAt.T)
+    LB = cholesky(jnp.eye(m) + AAt)
+    c = _tri(LB, _tri(L, Kmn @ y)) / noise
+    return kp, noise, L, AAt, LB, c
 
 
 def sgpr_elbo(kernel: str, raw: RawParams, Z: Array, X: Array, y: Array) -> Array:
     """Titsias' collapsed lower bound on the log marginal likelihood of one output."""
-    kp, noise, L, A, LB = _sgpr_terms(kernel, raw, Z, X)
+    kp, noise, L, AAt, LB, c = _sgpr_terms(kernel, raw, Z, X, y)
     n = X.shape[0]
-    c = _tri(LB, A @ y) / jnp.sqrt(noise)
     trace_knn = jnp.sum(kernels.diag(kernel, kp, X))
     return (
         -0.5 * n * math.log(2 * math.pi)
@@ -129,7 +136,7 @@ def sgpr_elbo(kernel: str, raw: RawParams, Z: Array, X: Array, y: Array) -> Arra
         - 0.5 * (y @ y) / noise
         + 0.5 * (c @ c)
         - 0.5 * trace_knn / noise
-        + 0.5 * jnp.sum(A**2)
+        + 0.5 * jnp.trace(AAt)
     )
 
 
@@ -158,9 +165,8 @@ def exact_predictor(kernel: str, raw: RawParams, X: Array, y: Array) -> Predicto
 
 
 def sgpr_predictor(kernel: str, raw: RawParams, Z: Array, X: Array, y: Array) -> Predictor:
-    kp, noise, L, A, LB = _sgpr_terms(kernel, raw, Z, X)
+    kp, noise, L, AAt, LB, c = _sgpr_terms(kernel, raw, Z, X, y)
     m = Z.shape[0]
-    c = _tri(LB, A @ y) / jnp.sqrt(noise)
     w = _tri(L, _tri(LB, c, trans=True), trans=True)
     Linv = _tri(L, jnp.eye(m))
     LBinv = _tri(LB, jnp.eye(m))

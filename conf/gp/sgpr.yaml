@@ -1,0 +1,15 @@
+# The GP controller (sec:gp, eq:rbf). kind: exact | sgpr; kernel: rbf | matern32 | matern52 | rq
+kind: sgpr
+kernel: rbf
+n_inducing: 512
+inducing_init: kmeans     # kmeans | farthest
+learn_inducing: false
+optimizer: adam           # adam | lbfgs (lbfgs: exact GP only for now, see gpcjax/gp/fit.py notes)
+steps: 150
+lr: 0.05
+seed: 0
+max_exact: 5000
+hyper_subset: 6000        # ML-II on a seeded subset; the posterior conditions on every point
+features:
+  preview: [0, 5, 10]     # reference points ahead (steps) in the GP's input
+  frame: body             # body (relative to the robot) | world (the paper's raw frame)

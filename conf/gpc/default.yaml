@@ -1,0 +1,7 @@
+# GPC and the MPC->GPC supervisor (eq:cg, eq:switch_condition)
+alpha: 0.0          # GPC in control while C_g < mu_m - alpha * sigma_m
+std_gate: null      # optional: back to the MPC where the GP's predictive std (N m) exceeds this
+split: env          # env | trajectory (no test reference curve in training)
+test_fraction: 0.2
+timing_envs: 3      # per-step timing, one environment at a time
+timing_steps: 100
