@@ -43,10 +43,44 @@ def test_bad_values_give_one_clear_error(override, match):
         parse(composed(override))
 
 
+@pytest.fixture(scope="module")
+def smoke_run(tmp_path_factory):
+    run_dir = tmp_path_factory.mktemp("smoke")
+    cache = tmp_path_factory.mktemp("cache")
+    run_from_config(composed("experiment=smoke", f"cache_dir={cache}"), run_dir)
+    return run_dir
+
+
 @pytest.mark.slow
-def test_smoke_pipeline_writes_metrics_and_figures(tmp_path: Path):
-    run_from_config(composed("experiment=smoke"), tmp_path)
-    metrics = json.loads((tmp_path / "metrics.json").read_text())
+def test_smoke_pipeline_writes_metrics_and_figures(smoke_run: Path):
+    metrics = json.loads((smoke_run / "metrics.json").read_text())
     assert metrics["scenario"]["n_envs"] == 6
-    assert (tmp_path / "figures" / "trajectories.png").stat().st_size > 10_000
-    assert (tmp_path / "report.md").exists()
+    d = metrics["dataset"]
+    assert d["n_samples"] == d["n_envs"] * d["n_steps"] == 360
+    assert 0 <= d["mpc_collisions"] <= 6
+    assert metrics["gp"]["kind"] == "sgpr" and metrics["gp"]["n_train"] == 240
+    assert 0.0 <= metrics["gp"]["test_coverage_2sigma"] <= 1.0
+    cl = metrics["closed_loop"]
+    assert cl["test_envs"] == 2 and cl["cost_ratio_median"] > 0
+    assert 0.0 <= cl["supervised_gpc_share"] <= 1.0
+    t = metrics["timing"]
+    assert t["mpc_step_ms_mean"] > 0 and t["gpc_step_ms_mean"] > 0
+    for f in ("trajectories", "mpc_all_envs", "gpc_vs_mpc_heldout", "gpc_torques_heldout", "timing_hist"):
+        assert (smoke_run / "figures" / f"{f}.png").stat().st_size > 10_000, f
+    assert "closed_loop" in (smoke_run / "report.md").read_text()
+    assert (smoke_run / "gp_checkpoint" / "gp_config.json").exists()
+
+
+@pytest.mark.slow
+def test_variance_notebook_executes_on_the_smoke_run(smoke_run: Path, monkeypatch):
+    import nbformat
+    from nbclient import NotebookClient
+
+    root = Path(__file__).resolve().parent.parent
+    nb = nbformat.read(root / "notebooks" / "gp_variance.ipynb", as_version=4)
+    assert all(not c.get("outputs") for c in nb.cells if c.cell_type == "code")  # stored clean
+    monkeypatch.setenv("GPCJAX_RUN", str(smoke_run))
+    monkeypatch.setenv("GPCJAX_CPU_DEVICES", "1")
+    NotebookClient(nb, timeout=300, kernel_name="python3", resources={"metadata": {"path": str(root)}}).execute()
+    text = "".join(o.get("text", "") for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", []))
+    assert "variance near the obstacle" in text

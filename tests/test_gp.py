@@ -118,7 +118,7 @@ def test_learnt_lml_reaches_sklearn_optimum():
         (X - X.mean(0)) / X.std(0), ys
     )
     best = sk.log_marginal_likelihood_value_
-    model, rep = F.fit(X, y[:, None], F.FitConfig(kind="exact", steps=100), progress=False)
+    model, rep = F.fit(X, y[:, None], F.FitConfig(kind="exact", steps=100, optimizer="lbfgs"), progress=False)
     ours = rep.objective[-1, 0] * len(y)
     assert ours >= best - 1e-3 * abs(best), (ours, best)
 
@@ -127,7 +127,7 @@ def test_ard_learns_long_length_scales_for_irrelevant_inputs():
     rng = np.random.default_rng(4)
     X = rng.uniform(-2, 2, (300, 5))
     y = np.sin(1.5 * X[:, 0]) + 0.5 * X[:, 1] + 0.05 * rng.standard_normal(300)
-    model, _ = F.fit(X, y[:, None], F.FitConfig(kind="exact", steps=100), progress=False)
+    model, _ = F.fit(X, y[:, None], F.FitConfig(kind="exact", steps=100, optimizer="lbfgs"), progress=False)
     ls = F.hyperparameters(model)["lengthscale"][0]
     assert ls[2:].min() > 5 * ls[:2].max(), ls
 

@@ -179,7 +179,8 @@ def evaluate(
     }
     log(
         f"timing ({t_m.size} steps each, one env at a time): MPC {timing['mpc_step_ms_mean']:.2f} ± "
-        f"{timing['mpc_step_ms_std']:.2f} ms, GPC {timing['gpc_step_ms_mean']:.3f} ± {timing['gpc_step_ms_std']:.3f} ms, "
+        f"{timing['mpc_step_ms_std']:.2f} ms, GPC {timing['gpc_step_ms_mean']:.3f} ± "
+        f"{timing['gpc_step_ms_std']:.3f} ms, "
         f"speedup {timing['speedup_mean']:.1f}x"
     )
     return {
