@@ -116,6 +116,7 @@ def main() -> None:
         slsqp_cost.append(c)
     slsqp_cost = np.array(slsqp_cost)
     slsqp_ms = 1000 * float(np.median(slsqp_t))
+    print(f"SLSQP median {slsqp_ms:.1f} ms per solve on {len(sub)} instances", flush=True)
     lines += [
         "## Solvers on closed-loop OCP instances",
         "",
