@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import types
 import typing
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -75,7 +76,7 @@ def _coerce(key: str, ann: Any, v: Any) -> Any:
         if len(args) != len(v):
             raise ConfigError(f"{key}: expected {len(args)} values, got {len(v)}")
         return tuple(_coerce(f"{key}[{i}]", a, x) for i, (a, x) in enumerate(zip(args, v)))
-    if origin in (typing.Union, getattr(__import__("types"), "UnionType", None)):
+    if origin in (typing.Union, types.UnionType):
         args = typing.get_args(ann)
         if v is None and type(None) in args:
             return None

@@ -50,11 +50,15 @@ def tracking_error(x: Array, ref_row: Array) -> Array:
     )
 
 
+def tracking_weights(cp: CostParams) -> Array:
+    """Diagonal of ``Q_x`` (6,), in the order of :func:`tracking_error`."""
+    return jnp.array([cp.q_pos, cp.q_pos, cp.q_theta, cp.q_vel, cp.q_vel, cp.q_omega])
+
+
 def tracking_cost(cp: CostParams, x: Array, ref_row: Array) -> Array:
     """``J_x = ‖x − x_r‖²_{Q_x}`` (``eq:jx``), scalar."""
     e = tracking_error(x, ref_row)
-    w = jnp.array([cp.q_pos, cp.q_pos, cp.q_theta, cp.q_vel, cp.q_vel, cp.q_omega])
-    return jnp.sum(w * e**2)
+    return jnp.sum(tracking_weights(cp) * e**2)
 
 
 def collision_cost(cp: CostParams, x: Array, obstacle_xy: Array) -> Array:

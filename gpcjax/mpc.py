@@ -36,7 +36,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from gpcjax import dynamics
-from gpcjax.cost import CostParams, running_cost
+from gpcjax.cost import CostParams, running_cost, tracking_error, tracking_weights
 from gpcjax.sim import Observation, Policy
 
 Array = jax.Array
@@ -255,10 +255,8 @@ def gauss_newton_model(mp: MPCParams, robot: dynamics.DDMRParams, cp: CostParams
     states = lambda zz: predict_states(mp, robot, data.x0, zz.reshape(N, 2))  # noqa: E731
     xs, Jx = jax.jvp(states, (z,), (jnp.zeros_like(z),))[0], jax.jacfwd(states)(z)  # (N,10), (N,10,2N)
     refs = data.ref[1 : N + 1]
-    from gpcjax.cost import tracking_error
-
     e = jax.vmap(tracking_error)(xs, refs)  # (N, 6)
-    q = jnp.array([cp.q_pos, cp.q_pos, cp.q_theta, cp.q_vel, cp.q_vel, cp.q_omega])
+    q = tracking_weights(cp)
     Je = Jx[:, _TRACKED_STATE, :]  # (N, 6, 2N)
     g = 2.0 * jnp.einsum("kin,ki->n", Je, q * e)
     H = 2.0 * jnp.einsum("kin,ki,kim->nm", Je, jnp.broadcast_to(q, e.shape), Je)

@@ -203,7 +203,7 @@ def env_names(sp: ScenarioParams = ScenarioParams()) -> list[str]:
     return [f"{names[i]}|{names[j]}" for i, j in env_pairs(len(names))]
 
 
-def _meet_fraction(k: int, n: int, window: tuple[float, float]) -> float:
+def _meet_fraction(k: int, window: tuple[float, float]) -> float:
     """Deterministic, well-spread meeting fractions (golden-ratio sequence)."""
     g = (k * 0.6180339887498949) % 1.0
     return window[0] + (window[1] - window[0]) * g
@@ -228,7 +228,7 @@ def make_envs(sp: ScenarioParams = ScenarioParams(), robot: dynamics.DDMRParams 
         # first seconds (a collision at t = 0 could not be avoided by any controller)
         pos, vel = obs_pv[j]
         for attempt in range(50):
-            k_meet = int(round(_meet_fraction(k + 97 * attempt, 0, sp.meet_window) * n))
+            k_meet = int(round(_meet_fraction(k + 97 * attempt, sp.meet_window) * n))
             shift = refs[i][k_meet, :2] - pos[k_meet]
             n_clear = min(k_meet, int(round(sp.clear_start / dt)) + 1)
             gap = jnp.linalg.norm(pos[:n_clear] + shift - refs[i][:n_clear, :2], axis=1)
