@@ -16,10 +16,12 @@ CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
 
 def run_from_config(cfg: dict, run_dir: Path) -> dict:
     """Validate ``cfg`` and run its experiment into ``run_dir``."""
-    from gpcjax.experiments import pipeline
+    from gpcjax.experiments import paper, pipeline
 
     rp = parse(cfg)
     enable_compilation_cache(rp.cache_dir / "jax")
+    if rp.experiment.name in paper.EXPERIMENTS:
+        return paper.run(rp, run_dir)
     return pipeline.run(rp, run_dir)
 
 

@@ -219,6 +219,7 @@ def parse_gp(section: Mapping[str, Any] | None):
         {
             "frame": one_of(*FRAMES),
             "preview": lambda p: None if p and min(p) >= 0 else "needs offsets >= 0",
+            "obstacle_scale": lambda v: None if v is None or v > 0 else "must be > 0 or null",
         },
     )
     cfg = build(
@@ -235,6 +236,7 @@ def parse_gp(section: Mapping[str, Any] | None):
             "lr": positive,
             "max_exact": positive,
             "hyper_subset": lambda v: None if v is None or v > 0 else "must be > 0 or null",
+            "refine_steps": nonnegative,
         },
     )
     return cfg, feat
@@ -253,8 +255,57 @@ def parse_gpc(section: Mapping[str, Any] | None):
             "timing_envs": nonnegative,
             "timing_steps": positive,
             "std_gate": lambda v: None if v is None or v > 0 else "must be > 0 or null",
+            "second_split": lambda v: None if v in (None, "env", "trajectory") else "must be env, trajectory or null",
         },
     )
+
+
+EXPERIMENTS = ("pipeline", "smoke", "s1", "s2", "s5", "table3", "timing", "showcase")
+
+
+@dataclasses.dataclass(frozen=True)
+class ExperimentParams:
+    """``experiment`` group: which experiment, and the knobs of the paper's experiments.
+
+    Attributes:
+        name: one of :data:`EXPERIMENTS`.
+        env: environment of ``s1``/``s2`` (index or ``"robot|obstacle"``); null: the paper's
+            first showcase environment.
+        n_train, n_test: environments of ``s5`` (seeded choice; the paper: 6 and 4).
+        n_seen, n_heldout: ``table3`` environments from the training / held-out split.
+        slsqp_envs: environments the SLSQP MPC is timed on (``timing``; 0: none).
+    """
+
+    name: str = "pipeline"
+    env: int | str | None = None
+    n_train: int = 6
+    n_test: int = 4
+    n_seen: int = 3
+    n_heldout: int = 3
+    slsqp_envs: int = 1
+
+
+def parse_experiment(section: Mapping[str, Any] | None, sp: scenarios.ScenarioParams) -> ExperimentParams:
+    ep = build(
+        ExperimentParams,
+        section,
+        "experiment",
+        {
+            "name": one_of(*EXPERIMENTS),
+            "n_train": positive,
+            "n_test": positive,
+            "n_seen": nonnegative,
+            "n_heldout": nonnegative,
+            "slsqp_envs": nonnegative,
+        },
+    )
+    if ep.env is not None:
+        names = scenarios.env_names(sp)
+        if isinstance(ep.env, str) and ep.env not in names:
+            raise ConfigError(f"experiment.env: unknown environment {ep.env!r}")
+        if isinstance(ep.env, int) and not 0 <= ep.env < len(names):
+            raise ConfigError(f"experiment.env: index {ep.env} out of range [0, {len(names) - 1}]")
+    return ep
 
 
 @dataclasses.dataclass(frozen=True)
@@ -272,12 +323,9 @@ class RunParams:
     gpc: Any
     tau_max: float
     seed: int
-    experiment: str
+    experiment: ExperimentParams
     figures: bool
     cache_dir: Path
-
-
-EXPERIMENTS = ("pipeline", "smoke")
 
 
 def parse(cfg: Mapping[str, Any]) -> RunParams:
@@ -286,9 +334,7 @@ def parse(cfg: Mapping[str, Any]) -> RunParams:
     tau_max = _coerce("tau_max", float, cfg.get("tau_max", 0.2))
     if tau_max <= 0:
         raise ConfigError(f"tau_max: must be > 0, got {tau_max!r}")
-    exp = (cfg.get("experiment") or {}).get("name", "pipeline")
-    if exp not in EXPERIMENTS:
-        raise ConfigError(f"experiment.name: must be one of {list(EXPERIMENTS)}, got {exp!r}")
+    exp = parse_experiment(cfg.get("experiment"), sp)
     mp, chunk = parse_mpc(cfg.get("mpc"), sp.dt, tau_max)
     gp_cfg, feat = parse_gp(cfg.get("gp"))
     if feat.max_preview > mp.horizon:

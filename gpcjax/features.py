@@ -11,6 +11,12 @@ Two frames:
   robot ``(v, ω)``; per preview row the reference position ``Rᵀ(p_r − p)``, heading error
   ``(cos Δθ, sin Δθ)`` and velocity ``Rᵀ ṗ_r``; obstacle ``Rᵀ(p_o − p)`` and ``Rᵀ v_o``. It is
   invariant to where and in which direction a manoeuvre happens.
+
+``obstacle_scale`` (metres, optional) multiplies the obstacle features by the proximity weight
+``w(d) = exp(−(d / obstacle_scale)²)`` of the robot–obstacle distance ``d``. A far obstacle then
+maps to ~0 whatever its position, so the tracking samples of all environments share one region
+of feature space instead of being spread over every obstacle position the kernel would have to
+bridge; near it the features keep their full spread, where the MPC's evasive torques live.
 """
 
 from __future__ import annotations
@@ -26,10 +32,12 @@ FRAMES = ("body", "world")
 
 
 class FeatureSpec(NamedTuple):
-    """Which features: ``preview`` offsets (steps ahead, 0 = now) of the reference, and the frame."""
+    """Which features: ``preview`` offsets (steps ahead, 0 = now) of the reference, the frame, and
+    the optional obstacle proximity weighting (``None``: raw obstacle features)."""
 
     preview: tuple[int, ...] = (0, 5, 10)
     frame: str = "body"
+    obstacle_scale: float | None = None
 
     @property
     def max_preview(self) -> int:
@@ -46,6 +54,8 @@ def validate(spec: FeatureSpec) -> None:
         raise ValueError(f"features.frame: must be one of {list(FRAMES)}, got {spec.frame!r}")
     if not spec.preview or min(spec.preview) < 0:
         raise ValueError(f"features.preview: non-empty offsets >= 0 needed, got {list(spec.preview)}")
+    if spec.obstacle_scale is not None and not spec.obstacle_scale > 0:
+        raise ValueError(f"features.obstacle_scale: must be > 0 or null, got {spec.obstacle_scale}")
 
 
 def features(spec: FeatureSpec, x: Array, ref_rows: Array, obstacle: Array) -> Array:
@@ -53,15 +63,18 @@ def features(spec: FeatureSpec, x: Array, ref_rows: Array, obstacle: Array) -> A
     starting at the current step (P ≥ ``spec.max_preview``) and obstacle ``(x, y, vx, vy)``."""
     rows = ref_rows[jnp.array(spec.preview)]
     th = x[2]
+    w = 1.0
+    if spec.obstacle_scale is not None:
+        w = jnp.exp(-jnp.sum((obstacle[:2] - x[:2]) ** 2) / spec.obstacle_scale**2)
     if spec.frame == "world":
         robot = jnp.array([x[0], x[1], jnp.cos(th), jnp.sin(th), x[5], x[6], x[7]])
         refs = jnp.column_stack([rows[:, :2], jnp.cos(rows[:, 2]), jnp.sin(rows[:, 2]), rows[:, 3:5]])
-        return jnp.concatenate([robot, refs.ravel(), obstacle])
+        return jnp.concatenate([robot, refs.ravel(), w * obstacle])
     c, s = jnp.cos(th), jnp.sin(th)
     Rt = jnp.array([[c, s], [-s, c]])  # world -> body
     v = c * x[5] + s * x[6]
     robot = jnp.array([v, x[7]])
     dth = rows[:, 2] - th
     refs = jnp.column_stack([(rows[:, :2] - x[:2]) @ Rt.T, jnp.cos(dth), jnp.sin(dth), rows[:, 3:5] @ Rt.T])
-    obs = jnp.concatenate([Rt @ (obstacle[:2] - x[:2]), Rt @ obstacle[2:4]])
+    obs = w * jnp.concatenate([Rt @ (obstacle[:2] - x[:2]), Rt @ obstacle[2:4]])
     return jnp.concatenate([robot, refs.ravel(), obs])

@@ -454,3 +454,14 @@ def _slsqp_fns(mp: MPCParams):
         return ocp_cost(mp, robot, cp, data, z.reshape(mp.horizon, 2))
 
     return jax.jit(f), jax.jit(jax.grad(f, argnums=3))
+
+
+def slsqp_decide(
+    mp: MPCParams, robot: dynamics.DDMRParams, cp: CostParams, state: MPCState, obs: Observation
+) -> tuple[np.ndarray, MPCState, dict]:
+    """One decision of the paper's MPC (SLSQP, warm-started from the shifted last solution),
+    stepped from Python as a per-environment controller: ``(tau (2,), new state, scipy info)``.
+    Same OCP and state as :func:`mpc_policy`, for timing against it."""
+    U, cost, res = solve_slsqp(mp, robot, cp, ocp_data(obs, state.u_prev), shift(state.U))
+    U = jnp.asarray(U)
+    return mp.tau_max * np.asarray(U[0]), MPCState(U=U, u_prev=U[0]), {"cost": cost, **res}

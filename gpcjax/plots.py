@@ -112,10 +112,13 @@ def time_series(
     path: Path,
     title: str = "",
     bands: Mapping[tuple[int, str], np.ndarray] | None = None,
+    vlines: Sequence[tuple[float, str]] = (),
+    xlabel: str = "time (s)",
 ) -> Path:
     """Stacked panels sharing the time axis; ``panels`` = [(ylabel, {label: (T,)})].
 
-    ``bands[(panel, label)]`` = (T,) half-width drawn as a shaded band around that curve.
+    ``bands[(panel, label)]`` = (T,) half-width drawn as a shaded band around that curve;
+    ``vlines`` = [(x, label)] marks, e.g. where the training data end.
     """
     fig, axes = plt.subplots(len(panels), 1, figsize=(8, 2.2 * len(panels)), sharex=True, squeeze=False)
     for k, (ax, (ylabel, curves)) in enumerate(zip(axes[:, 0], panels)):
@@ -124,10 +127,12 @@ def time_series(
             if bands and (k, label) in bands:
                 w = bands[(k, label)]
                 ax.fill_between(t[: len(y)], y - w, y + w, color=f"C{i}", alpha=0.2)
+        for xv, lab in vlines:
+            ax.axvline(xv, color="0.3", ls=":", lw=1, label=lab if k == 0 else None)
         ax.set_ylabel(ylabel)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8, loc="upper right")
-    axes[-1, 0].set_xlabel("time (s)")
+    axes[-1, 0].set_xlabel(xlabel)
     if title:
         fig.suptitle(title)
     return _save(fig, path)

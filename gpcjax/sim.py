@@ -95,6 +95,17 @@ class Carry(NamedTuple):
     t: Array
 
 
+def advance(robot: dynamics.DDMRParams, sp: SimParams, x: Array, tau: Array) -> tuple[Array, Array, Array]:
+    """Apply a policy's torque for one period: ``(x_next (10,), applied tau (2,), ok ())``.
+
+    The torque is clipped to ``±sp.tau_max``; a non-finite one is flagged (``ok`` False) and
+    replaced by zero torque, so one faulty environment of a batch cannot poison the others.
+    """
+    ok = jnp.all(jnp.isfinite(tau))
+    tau = jnp.where(ok, jnp.clip(tau, -sp.tau_max, sp.tau_max), 0.0)
+    return dynamics.step(robot, x, tau, sp.dt, sp.form), tau, ok
+
+
 def _check_length(env: Envs, sp: SimParams) -> None:
     if env.ref.shape[-2] < sp.n_steps + sp.preview + 1:
         raise ValueError(
@@ -103,7 +114,8 @@ def _check_length(env: Envs, sp: SimParams) -> None:
         )
 
 
-def _init_one(policy: Policy, params: Any, env: Envs, sp: SimParams) -> Carry:
+def init_one(policy: Policy, params: Any, env: Envs, sp: SimParams) -> Carry:
+    """Initial carry of one environment (an unbatched ``Envs`` row)."""
     t0 = jnp.asarray(0)
     return Carry(env.x0, policy.init(params, observe(env, env.x0, t0, sp.preview)), t0)
 
@@ -128,9 +140,7 @@ def _chunk_one(
     def body(c: Carry, _):
         obs = observe(env, c.x, c.t, sp.preview)
         tau, state, info = policy.apply(params, c.policy_state, obs)
-        ok = jnp.all(jnp.isfinite(tau))
-        tau = jnp.where(ok, jnp.clip(tau, -sp.tau_max, sp.tau_max), 0.0)
-        xn = dynamics.step(robot, c.x, tau, sp.dt, sp.form)
+        xn, tau, ok = advance(robot, sp, c.x, tau)
         row = Record(
             x=c.x,
             tau=tau,
@@ -150,7 +160,7 @@ def _chunk_one(
 def init_carry(policy: Policy, params: Any, envs: Envs, sp: SimParams) -> Carry:
     """Initial closed-loop carry of every environment (leading axis E)."""
     _check_length(envs, sp)
-    return jax.vmap(lambda e: _init_one(policy, params, e, sp))(envs)
+    return jax.vmap(lambda e: init_one(policy, params, e, sp))(envs)
 
 
 @partial(jax.jit, static_argnames=("policy", "sp", "n"))
@@ -186,7 +196,7 @@ def rollout_one(
 ) -> Record:
     """Closed loop of one environment (an unbatched ``Envs`` row) for ``sp.n_steps`` steps."""
     _check_length(env, sp)
-    final, rows = _chunk_one(policy, params, env, robot, cost, sp, _init_one(policy, params, env, sp), sp.n_steps)
+    final, rows = _chunk_one(policy, params, env, robot, cost, sp, init_one(policy, params, env, sp), sp.n_steps)
     return _finish(rows, final, env, cost)
 
 

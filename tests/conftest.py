@@ -17,3 +17,31 @@ def paper_envs():
 
     sp = scenarios.ScenarioParams()
     return sp, scenarios.make_envs(sp)
+
+
+def composed(*overrides):
+    """The Hydra-composed config (a plain dict) with ``overrides``."""
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    from gpcjax.cli import CONF_DIR
+
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        cfg = compose(config_name="config", overrides=list(overrides))
+    return OmegaConf.to_container(cfg, resolve=True)
+
+
+@pytest.fixture(scope="session")
+def smoke_cache(tmp_path_factory):
+    """A data-set / GP / compilation cache shared by every smoke-sized run of the session."""
+    return tmp_path_factory.mktemp("cache")
+
+
+@pytest.fixture(scope="session")
+def smoke_run(tmp_path_factory, smoke_cache):
+    """Run directory of ``experiment=smoke`` (the whole default pipeline, tiny)."""
+    from gpcjax.cli import run_from_config
+
+    run_dir = tmp_path_factory.mktemp("smoke")
+    run_from_config(composed("experiment=smoke", f"cache_dir={smoke_cache}"), run_dir)
+    return run_dir

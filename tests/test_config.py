@@ -4,18 +4,10 @@ import json
 from pathlib import Path
 
 import pytest
-from hydra import compose, initialize_config_dir
-from omegaconf import OmegaConf
+from conftest import composed
 
 from gpcjax import dynamics
-from gpcjax.cli import CONF_DIR, run_from_config
 from gpcjax.config import ConfigError, parse
-
-
-def composed(*overrides):
-    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-        cfg = compose(config_name="config", overrides=list(overrides))
-    return OmegaConf.to_container(cfg, resolve=True)
 
 
 def test_defaults_match_dataclass_defaults():
@@ -36,19 +28,16 @@ def test_defaults_match_dataclass_defaults():
         ("+robot.mass=3", "robot.mass: unknown key"),
         ("cost.k=-1", "cost.k: must be > 0"),
         ("tau_max=0", "tau_max: must be > 0"),
+        ("experiment.name=s9", "experiment.name: must be one of"),
+        ("+experiment.env=sine_1|nothing", "experiment.env: unknown environment"),
+        ("gpc.second_split=random", "gpc.second_split: must be env, trajectory or null"),
+        ("gp.features.obstacle_scale=-1", "gp.features.obstacle_scale: must be > 0 or null"),
+        ("gp.refine_steps=-2", "gp.refine_steps: must be >= 0"),
     ],
 )
 def test_bad_values_give_one_clear_error(override, match):
     with pytest.raises(ConfigError, match=match):
         parse(composed(override))
-
-
-@pytest.fixture(scope="module")
-def smoke_run(tmp_path_factory):
-    run_dir = tmp_path_factory.mktemp("smoke")
-    cache = tmp_path_factory.mktemp("cache")
-    run_from_config(composed("experiment=smoke", f"cache_dir={cache}"), run_dir)
-    return run_dir
 
 
 @pytest.mark.slow
@@ -61,7 +50,9 @@ def test_smoke_pipeline_writes_metrics_and_figures(smoke_run: Path):
     assert metrics["gp"]["kind"] == "sgpr" and metrics["gp"]["n_train"] == 240
     assert 0.0 <= metrics["gp"]["test_coverage_2sigma"] <= 1.0
     cl = metrics["closed_loop"]
-    assert cl["test_envs"] == 2 and cl["cost_ratio_median"] > 0
+    assert cl["test_envs"] == 2 and cl["cost_ratio_median"] > 0 and cl["split"] == "env"
+    assert metrics["closed_loop_trajectory"]["split"] == "trajectory"  # the second split, reported too
+    assert metrics["gp_trajectory"]["n_train"] == 240
     assert 0.0 <= cl["supervised_gpc_share"] <= 1.0
     t = metrics["timing"]
     assert t["mpc_step_ms_mean"] > 0 and t["gpc_step_ms_mean"] > 0

@@ -2,7 +2,12 @@
 # The whole pipeline on a tiny configuration (well under a minute): 3 trajectories -> 6
 # environments, the first 6 s of each pass, the obstacle met between 3 and 5.4 s.
 experiment:
-  name: smoke
+  name: smoke        # experiment=smoke experiment.name=s1 (s2, s5, ...): a paper experiment at this size
+  n_train: 4
+  n_test: 2
+  n_seen: 1
+  n_heldout: 1
+  slsqp_envs: 1
 scenario:
   run_steps: 60
   pad: 20

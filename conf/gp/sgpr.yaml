@@ -10,6 +10,8 @@ lr: 0.05
 seed: 0
 max_exact: 5000
 hyper_subset: 6000        # ML-II on a seeded subset; the posterior conditions on every point
+refine_steps: 0           # then this many Adam steps of ML-II on every point (~1.2 s each at m=512)
 features:
   preview: [0, 5, 10]     # reference points ahead (steps) in the GP's input
   frame: body             # body (relative to the robot) | world (the paper's raw frame)
+  obstacle_scale: null    # metres: weight obstacle features by exp(-(d/scale)^2); null = raw

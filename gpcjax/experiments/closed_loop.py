@@ -3,8 +3,10 @@ closed loop on held-out ones; per-step compute timed as a user would run each co
 
 from __future__ import annotations
 
-import time
-from dataclasses import dataclass
+import hashlib
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
 from typing import Any
 
 import jax
@@ -12,6 +14,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from gpcjax import dataset, features, gpc, mpc, scenarios, sim
+from gpcjax.experiments.timing import time_policy
+from gpcjax.gp import checkpoint
 from gpcjax.gp import fit as gpfit
 
 
@@ -22,6 +26,7 @@ class GPCParams:
     alpha: float = 0.0
     std_gate: float | None = None
     split: str = "env"
+    second_split: str | None = "trajectory"
     test_fraction: float = 0.2
     timing_envs: int = 3
     timing_steps: int = 100
@@ -57,27 +62,109 @@ def gp_accuracy(model: gpfit.GPModel, X: np.ndarray, Y: np.ndarray) -> dict[str,
     return {"test_nrmse": float(nrmse.mean()), "test_coverage_2sigma": float(cover)}
 
 
-def time_policy(policy: sim.Policy, params: Any, env: scenarios.Envs, robot, cost, sp: sim.SimParams, n: int):
-    """Per-step wall times (ms, (n,)) of ``policy`` on ONE environment, stepped from Python as a
-    controller would run: a jitted decision + dynamics step, waited on each step. Compile time
-    (the first call) is excluded and returned apart."""
+def fit_gp(
+    cache_dir: Path,
+    dataset_key: str,
+    X: np.ndarray,
+    Y: np.ndarray,
+    cfg: gpfit.FitConfig,
+    feat: features.FeatureSpec,
+    rows: Any,
+    log=print,
+) -> tuple[gpfit.GPModel, dict]:
+    """Fit (or reuse) the GP on ``X, Y``: fits are cached as orbax checkpoints under
+    ``cache_dir/gp/<key>``, the key hashing the data set, the rows used, the fit config and the
+    features, so experiments and sweep jobs that train the same GP fit it once. Returns the
+    model and its ``gp`` metrics (``seconds`` is the time of the fit that made it)."""
+    blob = json.dumps(
+        {"dataset": dataset_key, "rows": np.asarray(rows).tolist(), "fit": asdict(cfg), "features": feat._asdict()},
+        sort_keys=True,
+        default=str,
+    )
+    key = hashlib.sha256(blob.encode()).hexdigest()[:16]
+    path = Path(cache_dir) / "gp" / key
+    if (path / checkpoint.CONFIG_NAME).exists():
+        try:
+            model, saved = checkpoint.restore(path, expect_input_dim=X.shape[1], expect={"cache_key": key})
+            log(f"GP: reusing the fit cached at {path}")
+            return model, {**saved["metadata"]["gp_metrics"], "reused": True}
+        except checkpoint.CheckpointError as e:
+            log(f"GP: cached fit unusable ({e}); refitting")
+    model, rep = gpfit.fit(X, Y, cfg)
+    metrics = {
+        "kind": cfg.kind,
+        "kernel": cfg.kernel,
+        "n_train": int(rep.n_train),
+        "n_hyper": int(rep.n_hyper),
+        "seconds": float(rep.seconds),
+        "final_objective_per_point": [float(v) for v in rep.objective[-1]],
+    }
+    if cfg.kind == "sgpr":
+        metrics["n_inducing"] = int(cfg.n_inducing)
+    checkpoint.save(model, path, metadata={"cache_key": key, "gp_metrics": metrics, "features": feat._asdict()})
+    return model, {**metrics, "reused": False}
 
-    @jax.jit
-    def step(params, carry):
-        c, rows = sim._chunk_one(policy, params, env, robot, cost, sp, carry, 1)
-        return c, rows.tau
 
-    carry = sim._init_one(policy, params, env, sp)
-    t0 = time.perf_counter()
-    jax.block_until_ready(step(params, carry))
-    compile_s = time.perf_counter() - t0
-    out = []
-    for _ in range(n):
-        t = time.perf_counter()
-        carry, tau = step(params, carry)
-        jax.block_until_ready(tau)
-        out.append(1000 * (time.perf_counter() - t))
-    return np.asarray(out), compile_s
+def sim_params(rp, feat: features.FeatureSpec, n_steps: int | None = None) -> sim.SimParams:
+    """Closed-loop settings for the MPC, the GPC and the supervisor alike."""
+    sp = rp.scenario
+    return sim.SimParams(
+        dt=sp.dt,
+        n_steps=n_steps or sp.n_steps,
+        preview=max(rp.mpc.horizon, feat.max_preview),
+        tau_max=rp.mpc.tau_max,
+    )
+
+
+def closed_loops(
+    rp,
+    model: gpfit.GPModel,
+    train_costs: np.ndarray,
+    envs: scenarios.Envs,
+    feat: features.FeatureSpec,
+    gp_params: GPCParams,
+    n_steps: int | None = None,
+) -> dict[str, Any]:
+    """The GPC alone and the MPC→GPC supervisor in closed loop on every environment of ``envs``.
+
+    ``train_costs``: the MPC's running costs in the training data (their mean and standard
+    deviation are μ_m, σ_m of ``eq:switch_condition``). Returns the two batched records
+    (``rec_gpc``, ``rec_sup``), their per-environment summaries (``gpc``, ``sup``: numpy dicts of
+    :func:`gpcjax.sim.summarize`) and ``share`` (E,), the fraction of steps under GPC.
+    """
+    spm = sim_params(rp, feat, n_steps)
+    gpol = gpc.gpc_policy(feat, rp.mpc.tau_max)
+    rec_g = sim.rollout(gpol, model, envs, rp.robot, rp.cost, spm)
+    c = np.asarray(train_costs).ravel()
+    sup_p = gpc.SupervisorParams(
+        gp=model,
+        mpc=(rp.robot, rp.cost),
+        mu_m=jnp.asarray(c.mean()),
+        sigma_m=jnp.asarray(c.std()),
+        alpha=jnp.asarray(gp_params.alpha),
+        std_gate=jnp.asarray(np.inf if gp_params.std_gate is None else gp_params.std_gate),
+    )
+    rec_s = sim.rollout(gpc.supervisor_policy(feat, rp.mpc), sup_p, envs, rp.robot, rp.cost, spm)
+    r = rp.scenario.collision_radius
+    return {
+        "rec_gpc": rec_g,
+        "rec_sup": rec_s,
+        "gpc": {k: np.asarray(v) for k, v in sim.summarize(rec_g, r).items()},
+        "sup": {k: np.asarray(v) for k, v in sim.summarize(rec_s, r).items()},
+        "share": np.asarray(rec_s.info["use_gpc"]).mean(axis=1),
+    }
+
+
+def timing_runs(
+    rp, model: gpfit.GPModel, feat: features.FeatureSpec, envs: list[scenarios.Envs], n: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per-step decision times (ms) of the MPC and the GPC over ``n`` steps of each environment
+    in ``envs`` (unbatched rows), one environment at a time: ``(mpc (k n,), gpc (k n,))``."""
+    spm = sim_params(rp, feat)
+    mpol, gpol = mpc.mpc_policy(rp.mpc), gpc.gpc_policy(feat, rp.mpc.tau_max)
+    t_m = [time_policy(mpol, (rp.robot, rp.cost), e, rp.robot, spm, n)[0] for e in envs]
+    t_g = [time_policy(gpol, model, e, rp.robot, spm, n)[0] for e in envs]
+    return np.concatenate(t_m), np.concatenate(t_g)
 
 
 def row(envs: scenarios.Envs, i: int) -> scenarios.Envs:
@@ -91,55 +178,38 @@ def evaluate(
     fit_cfg: gpfit.FitConfig,
     feat: features.FeatureSpec,
     gp_params: GPCParams,
+    dataset_key: str,
+    split: str | None = None,
+    with_timing: bool = True,
     log=print,
 ) -> dict[str, Any]:
-    """The held-out experiment of the default pipeline. Returns metrics and arrays for figures."""
+    """The held-out experiment of the default pipeline (split ``split``, default
+    ``gp_params.split``), with per-step timing unless ``with_timing`` is False. Returns the metrics
+    sections ``gp``, ``closed_loop`` (and ``timing``) and arrays for figures."""
     sp = rp.scenario
-    train, test = split_rows(ds, sp, gp_params.split, gp_params.test_fraction, rp.seed)
+    split = split or gp_params.split
+    train, test = split_rows(ds, sp, split, gp_params.test_fraction, rp.seed)
     Xtr, Ytr = dataset.training_arrays(ds, feat, train)
     Xte, Yte = dataset.training_arrays(ds, feat, test)
     log(
         f"GP: {fit_cfg.kind}/{fit_cfg.kernel} on {len(Xtr)} points from {len(train)} environments; "
-        f"{len(test)} held out ({gp_params.split} split)"
+        f"{len(test)} held out ({split} split)"
     )
-    model, rep = gpfit.fit(Xtr, Ytr, fit_cfg)
+    model, gp_metrics = fit_gp(rp.cache_dir, dataset_key, Xtr, Ytr, fit_cfg, feat, train, log)
     acc = gp_accuracy(model, Xte, Yte)
-    gp_metrics = {
-        "kind": fit_cfg.kind,
-        "kernel": fit_cfg.kernel,
-        "n_train": int(rep.n_train),
-        "n_hyper": int(rep.n_hyper),
-        "seconds": float(rep.seconds),
-        **acc,
-    }
-    if fit_cfg.kind == "sgpr":
-        gp_metrics["n_inducing"] = int(fit_cfg.n_inducing)
+    gp_metrics.update(acc)
     log(f"GP held-out: NRMSE {acc['test_nrmse']:.3f}, ±2σ coverage {acc['test_coverage_2sigma']:.3f}")
 
     # closed loops on the held-out environments
     test_envs = jax.tree.map(lambda a: a[jnp.asarray(test)], envs_all)
-    spm = sim.SimParams(
-        dt=sp.dt, n_steps=sp.n_steps, preview=max(rp.mpc.horizon, feat.max_preview), tau_max=rp.mpc.tau_max
-    )
-    gpol = gpc.gpc_policy(feat, rp.mpc.tau_max)
-    rec_g = sim.rollout(gpol, model, test_envs, rp.robot, rp.cost, spm)
-    s_g = {k: np.asarray(v) for k, v in sim.summarize(rec_g, sp.collision_radius).items()}
+    runs = closed_loops(rp, model, ds.cost[train], test_envs, feat, gp_params)
+    s_g, s_s = runs["gpc"], runs["sup"]
+    rec_g, rec_s = runs["rec_gpc"], runs["rec_sup"]
     mpc_cost = ds.total_cost[test]
     ratio = s_g["total_cost"] / mpc_cost
-    costs_tr = ds.cost[train].ravel()
-    sup_p = gpc.SupervisorParams(
-        gp=model,
-        mpc=(rp.robot, rp.cost),
-        mu_m=jnp.asarray(costs_tr.mean()),
-        sigma_m=jnp.asarray(costs_tr.std()),
-        alpha=jnp.asarray(gp_params.alpha),
-        std_gate=jnp.asarray(np.inf if gp_params.std_gate is None else gp_params.std_gate),
-    )
-    spol = gpc.supervisor_policy(feat, rp.mpc)
-    rec_s = sim.rollout(spol, sup_p, test_envs, rp.robot, rp.cost, spm)
-    s_s = {k: np.asarray(v) for k, v in sim.summarize(rec_s, sp.collision_radius).items()}
-    share = float(np.mean(np.asarray(rec_s.info["use_gpc"])))
+    share = float(np.mean(runs["share"]))
     cl = {
+        "split": split,
         "test_envs": int(len(test)),
         "mpc_total_cost": float(mpc_cost.sum()),
         "gpc_total_cost": float(s_g["total_cost"].sum()),
@@ -158,16 +228,14 @@ def evaluate(
         f"ratio median {cl['supervised_cost_ratio_median']:.3f}, collisions {cl['supervised_collisions']}"
     )
 
+    out = {"gp": gp_metrics, "closed_loop": cl, "model": model, "test": test, "train": train}
+    out.update(rec_gpc=rec_g, rec_sup=rec_s, ratio=ratio)
+    if not with_timing:
+        return out
     # per-step compute, one environment at a time, as a user would run each controller
     k = min(gp_params.timing_envs, len(test))
     n = min(gp_params.timing_steps, sp.n_steps)
-    mpol = mpc.mpc_policy(rp.mpc)
-    t_m, t_g = [], []
-    for i in range(k):
-        e = row(test_envs, i)
-        t_m.append(time_policy(mpol, (rp.robot, rp.cost), e, rp.robot, rp.cost, spm, n)[0])
-        t_g.append(time_policy(gpol, model, e, rp.robot, rp.cost, spm, n)[0])
-    t_m, t_g = np.concatenate(t_m), np.concatenate(t_g)
+    t_m, t_g = timing_runs(rp, model, feat, [row(test_envs, i) for i in range(k)], n)
     timing = {
         "mpc_step_ms_mean": float(t_m.mean()),
         "mpc_step_ms_std": float(t_m.std()),
@@ -183,16 +251,5 @@ def evaluate(
         f"{timing['gpc_step_ms_std']:.3f} ms, "
         f"speedup {timing['speedup_mean']:.1f}x"
     )
-    return {
-        "gp": gp_metrics,
-        "closed_loop": cl,
-        "timing": timing,
-        "model": model,
-        "test": test,
-        "train": train,
-        "rec_gpc": rec_g,
-        "rec_sup": rec_s,
-        "t_mpc": t_m,
-        "t_gpc": t_g,
-        "ratio": ratio,
-    }
+    out.update(timing=timing, t_mpc=t_m, t_gpc=t_g)
+    return out

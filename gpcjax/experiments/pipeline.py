@@ -13,6 +13,7 @@ import numpy as np
 
 from gpcjax import dataset, plots, scenarios, sim
 from gpcjax.config import RunParams
+from gpcjax.experiments import report
 from gpcjax.policies import TRACKER, TrackerParams
 from gpcjax.runio import update_metrics, write_text
 
@@ -76,8 +77,9 @@ def dataset_spec(rp: RunParams) -> dataset.DatasetSpec:
     )
 
 
-def dataset_stage(rp: RunParams, run_dir: Path) -> tuple[dataset.Dataset, dict]:
-    """Generate (or reuse) the MPC data set; its quality metrics and figures."""
+def dataset_stage(rp: RunParams, run_dir: Path, figures: bool | None = None) -> tuple[dataset.Dataset, dict]:
+    """Generate (or reuse) the MPC data set; its quality metrics and (unless ``figures`` is
+    False; default ``rp.figures``) figures."""
     spec = dataset_spec(rp)
     log(f"MPC data set {spec.key}: {rp.mpc.solver}, horizon {rp.mpc.horizon}, {rp.scenario.n_steps} steps")
     folder = rp.cache_dir / "datasets" / spec.key
@@ -100,7 +102,7 @@ def dataset_stage(rp: RunParams, run_dir: Path) -> tuple[dataset.Dataset, dict]:
         f"tracking RMSE mean {metrics['mpc_tracking_rmse_mean']:.3f} m; "
         f"min obstacle distance {metrics['mpc_min_obstacle_distance']:.3f} m"
     )
-    if rp.figures:
+    if rp.figures if figures is None else figures:
         figs = run_dir / "figures"
         for name in SHOWCASE:
             if name in names and names.index(name) in ds.env_id:
@@ -131,7 +133,7 @@ def gpc_stage(rp: RunParams, ds: dataset.Dataset, envs: scenarios.Envs, run_dir:
     from gpcjax.experiments import closed_loop
     from gpcjax.gp import checkpoint
 
-    res = closed_loop.evaluate(rp, ds, envs, rp.gp, rp.features, rp.gpc, log=log)
+    res = closed_loop.evaluate(rp, ds, envs, rp.gp, rp.features, rp.gpc, dataset_spec(rp).key, log=log)
     checkpoint.save(
         res["model"],
         run_dir / "gp_checkpoint",
@@ -189,34 +191,54 @@ def run(rp: RunParams, run_dir: Path) -> dict:
     ds, out["dataset"] = dataset_stage(rp, run_dir)
     res = gpc_stage(rp, ds, envs, run_dir)
     out.update({k: res[k] for k in ("gp", "closed_loop", "timing")})
-    lines = [
-        "# gpcjax run",
-        "",
-        f"experiment: `{rp.experiment}`",
-        "",
-        "## Scenario",
-        "",
-        "| key | value |",
-        "|---|---|",
-    ]
-    lines += [f"| {k} | {v:.4g} |" if isinstance(v, float) else f"| {k} | {v} |" for k, v in out["scenario"].items()]
-    lines += ["", "![trajectories](figures/trajectories.png)", "", "![environment](figures/environment_0.png)", ""]
-    lines += ["## MPC data set", "", "| key | value |", "|---|---|"]
-    lines += [f"| {k} | {v:.4g} |" if isinstance(v, float) else f"| {k} | {v} |" for k, v in out["dataset"].items()]
-    lines += ["", "![all environments](figures/mpc_all_envs.png)", ""]
-    lines += [f"![{n}](figures/mpc_{n.replace('|', '_vs_')}.png)" for n in SHOWCASE]
+    second = rp.gpc.second_split
+    if second is not None and second != rp.gpc.split:
+        from gpcjax.experiments import closed_loop
+
+        res2 = closed_loop.evaluate(
+            rp, ds, envs, rp.gp, rp.features, rp.gpc, dataset_spec(rp).key, split=second, with_timing=False, log=log
+        )
+        for k in ("gp", "closed_loop"):
+            out[f"{k}_{second}"] = res2[k]
+            update_metrics(run_dir, f"{k}_{second}", res2[k])
+    lines = ["# gpcjax run", "", f"experiment: `{rp.experiment.name}`", "", "## Scenario", ""]
+    lines += report.kv(out["scenario"]) + report.figure("trajectories") + report.figure("environment_0")
+    lines += ["## MPC data set", "", *report.kv(out["dataset"]), *report.figure("mpc_all_envs")]
+    for n in SHOWCASE:
+        lines += report.figure(f"mpc_{n.replace('|', '_vs_')}")
     for sec in ("gp", "closed_loop", "timing"):
-        lines += ["", f"## {sec}", "", "| key | value |", "|---|---|"]
-        lines += [f"| {k} | {v:.4g} |" if isinstance(v, float) else f"| {k} | {v} |" for k, v in out[sec].items()]
-    lines += [
-        "",
-        "![gpc vs mpc](figures/gpc_vs_mpc_heldout.png)",
-        "",
-        "![torques](figures/gpc_torques_heldout.png)",
-        "",
-        "![timing](figures/timing_hist.png)",
-        "",
-    ]
+        lines += [f"## {sec}", "", *report.kv(out[sec])]
+    if second is not None and f"closed_loop_{second}" in out:
+        lines += [f"## The {second} split", ""]
+        lines += report.table(
+            [
+                "split",
+                "held-out envs",
+                "GP NRMSE",
+                "±2σ coverage",
+                "GPC/MPC median",
+                "GPC collisions",
+                "supervisor GPC share",
+                "supervisor/MPC median",
+                "supervisor collisions",
+            ],
+            [
+                [
+                    c["split"],
+                    c["test_envs"],
+                    g["test_nrmse"],
+                    g["test_coverage_2sigma"],
+                    c["cost_ratio_median"],
+                    c["gpc_collisions"],
+                    c["supervised_gpc_share"],
+                    c["supervised_cost_ratio_median"],
+                    c["supervised_collisions"],
+                ]
+                for g, c in ((out["gp"], out["closed_loop"]), (out[f"gp_{second}"], out[f"closed_loop_{second}"]))
+            ],
+        )
+    for name in ("gpc_vs_mpc_heldout", "gpc_torques_heldout", "timing_hist"):
+        lines += report.figure(name)
     write_text(run_dir / "report.md", "\n".join(lines))
     log(f"done in {time.perf_counter() - t0:.1f} s -> {run_dir}")
     return out

@@ -10,6 +10,7 @@ place, so a crash never leaves a half-written checkpoint under the final name.
 from __future__ import annotations
 
 import json
+import logging
 import os
 import shutil
 from pathlib import Path
@@ -22,6 +23,8 @@ import orbax.checkpoint as ocp
 
 from gpcjax.gp import model as M
 from gpcjax.gp.fit import FitConfig, GPModel, Scaler
+
+logging.getLogger("absl").setLevel(logging.WARNING)  # orbax's per-save INFO lines drown the progress output
 
 CONFIG_NAME = "gp_config.json"
 FORMAT = "gpcjax-gp-v1"

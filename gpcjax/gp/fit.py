@@ -4,6 +4,7 @@ inducing-point initialisation, and the fitted multi-output model with its predic
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import asdict, dataclass
 from functools import partial
@@ -39,6 +40,8 @@ class FitConfig:
             the final posterior (SGPR weights / exact Cholesky) always conditions on every point.
             One SGPR value-and-gradient on 28,800 points with m = 512 costs ~1.2 s here, so
             learning on all of them takes minutes; the subset keeps a fit near a minute.
+        refine_steps: with a subset, this many further Adam steps of ML-II on every point,
+            starting from the subset's optimum (0: none).
     """
 
     kind: str = "sgpr"
@@ -52,6 +55,7 @@ class FitConfig:
     seed: int = 0
     max_exact: int = 5000
     hyper_subset: int | None = 6000
+    refine_steps: int = 0
 
 
 # the fit configuration is static metadata of a GPModel pytree (hashable, no leaves)
@@ -84,7 +88,7 @@ class GPModel(NamedTuple):
 
 
 class FitReport(NamedTuple):
-    objective: np.ndarray  # (steps+1, o): LML (or bound) per point of each output, before each step + final
+    objective: np.ndarray  # (steps+refine_steps+1, o): LML (or bound) per point per output, before each step + final
     seconds: float
     n_train: int  # points the posterior conditions on
     n_hyper: int  # points the hyperparameters were learnt on
@@ -172,8 +176,8 @@ def _validate(cfg: FitConfig, n: int) -> None:
         raise ValueError(f"gp.inducing_init: must be 'kmeans' or 'farthest', got {cfg.inducing_init!r}")
 
 
-def _optimise(cfg: FitConfig, params, X, y, progress: bool, label: str = ""):
-    """``cfg.steps`` optimiser steps for ONE output ``y`` (n,): jitted scans of up to 10 steps,
+def _optimise(cfg: FitConfig, params, X, y, steps: int, progress: bool, label: str = ""):
+    """``steps`` optimiser steps for ONE output ``y`` (n,): jitted scans of up to 10 steps,
     a progress line after each. Outputs are fitted one after another by :func:`fit` (a ``vmap``
     of this loop over the two torques stalled XLA's CPU compiler at m = 512 here)."""
     learn_Z = cfg.learn_inducing and cfg.kind == "sgpr"
@@ -200,19 +204,19 @@ def _optimise(cfg: FitConfig, params, X, y, progress: bool, label: str = ""):
             u, s = opt.update(g, s, p, value=v, grad=g, value_fn=loss)
             return (optax.apply_updates(p, u), s), v
 
-    chunk = next(c for c in (10, 5, 2, 1) if cfg.steps % c == 0)
+    chunk = next(c for c in (10, 5, 2, 1) if steps % c == 0)
     run = _runner(step, chunk)
     carry = (params, opt.init(params))
     hist: list[float] = []  # objective before each step, then the final one
     t0 = time.perf_counter()
-    while len(hist) < cfg.steps:
+    while len(hist) < steps:
         carry, vals = run(carry, X, y)
         hist.extend(np.asarray(vals).tolist())
         if progress:
             el, done = time.perf_counter() - t0, len(hist)
             print(
-                f"[gpcjax gp]{label} step {done}/{cfg.steps}: objective/n = {-hist[-1]:.5f} "
-                f"({el:.1f} s, ETA {el / done * (cfg.steps - done):.0f} s)",
+                f"[gpcjax gp]{label} step {done}/{steps} on {X.shape[0]} points: objective/n = {-hist[-1]:.5f} "
+                f"({el:.1f} s, ETA {el / done * (steps - done):.0f} s)",
                 flush=True,
             )
     hist.append(float(_final_objective(cfg, carry[0], X, y)))
@@ -249,14 +253,19 @@ def fit(X: np.ndarray, Y: np.ndarray, cfg: FitConfig = FitConfig(), progress: bo
         Z = jnp.zeros((0, d))
     n = Xs.shape[0]
     Xh, Yh = Xs, Ys
-    if cfg.hyper_subset is not None and cfg.hyper_subset < n:
+    subset = cfg.hyper_subset is not None and cfg.hyper_subset < n
+    if subset:
         sub = np.random.default_rng(cfg.seed).choice(n, cfg.hyper_subset, replace=False)
         Xh, Yh = Xs[sub], Ys[sub]
     raw0 = jax.tree.map(lambda a: a[0], init_raw(d, o))
     preds, hists = [], []
     for j in range(o):  # an independent GP per output, each with its own hyperparameters
-        (raw, Zj), hist = _optimise(cfg, (raw0, Z), Xh, Yh[:, j], progress, f" output {j}")
-        preds.append(_predictor(cfg, raw, Zj, Xs, Ys[:, j]))
+        params, hist = _optimise(cfg, (raw0, Z), Xh, Yh[:, j], cfg.steps, progress, f" output {j}")
+        if subset and cfg.refine_steps > 0:
+            refine = dataclasses.replace(cfg, optimizer="adam")
+            params, h2 = _optimise(refine, params, Xs, Ys[:, j], cfg.refine_steps, progress, f" output {j} (all)")
+            hist = np.concatenate([hist[:-1], h2])
+        preds.append(_predictor(cfg, *params, Xs, Ys[:, j]))
         hists.append(hist)
     hist = np.stack(hists, axis=1)
     pred = jax.tree.map(lambda *a: jnp.stack(a), *preds)
@@ -268,7 +277,7 @@ def fit(X: np.ndarray, Y: np.ndarray, cfg: FitConfig = FitConfig(), progress: bo
             f"{np.array2string(-hist[-1], precision=5)}, {secs:.1f} s",
             flush=True,
         )
-    n_hyper = min(n, cfg.hyper_subset) if cfg.hyper_subset is not None else n
+    n_hyper = cfg.hyper_subset if subset and cfg.refine_steps == 0 else n
     report = FitReport(objective=-hist, seconds=secs, n_train=n, n_hyper=n_hyper)
     return GPModel(config=cfg, scaler=sc, predictor=pred), report
 

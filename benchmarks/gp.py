@@ -1,0 +1,135 @@
+"""GP benchmark on the real MPC data set: the exact GP on a subset beside the sparse GP on all.
+
+Writes ``benchmarks/results/gp.md`` (and prints it). For each configuration, on the default
+90-environment data set split by environment as the pipeline splits it (seed 0: 72 training,
+18 held-out environments, body features, d = 24, both torques):
+
+* fit wall time (k-means, ML-II with optax, posterior; compilation included, as a user meets it);
+* held-out accuracy: normalised RMSE of the torques (mean over both) and the share of MPC
+  torques inside the ±2σ band (noise included; well calibrated is near 0.95);
+* a single jitted query (mean and variance of both torques at one feature vector): median µs
+  over repeated calls after compilation, and its spread;
+* batched throughput: points per second of one jitted call on every held-out point.
+
+Usage: ``python benchmarks/gp.py [--quick] [--queries 2000]``. The data set is generated
+(~40 s) or reused from ``runs/cache/datasets``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import gpcjax  # noqa: F401
+from gpcjax import dataset, scenarios
+from gpcjax.cost import CostParams
+from gpcjax.dynamics import DDMRParams
+from gpcjax.experiments.closed_loop import gp_accuracy, split_rows
+from gpcjax.features import FeatureSpec
+from gpcjax.gp import fit as gpfit
+from gpcjax.mpc import MPCParams
+
+OUT = Path(__file__).resolve().parent / "results"
+CACHE = Path(__file__).resolve().parent.parent / "runs" / "cache" / "datasets"
+
+BASE = gpfit.FitConfig()
+CONFIGS: list[tuple[str, gpfit.FitConfig, int | None]] = [
+    # (label, config, training points: None = all training environments)
+    ("exact, 3,000-point subset", dataclasses.replace(BASE, kind="exact", hyper_subset=None), 3000),
+    ("SGPR m=512, ML-II on a 6,000 subset", BASE, None),
+    ("SGPR m=512, + 20 ML-II steps on all", dataclasses.replace(BASE, refine_steps=20), None),
+]
+
+
+def single_query_us(model: gpfit.GPModel, X: np.ndarray, n: int) -> tuple[float, float, float]:
+    """(median, 10th and 90th percentile) µs of one jitted predict_point call on a (d,) input."""
+    f = jax.jit(gpfit.predict_point)
+    xs = [jnp.asarray(x) for x in X[:n]]
+    jax.block_until_ready(f(model, xs[0]))
+    ts = []
+    for x in xs:
+        t = time.perf_counter()
+        jax.block_until_ready(f(model, x))
+        ts.append(1e6 * (time.perf_counter() - t))
+    return float(np.median(ts)), float(np.percentile(ts, 10)), float(np.percentile(ts, 90))
+
+
+def batch_throughput(model: gpfit.GPModel, X: np.ndarray, repeat: int = 5) -> float:
+    """Points per second of one jitted batched prediction on all of ``X``."""
+    Xj = jnp.asarray(X)
+    jax.block_until_ready(gpfit.predict(model, Xj))
+    ts = []
+    for _ in range(repeat):
+        t = time.perf_counter()
+        jax.block_until_ready(gpfit.predict(model, Xj))
+        ts.append(time.perf_counter() - t)
+    return X.shape[0] / float(np.median(ts))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--quick", action="store_true", help="fewer ML-II steps (30) for a fast look")
+    ap.add_argument("--queries", type=int, default=2000, help="single queries timed per model")
+    ap.add_argument("--only", default="", help="comma list of config indices to run (default: all)")
+    args = ap.parse_args()
+    spec = dataset.DatasetSpec(
+        robot=DDMRParams(), scenario=scenarios.ScenarioParams(), cost=CostParams(), mpc=MPCParams()
+    )
+    ds = dataset.generate(spec, CACHE, progress=True)
+    train, test = split_rows(ds, spec.scenario, "env", 0.2, 0)
+    feat = FeatureSpec()
+    Xtr, Ytr = dataset.training_arrays(ds, feat, train)
+    Xte, Yte = dataset.training_arrays(ds, feat, test)
+    rng = np.random.default_rng(0)
+    lines = [
+        f"# GP benchmark ({time.strftime('%Y-%m-%d %H:%M')}, {jax.devices()[0].platform}, "
+        f"{jax.device_count()} device(s))",
+        "",
+        f"Data: default MPC data set `{spec.key}`, {len(train)} training / {len(test)} held-out environments "
+        f"(env split, seed 0); {len(Xtr)} training points, {len(Xte)} held-out points, d = {Xtr.shape[1]}, "
+        f"2 torques (an independent GP each). ML-II: Adam, lr {BASE.lr}, "
+        f"{30 if args.quick else BASE.steps} steps; RBF ARD kernel.",
+        "",
+        "| model | points conditioned on | ML-II on | fit (s) | held-out NRMSE | ±2σ coverage | "
+        "single query µs (median) | p10–p90 | batched (points/s) |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    picks = [int(i) for i in args.only.split(",")] if args.only else range(len(CONFIGS))
+    for i in picks:
+        label, cfg, n_sub = CONFIGS[i]
+        if args.quick:
+            cfg = dataclasses.replace(cfg, steps=30)
+        X, Y = Xtr, Ytr
+        if n_sub is not None:
+            rows = rng.choice(len(Xtr), n_sub, replace=False)
+            X, Y = Xtr[rows], Ytr[rows]
+        print(f"--- {label}: {len(X)} points", flush=True)
+        model, rep = gpfit.fit(X, Y, cfg)
+        acc = gp_accuracy(model, Xte, Yte)
+        q50, q10, q90 = single_query_us(model, Xte, args.queries)
+        thr = batch_throughput(model, Xte)
+        lines.append(
+            f"| {label} | {rep.n_train} | {rep.n_hyper} | {rep.seconds:.1f} | {acc['test_nrmse']:.3f} | "
+            f"{acc['test_coverage_2sigma']:.3f} | {q50:.1f} | {q10:.1f}–{q90:.1f} | {thr:,.0f} |"
+        )
+        print(lines[-1], flush=True)
+    lines += [
+        "",
+        "Fit times include compilation and k-means. Query times: one `jax.jit(predict_point)` call on one "
+        "(24,) feature vector returning mean, latent and noisy variance of both torques, timed with "
+        "`block_until_ready`, after a warm-up call. The machine is shared: compare rows of one run.",
+    ]
+    OUT.mkdir(exist_ok=True)
+    text = "\n".join(lines) + "\n"
+    (OUT / "gp.md").write_text(text)
+    print(text)
+
+
+if __name__ == "__main__":
+    main()

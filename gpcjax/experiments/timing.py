@@ -1,0 +1,73 @@
+"""Per-step compute time of a controller as a user would deploy it: one environment, one
+decision per control period, stepped from Python and waited on (``block_until_ready``).
+
+Only the decision is timed (observation in, torque out: features, GP prediction, or the
+MPC's solve); the plant step between decisions is not. Compilation (the first call) is
+measured apart. The paper's Tables I–II report the same quantity summed per scenario.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import jax
+import numpy as np
+
+from gpcjax import dynamics, mpc, scenarios, sim
+
+
+def time_policy(
+    policy: sim.Policy, params: Any, env: scenarios.Envs, robot: dynamics.DDMRParams, sp: sim.SimParams, n: int
+) -> tuple[np.ndarray, float]:
+    """Decision wall times (ms, (n,)) of a JAX ``policy`` over the first ``n`` steps of ONE
+    environment (an unbatched ``Envs`` row), and the compile time (s) of its first call."""
+    decide = jax.jit(lambda p, s, o: policy.apply(p, s, o)[:2])
+    observe = jax.jit(lambda x, t: sim.observe(env, x, t, sp.preview))
+    advance = jax.jit(lambda x, tau: sim.advance(robot, sp, x, tau)[0])
+    carry = sim.init_one(policy, params, env, sp)
+    x, state = carry.x, carry.policy_state
+    obs = observe(x, 0)
+    t0 = time.perf_counter()
+    jax.block_until_ready(decide(params, state, obs))
+    compile_s = time.perf_counter() - t0
+    out = np.empty(n)
+    for t in range(n):
+        obs = jax.block_until_ready(observe(x, t))
+        t1 = time.perf_counter()
+        tau, state = jax.block_until_ready(decide(params, state, obs))
+        out[t] = 1000 * (time.perf_counter() - t1)
+        x = advance(x, tau)
+    return out, compile_s
+
+
+def time_slsqp(
+    mp: mpc.MPCParams, robot: dynamics.DDMRParams, cost, env: scenarios.Envs, sp: sim.SimParams, n: int
+) -> np.ndarray:
+    """Decision wall times (ms, (n,)) of the SLSQP MPC (:func:`gpcjax.mpc.slsqp_decide`) over
+    the first ``n`` steps of one environment; its jitted objective is compiled before timing."""
+    observe = jax.jit(lambda x, t: sim.observe(env, x, t, sp.preview))
+    advance = jax.jit(lambda x, tau: sim.advance(robot, sp, x, tau)[0])
+    pol = mpc.mpc_policy(mp)
+    x = env.x0
+    obs = observe(x, 0)
+    state = pol.init((robot, cost), obs)
+    mpc.slsqp_decide(mp, robot, cost, state, obs)  # compile the objective and its gradient
+    out = np.empty(n)
+    for t in range(n):
+        obs = jax.block_until_ready(observe(x, t))
+        t1 = time.perf_counter()
+        tau, state, _ = mpc.slsqp_decide(mp, robot, cost, state, obs)
+        out[t] = 1000 * (time.perf_counter() - t1)
+        x = advance(x, tau)
+    return out
+
+
+def summary(ms: np.ndarray) -> dict[str, float]:
+    """Mean, std, median and p99 of per-step times (ms)."""
+    return {
+        "mean": float(ms.mean()),
+        "std": float(ms.std()),
+        "median": float(np.median(ms)),
+        "p99": float(np.percentile(ms, 99)),
+    }

@@ -1,0 +1,79 @@
+"""The paper's experiments at smoke size, end to end: each writes its metrics, report and figures.
+
+They share the session's smoke cache, so the data set and the pipeline's GP fit are reused
+(the fit cache is itself checked: ``table3``, ``timing`` and ``showcase`` must not refit).
+"""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import composed
+
+from gpcjax.cli import run_from_config
+
+EXPECT = {
+    "s1": ("s1", ["s1_torques", "s1_closed_loop"]),
+    "s2": ("s2", ["s2_torques", "s2_closed_loop"]),
+    "s5": ("s5", ["s5_torques"]),
+    "table3": ("table3", []),
+    "timing": ("timing", ["timing_hist", "timing_per_scenario"]),
+    "showcase": ("showcase", ["showcase_ellipse_1_vs_lemniscate_1", "showcase_sine_1_vs_ellipse_1"]),
+}
+
+
+@pytest.fixture(scope="module")
+def experiment_runs(tmp_path_factory, smoke_cache, smoke_run):
+    out = {}
+    for name in EXPECT:
+        run_dir = tmp_path_factory.mktemp(name)
+        run_from_config(composed("experiment=smoke", f"experiment.name={name}", f"cache_dir={smoke_cache}"), run_dir)
+        out[name] = run_dir
+    return out
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", list(EXPECT))
+def test_experiment_writes_metrics_report_and_figures(experiment_runs, name):
+    run_dir: Path = experiment_runs[name]
+    section, figs = EXPECT[name]
+    metrics = json.loads((run_dir / "metrics.json").read_text())
+    assert section in metrics and metrics["gp"]["n_train"] > 0
+    for f in figs:
+        assert (run_dir / "figures" / f"{f}.png").stat().st_size > 10_000, f
+    assert (run_dir / "report.md").read_text().startswith("# ")
+
+
+@pytest.mark.slow
+def test_s1_trains_on_the_first_half_only(experiment_runs):
+    m = json.loads((experiment_runs["s1"] / "metrics.json").read_text())
+    s1 = m["s1"]
+    assert s1["train_steps"] == s1["test_steps"] == 30 and m["gp"]["n_train"] == 30
+    # the GP reproduces the torques it was trained on far better than the unseen half's
+    assert s1["train_nrmse"] < s1["test_nrmse"]
+
+
+@pytest.mark.slow
+def test_table3_costs_are_consistent_with_the_data_set(experiment_runs):
+    m = json.loads((experiment_runs["table3"] / "metrics.json").read_text())
+    rows = m["table3"]["rows"]
+    assert [r["seen_in_training"] for r in rows] == [True, False]
+    for r in rows:
+        assert r["cost_ratio"] == pytest.approx(r["gpc_total_cost"] / r["mpc_total_cost"], rel=1e-12)
+        assert r["gpc_collision"] == (r["gpc_min_obstacle_distance"] < 0.3)
+    assert m["gp"]["reused"] is True  # the pipeline's fit, from the GP cache
+    ds_path = json.loads((experiment_runs["table3"] / "dataset.json").read_text())["path"]
+    ds = np.load(Path(ds_path) / "dataset.npz")
+    assert {round(r["mpc_total_cost"], 6) for r in rows} <= {round(float(c), 6) for c in ds["total_cost"]}
+
+
+@pytest.mark.slow
+def test_timing_reports_both_controllers_and_slsqp(experiment_runs):
+    t = json.loads((experiment_runs["timing"] / "metrics.json").read_text())["timing"]
+    assert t["steps_per_env"] == 20 and t["envs_timed"] == 1 and t["slsqp_envs_timed"] == 1
+    for k in ("mpc_step_ms_mean", "gpc_step_ms_mean", "slsqp_step_ms_mean"):
+        assert t[k] > 0
+    assert t["speedup_mean"] == pytest.approx(t["mpc_step_ms_mean"] / t["gpc_step_ms_mean"])
+    # per-scenario totals are the per-step times summed over the 20 steps
+    assert t["mpc_scenario_s_mean"] == pytest.approx(20 * t["mpc_step_ms_mean"] / 1000, rel=1e-9)
