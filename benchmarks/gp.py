@@ -41,9 +41,14 @@ CACHE = Path(__file__).resolve().parent.parent / "runs" / "cache" / "datasets"
 BASE = gpfit.FitConfig()
 CONFIGS: list[tuple[str, gpfit.FitConfig, int | None]] = [
     # (label, config, training points: None = all training environments)
-    ("exact, 3,000-point subset", dataclasses.replace(BASE, kind="exact", hyper_subset=None), 3000),
+    ("exact, 2,000-point subset", dataclasses.replace(BASE, kind="exact", hyper_subset=None), 2000),
     ("SGPR m=512, ML-II on a 6,000 subset", BASE, None),
     ("SGPR m=512, + 20 ML-II steps on all", dataclasses.replace(BASE, refine_steps=20), None),
+    (
+        "SGPR m=512, optax L-BFGS (30 steps) on a 6,000 subset",
+        dataclasses.replace(BASE, optimizer="lbfgs", steps=30),
+        None,
+    ),
 ]
 
 
@@ -94,7 +99,8 @@ def main() -> None:
         f"Data: default MPC data set `{spec.key}`, {len(train)} training / {len(test)} held-out environments "
         f"(env split, seed 0); {len(Xtr)} training points, {len(Xte)} held-out points, d = {Xtr.shape[1]}, "
         f"2 torques (an independent GP each). ML-II: Adam, lr {BASE.lr}, "
-        f"{30 if args.quick else BASE.steps} steps; RBF ARD kernel.",
+        f"{30 if args.quick else BASE.steps} steps unless the row says otherwise; RBF ARD kernel; body features "
+        "with raw obstacle coordinates (the `gp.features` defaults).",
         "",
         "| model | points conditioned on | ML-II on | fit (s) | held-out NRMSE | ±2σ coverage | "
         "single query µs (median) | p10–p90 | batched (points/s) |",
@@ -104,7 +110,7 @@ def main() -> None:
     for i in picks:
         label, cfg, n_sub = CONFIGS[i]
         if args.quick:
-            cfg = dataclasses.replace(cfg, steps=30)
+            cfg = dataclasses.replace(cfg, steps=min(cfg.steps, 30))
         X, Y = Xtr, Ytr
         if n_sub is not None:
             rows = rng.choice(len(Xtr), n_sub, replace=False)

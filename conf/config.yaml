@@ -6,6 +6,7 @@ defaults:
   - gp: sgpr
   - gpc: default
   - experiment: pipeline
+  - override hydra/launcher: joblib   # -m sweeps run jobs in parallel local processes
   - _self_
 
 seed: 0
@@ -21,3 +22,5 @@ hydra:
     subdir: ${hydra.job.num}_${hydra.job.override_dirname}
   job:
     chdir: false
+  launcher:
+    n_jobs: 2         # parallel sweep jobs; each also uses every core via XLA, so 2 fits this machine

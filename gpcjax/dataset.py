@@ -30,7 +30,7 @@ import numpy as np
 
 from gpcjax import dynamics, features, mpc, scenarios, sim
 from gpcjax.cost import CostParams
-from gpcjax.runio import atomic_write_bytes, write_json
+from gpcjax.runio import atomic_write_bytes, file_lock, write_json
 
 FORMAT_VERSION = 1
 
@@ -125,9 +125,7 @@ def training_arrays(
         )
     rows = np.arange(ds.n_envs) if envs is None else np.asarray(envs)
     sl = steps or slice(None)
-    x, ref, obs = ds.x[rows, sl], ds.ref[rows, sl], ds.obstacle[rows, sl]
-    f = jax.jit(jax.vmap(lambda a, b, c: features.features(spec, a, b, c)))
-    X = np.asarray(f(x.reshape(-1, 10), ref.reshape(-1, *ref.shape[2:]), obs.reshape(-1, 4)))
+    X = np.asarray(features.batch(spec, ds.x[rows, sl], ds.ref[rows, sl], ds.obstacle[rows, sl]))
     Y = ds.tau[rows, sl].reshape(-1, 2)
     return X, Y
 
@@ -185,12 +183,13 @@ def generate(
     mpc.validate(spec.mpc)
     out = Path(cache_root) / spec.key
     final_path = out / "dataset.npz"
-    if final_path.exists() and (out / "manifest.json").exists():
-        if progress:
-            _log(f"reusing {out}")
-        return load(out)
-    envs = spec.make_envs()
-    return _generate(spec, envs, out, chunk_steps, progress, stop_after)
+    with file_lock(Path(cache_root) / f".{spec.key}.lock"):  # parallel sweep jobs: one generates
+        if final_path.exists() and (out / "manifest.json").exists():
+            if progress:
+                _log(f"reusing {out}")
+            return load(out)
+        envs = spec.make_envs()
+        return _generate(spec, envs, out, chunk_steps, progress, stop_after)
 
 
 def _generate(spec, envs, out, chunk_steps, progress, stop_after):

@@ -21,6 +21,7 @@ bridge; near it the features keep their full spread, where the MPC's evasive tor
 
 from __future__ import annotations
 
+from functools import partial
 from typing import NamedTuple
 
 import jax
@@ -78,3 +79,15 @@ def features(spec: FeatureSpec, x: Array, ref_rows: Array, obstacle: Array) -> A
     refs = jnp.column_stack([(rows[:, :2] - x[:2]) @ Rt.T, jnp.cos(dth), jnp.sin(dth), rows[:, 3:5] @ Rt.T])
     obs = w * jnp.concatenate([Rt @ (obstacle[:2] - x[:2]), Rt @ obstacle[2:4]])
     return jnp.concatenate([robot, refs.ravel(), obs])
+
+
+def batch(spec: FeatureSpec, x: Array, ref_rows: Array, obstacle: Array) -> Array:
+    """:func:`features` over any leading axes, flattened: ``x`` (..., 10), ``ref_rows``
+    (..., P+1, 8), ``obstacle`` (..., 4) → (n, spec.dim)."""
+    validate(spec)
+    return _batch(spec, x.reshape(-1, 10), ref_rows.reshape(-1, *ref_rows.shape[-2:]), obstacle.reshape(-1, 4))
+
+
+@partial(jax.jit, static_argnums=0)
+def _batch(spec: FeatureSpec, x: Array, ref_rows: Array, obstacle: Array) -> Array:
+    return jax.vmap(lambda a, b, c: features(spec, a, b, c))(x, ref_rows, obstacle)

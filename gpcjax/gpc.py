@@ -8,6 +8,7 @@
   deviation of the MPC's running costs in the training data; otherwise the MPC decides. An
   optional variance gate hands control back to the MPC where the GP's predictive standard
   deviation (either torque, in N·m) exceeds ``std_gate``.
+* :func:`shadow_policy`: the GPC drives and the MPC labels every visited state (DAgger).
 
 Under ``vmap`` both branches of the supervisor are evaluated (a ``select``), so batched runs do
 not save compute; the share of GPC steps times the measured per-step times of the two
@@ -64,24 +65,46 @@ class SupervisorParams(NamedTuple):
     std_gate: Array
 
 
+def _both(p: SupervisorParams, mpc_pol: Policy, mp: mpc.MPCParams, spec, state, obs):
+    """The GPC's and the MPC's decisions at ``obs``, and the MPC state after each: while the GPC
+    drives, the MPC's warm start follows the applied input."""
+    tau_g, var = _gp_torque(p.gp, spec, obs, mp.tau_max)
+    tau_m, state_m, _ = mpc_pol.apply(p.mpc, state, obs)
+    state_g = state._replace(U=mpc.shift(state.U).at[0].set(tau_g / mp.tau_max), u_prev=tau_g / mp.tau_max)
+    return tau_g, var, tau_m, state_g, state_m
+
+
 @cache
 def supervisor_policy(spec: features.FeatureSpec, mp: mpc.MPCParams) -> Policy:
-    """The switching supervisor over the MPC and the GPC; info: ``use_gpc``, ``c_g``, ``var``."""
+    """The switching supervisor over the MPC and the GPC; info: ``use_gpc``, ``c_g``, ``var``, ``tau_mpc``."""
     mpc_pol = mpc.mpc_policy(mp)
 
     def init(p: SupervisorParams, obs):
         return mpc_pol.init(p.mpc, obs)
 
     def apply(p: SupervisorParams, state, obs):
-        robot, cp = p.mpc
-        c_g = running_cost(cp, obs.x, obs.ref[0], obs.obstacle[:2])  # eq:cg
-        tau_g, var = _gp_torque(p.gp, spec, obs, mp.tau_max)
+        c_g = running_cost(p.mpc[1], obs.x, obs.ref[0], obs.obstacle[:2])  # eq:cg
+        tau_g, var, tau_m, state_g, state_m = _both(p, mpc_pol, mp, spec, state, obs)
         use_gpc = (c_g < p.mu_m - p.alpha * p.sigma_m) & (jnp.sqrt(jnp.max(var)) <= p.std_gate)
-        tau_m, state_m, _ = mpc_pol.apply(p.mpc, state, obs)
-        # while the GPC drives, the MPC's warm start follows the applied input
-        state_g = state._replace(U=mpc.shift(state.U).at[0].set(tau_g / mp.tau_max), u_prev=tau_g / mp.tau_max)
         tau = jnp.where(use_gpc, tau_g, tau_m)
         new = jax.tree.map(lambda a, b: jnp.where(use_gpc, a, b), state_g, state_m)
-        return tau, new, {"use_gpc": use_gpc, "c_g": c_g, "var": var}
+        return tau, new, {"use_gpc": use_gpc, "c_g": c_g, "var": var, "tau_mpc": tau_m}
+
+    return Policy(init=init, apply=apply)
+
+
+@cache
+def shadow_policy(spec: features.FeatureSpec, mp: mpc.MPCParams) -> Policy:
+    """The GPC drives while the MPC decides in its shadow at every state the GPC visits — the
+    expert labels of on-policy data aggregation (DAgger). ``params``: a :class:`SupervisorParams`
+    (only ``gp`` and ``mpc`` are used); info: ``tau_mpc`` (2,), ``var`` (2,)."""
+    mpc_pol = mpc.mpc_policy(mp)
+
+    def init(p: SupervisorParams, obs):
+        return mpc_pol.init(p.mpc, obs)
+
+    def apply(p: SupervisorParams, state, obs):
+        tau_g, var, tau_m, state_g, _ = _both(p, mpc_pol, mp, spec, state, obs)
+        return tau_g, state_g, {"var": var, "tau_mpc": tau_m}
 
     return Policy(init=init, apply=apply)

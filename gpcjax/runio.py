@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
 import os
 import tempfile
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -59,3 +61,20 @@ def update_metrics(run_dir: Path, section: str, values: Mapping[str, Any]) -> di
     metrics.setdefault(section, {}).update(_plain(dict(values)))
     write_json(path, metrics)
     return metrics
+
+
+@contextlib.contextmanager
+def file_lock(path: Path) -> Iterator[None]:
+    """An exclusive ``flock`` on ``path`` (created if needed) for the ``with`` block.
+
+    Parallel sweep jobs that need the same cached artefact (a data set, a GP fit) serialise on
+    it: the first builds it, the others wait and then reuse it instead of building it again.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "a") as f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)

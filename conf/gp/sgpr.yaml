@@ -4,7 +4,7 @@ kernel: rbf
 n_inducing: 512
 inducing_init: kmeans     # kmeans | farthest
 learn_inducing: false
-optimizer: adam           # adam | lbfgs (lbfgs: exact GP only for now, see gpcjax/gp/fit.py notes)
+optimizer: adam           # adam | lbfgs (optax.lbfgs with its zoom line search)
 steps: 150
 lr: 0.05
 seed: 0

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -17,16 +17,25 @@ from gpcjax import dataset, features, gpc, mpc, scenarios, sim
 from gpcjax.experiments.timing import time_policy
 from gpcjax.gp import checkpoint
 from gpcjax.gp import fit as gpfit
+from gpcjax.runio import file_lock
 
 
 @dataclass(frozen=True)
 class GPCParams:
-    """``gpc`` config group: switching rule, split, timing."""
+    """``gpc`` config group: switching rule, splits, on-policy data aggregation, timing.
+
+    ``dagger_rounds``: after the first fit, this many rounds of DAgger on the training
+    environments: the GPC drives, the MPC labels every state it visits
+    (:func:`gpcjax.gpc.shadow_policy`), the labelled states join the data and the GP is refitted
+    from the previous hyperparameters with ``dagger_steps`` ML-II steps.
+    """
 
     alpha: float = 0.0
     std_gate: float | None = None
     split: str = "env"
     second_split: str | None = "trajectory"
+    dagger_rounds: int = 0
+    dagger_steps: int = 50
     test_fraction: float = 0.2
     timing_envs: int = 3
     timing_steps: int = 100
@@ -71,11 +80,13 @@ def fit_gp(
     feat: features.FeatureSpec,
     rows: Any,
     log=print,
+    init: Any = None,
 ) -> tuple[gpfit.GPModel, dict]:
     """Fit (or reuse) the GP on ``X, Y``: fits are cached as orbax checkpoints under
     ``cache_dir/gp/<key>``, the key hashing the data set, the rows used, the fit config and the
     features, so experiments and sweep jobs that train the same GP fit it once. Returns the
-    model and its ``gp`` metrics (``seconds`` is the time of the fit that made it)."""
+    model and its ``gp`` metrics (``seconds`` is the time of the fit that made it). ``init``:
+    hyperparameters to start from (see :func:`gpcjax.gp.fit.fit`)."""
     blob = json.dumps(
         {"dataset": dataset_key, "rows": np.asarray(rows).tolist(), "fit": asdict(cfg), "features": feat._asdict()},
         sort_keys=True,
@@ -83,25 +94,26 @@ def fit_gp(
     )
     key = hashlib.sha256(blob.encode()).hexdigest()[:16]
     path = Path(cache_dir) / "gp" / key
-    if (path / checkpoint.CONFIG_NAME).exists():
-        try:
-            model, saved = checkpoint.restore(path, expect_input_dim=X.shape[1], expect={"cache_key": key})
-            log(f"GP: reusing the fit cached at {path}")
-            return model, {**saved["metadata"]["gp_metrics"], "reused": True}
-        except checkpoint.CheckpointError as e:
-            log(f"GP: cached fit unusable ({e}); refitting")
-    model, rep = gpfit.fit(X, Y, cfg)
-    metrics = {
-        "kind": cfg.kind,
-        "kernel": cfg.kernel,
-        "n_train": int(rep.n_train),
-        "n_hyper": int(rep.n_hyper),
-        "seconds": float(rep.seconds),
-        "final_objective_per_point": [float(v) for v in rep.objective[-1]],
-    }
-    if cfg.kind == "sgpr":
-        metrics["n_inducing"] = int(cfg.n_inducing)
-    checkpoint.save(model, path, metadata={"cache_key": key, "gp_metrics": metrics, "features": feat._asdict()})
+    with file_lock(Path(cache_dir) / "gp" / f".{key}.lock"):  # parallel sweep jobs: one fits
+        if (path / checkpoint.CONFIG_NAME).exists():
+            try:
+                model, saved = checkpoint.restore(path, expect_input_dim=X.shape[1], expect={"cache_key": key})
+                log(f"GP: reusing the fit cached at {path}")
+                return model, {**saved["metadata"]["gp_metrics"], "reused": True}
+            except checkpoint.CheckpointError as e:
+                log(f"GP: cached fit unusable ({e}); refitting")
+        model, rep = gpfit.fit(X, Y, cfg, init=init)
+        metrics = {
+            "kind": cfg.kind,
+            "kernel": cfg.kernel,
+            "n_train": int(rep.n_train),
+            "n_hyper": int(rep.n_hyper),
+            "seconds": float(rep.seconds),
+            "final_objective_per_point": [float(v) for v in rep.objective[-1]],
+        }
+        if cfg.kind == "sgpr":
+            metrics["n_inducing"] = int(cfg.n_inducing)
+        checkpoint.save(model, path, metadata={"cache_key": key, "gp_metrics": metrics, "features": feat._asdict()})
     return model, {**metrics, "reused": False}
 
 
@@ -167,6 +179,30 @@ def timing_runs(
     return np.concatenate(t_m), np.concatenate(t_g)
 
 
+def aggregate(
+    rp, model: gpfit.GPModel, envs: scenarios.Envs, feat: features.FeatureSpec
+) -> tuple[np.ndarray, np.ndarray, dict]:
+    """One DAgger round's data: the GPC in closed loop on ``envs`` with the MPC deciding in its
+    shadow; returns features of the visited states (n, d), the MPC's torques there (n, 2)
+    (rows with a non-finite value dropped) and the rollouts' summary (collisions, cost)."""
+    params = gpc.SupervisorParams(
+        gp=model,
+        mpc=(rp.robot, rp.cost),
+        mu_m=jnp.asarray(0.0),
+        sigma_m=jnp.asarray(0.0),
+        alpha=jnp.asarray(0.0),
+        std_gate=jnp.asarray(np.inf),
+    )
+    spm = sim_params(rp, feat)
+    rec = sim.rollout(gpc.shadow_policy(feat, rp.mpc), params, dataset.shard_envs(envs), rp.robot, rp.cost, spm)
+    T = spm.n_steps
+    X = np.asarray(features.batch(feat, rec.x[:, :T], rec.obs_ref, rec.obstacle[:, :T]))
+    Y = np.asarray(rec.info["tau_mpc"]).reshape(-1, 2)
+    ok = np.isfinite(X).all(1) & np.isfinite(Y).all(1)
+    summ = {k: np.asarray(v) for k, v in sim.summarize(rec, rp.scenario.collision_radius).items()}
+    return X[ok], Y[ok], summ
+
+
 def row(envs: scenarios.Envs, i: int) -> scenarios.Envs:
     return jax.tree.map(lambda a: a[i], envs)
 
@@ -196,6 +232,31 @@ def evaluate(
         f"{len(test)} held out ({split} split)"
     )
     model, gp_metrics = fit_gp(rp.cache_dir, dataset_key, Xtr, Ytr, fit_cfg, feat, train, log)
+    train_envs = jax.tree.map(lambda a: a[jnp.asarray(train)], envs_all)
+    rounds: dict[str, Any] = {"dagger_rounds": gp_params.dagger_rounds}
+    refit_cfg = replace(fit_cfg, steps=gp_params.dagger_steps)
+    for r in range(1, gp_params.dagger_rounds + 1):
+        Xa, Ya, summ = aggregate(rp, model, train_envs, feat)
+        Xtr, Ytr = np.concatenate([Xtr, Xa]), np.concatenate([Ytr, Ya])
+        rounds[f"dagger_{r}_train_collisions"] = int(summ["collision"].sum())
+        rounds[f"dagger_{r}_train_cost"] = float(summ["total_cost"].sum())
+        log(
+            f"DAgger round {r}/{gp_params.dagger_rounds}: GPC on {len(train)} training envs "
+            f"({rounds[f'dagger_{r}_train_collisions']} collisions), {len(Xa)} states labelled by the MPC; "
+            f"refitting on {len(Xtr)} points"
+        )
+        model, gp_metrics = fit_gp(
+            rp.cache_dir,
+            dataset_key,
+            Xtr,
+            Ytr,
+            refit_cfg,
+            feat,
+            {"train": train.tolist(), "dagger_round": r},
+            log,
+            init=model.predictor.raw,
+        )
+    gp_metrics.update(rounds)
     acc = gp_accuracy(model, Xte, Yte)
     gp_metrics.update(acc)
     log(f"GP held-out: NRMSE {acc['test_nrmse']:.3f}, ±2σ coverage {acc['test_coverage_2sigma']:.3f}")

@@ -280,9 +280,7 @@ def s2(rp: RunParams, run_dir: Path) -> dict:
     env_m = spec_m.make_envs()
     runs = closed_loop.closed_loops(rp, model, ds.cost[r], env_m, feat, rp.gpc)
     rows = closed_loop_rows(rp, names, [e], ds_m.total_cost, ds_m.min_obstacle_distance, runs)
-    m = {"env": names[e], "modified_seed": rp.seed + 1, "gp_kind": cfg.kind, **acc, **rows[0]}
-    m.pop("env")
-    m = {"env": names[e], **m}
+    m = {**rows[0], "modified_seed": rp.seed + 1, "gp_kind": cfg.kind, **acc}
     log(
         f"s2: modified env NRMSE {acc['test_nrmse']:.3f}, coverage {acc['test_coverage_2sigma']:.3f}; "
         f"closed loop GPC/MPC {rows[0]['cost_ratio']:.3f}, collision {rows[0]['gpc_collision']}"

@@ -237,8 +237,19 @@ def _final_objective(cfg, params, X, y):
     return objective(cfg, params, X, y)
 
 
-def fit(X: np.ndarray, Y: np.ndarray, cfg: FitConfig = FitConfig(), progress: bool = True) -> tuple[GPModel, FitReport]:
-    """Fit an independent GP per output column of ``Y`` (n, o) on inputs ``X`` (n, d)."""
+def fit(
+    X: np.ndarray,
+    Y: np.ndarray,
+    cfg: FitConfig = FitConfig(),
+    progress: bool = True,
+    init: M.RawParams | None = None,
+) -> tuple[GPModel, FitReport]:
+    """Fit an independent GP per output column of ``Y`` (n, o) on inputs ``X`` (n, d).
+
+    ``init``: hyperparameters to start ML-II from (``RawParams`` stacked over the o outputs,
+    e.g. ``previous_model.predictor.raw`` — their standardised units change slightly with the
+    data's scaler); default :func:`init_raw`.
+    """
     check_training_data(X, Y)
     _validate(cfg, X.shape[0])
     t0 = time.perf_counter()
@@ -257,9 +268,12 @@ def fit(X: np.ndarray, Y: np.ndarray, cfg: FitConfig = FitConfig(), progress: bo
     if subset:
         sub = np.random.default_rng(cfg.seed).choice(n, cfg.hyper_subset, replace=False)
         Xh, Yh = Xs[sub], Ys[sub]
-    raw0 = jax.tree.map(lambda a: a[0], init_raw(d, o))
+    raw_init = init_raw(d, o) if init is None else init
+    if jax.tree.leaves(raw_init)[0].shape[0] != o or raw_init.lengthscale.shape[-1] != d:
+        raise ValueError(f"fit: init hyperparameters for {raw_init.lengthscale.shape} (o, d), data has ({o}, {d})")
     preds, hists = [], []
     for j in range(o):  # an independent GP per output, each with its own hyperparameters
+        raw0 = jax.tree.map(lambda a: a[j], raw_init)
         params, hist = _optimise(cfg, (raw0, Z), Xh, Yh[:, j], cfg.steps, progress, f" output {j}")
         if subset and cfg.refine_steps > 0:
             refine = dataclasses.replace(cfg, optimizer="adam")

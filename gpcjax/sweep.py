@@ -1,0 +1,110 @@
+"""Collect a Hydra multirun's results into one table.
+
+``python -m gpcjax.sweep runs/multirun/<date>/<time>`` reads every job's ``metrics.json`` and
+``.hydra/overrides.yaml`` under the sweep folder and writes ``summary.csv`` and ``summary.md``
+there: one row per job, its overrides as columns, then every scalar metric as
+``section.key``. A job that failed (no ``metrics.json``) gets a row with ``status = missing``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import json
+from pathlib import Path
+from typing import Any
+
+from gpcjax.runio import write_text
+
+
+def flatten(metrics: dict[str, Any]) -> dict[str, Any]:
+    """``{"gp": {"seconds": 1}}`` → ``{"gp.seconds": 1}``; lists and nested tables are left out."""
+    out: dict[str, Any] = {}
+    for sec, vals in metrics.items():
+        if not isinstance(vals, dict):
+            continue
+        for k, v in vals.items():
+            if isinstance(v, (int, float, str, bool)) or v is None:
+                out[f"{sec}.{k}"] = v
+    return out
+
+
+def overrides(job: Path) -> dict[str, str]:
+    f = job / ".hydra" / "overrides.yaml"
+    if not f.exists():
+        return {}
+    items = [line.strip()[2:] for line in f.read_text().splitlines() if line.strip().startswith("- ")]
+    return dict(item.split("=", 1) for item in items if "=" in item)
+
+
+def collect(sweep_dir: Path) -> tuple[list[str], list[str], list[dict[str, Any]]]:
+    """(override columns, metric columns, rows) of every job folder (one holding ``.hydra/``)
+    under ``sweep_dir``."""
+    jobs = sorted({p.parent.parent for p in Path(sweep_dir).glob("**/.hydra/overrides.yaml")})
+    if not jobs:
+        raise FileNotFoundError(f"no Hydra job folders (.hydra/overrides.yaml) under {sweep_dir}")
+    rows, ov_cols, m_cols = [], [], []
+    for job in jobs:
+        ov = overrides(job)
+        row: dict[str, Any] = {"job": job.name, **ov}
+        mfile = job / "metrics.json"
+        if mfile.exists():
+            row["status"] = "ok"
+            row.update(flatten(json.loads(mfile.read_text())))
+        else:
+            row["status"] = "missing"
+        rows.append(row)
+        ov_cols += [k for k in ov if k not in ov_cols]
+        m_cols += [k for k in row if k not in ov_cols and k not in ("job", "status") and k not in m_cols]
+    return ov_cols, m_cols, rows
+
+
+def fmt(v: Any) -> str:
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return "" if v is None else str(v)
+
+
+def write(sweep_dir: Path, key_metrics: list[str] | None = None) -> tuple[Path, Path]:
+    """Write ``summary.csv`` (all columns) and ``summary.md`` (overrides + ``key_metrics``)."""
+    ov_cols, m_cols, rows = collect(sweep_dir)
+    cols = ["job", *ov_cols, "status", *m_cols]
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=cols)
+    w.writeheader()
+    w.writerows(rows)
+    csv_path = write_text(Path(sweep_dir) / "summary.csv", buf.getvalue())
+    shown = ["job", *ov_cols, "status", *[c for c in (key_metrics or []) if c in m_cols]]
+    lines = [f"# Sweep {sweep_dir}", "", "| " + " | ".join(shown) + " |", "|" + "---|" * len(shown)]
+    lines += ["| " + " | ".join(fmt(r.get(c)) for c in shown) + " |" for r in rows]
+    md_path = write_text(Path(sweep_dir) / "summary.md", "\n".join(lines) + "\n")
+    return csv_path, md_path
+
+
+KEY_METRICS = [
+    "closed_loop.cost_ratio_median",
+    "closed_loop.gpc_collisions",
+    "closed_loop.supervised_gpc_share",
+    "closed_loop.supervised_cost_ratio_median",
+    "closed_loop.supervised_collisions",
+    "gp.test_nrmse",
+    "gp.test_coverage_2sigma",
+    "gp.seconds",
+    "dataset.mpc_collisions",
+    "timing.speedup_mean",
+]
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("sweep_dir", type=Path)
+    ap.add_argument("--metrics", default=",".join(KEY_METRICS), help="comma list of section.key for summary.md")
+    args = ap.parse_args(argv)
+    csv_path, md_path = write(args.sweep_dir, args.metrics.split(","))
+    print(md_path.read_text())
+    print(f"wrote {csv_path} and {md_path}")
+
+
+if __name__ == "__main__":
+    main()
