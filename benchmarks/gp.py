@@ -52,9 +52,10 @@ CONFIGS: list[tuple[str, gpfit.FitConfig, int | None]] = [
 ]
 
 
-def single_query_us(model: gpfit.GPModel, X: np.ndarray, n: int) -> tuple[float, float, float]:
-    """(median, 10th and 90th percentile) µs of one jitted predict_point call on a (d,) input."""
-    f = jax.jit(gpfit.predict_point)
+def single_query_us(model: gpfit.GPModel, X: np.ndarray, n: int, mean_only: bool = False) -> tuple[float, float, float]:
+    """(median, 10th and 90th percentile) µs of one jitted predict_point call on a (d,) input
+    (``mean_only``: the same call with only the mean used, so XLA drops the variance)."""
+    f = jax.jit(lambda m, x: gpfit.predict_point(m, x)[0]) if mean_only else jax.jit(gpfit.predict_point)
     xs = [jnp.asarray(x) for x in X[:n]]
     jax.block_until_ready(f(model, xs[0]))
     ts = []
@@ -63,6 +64,18 @@ def single_query_us(model: gpfit.GPModel, X: np.ndarray, n: int) -> tuple[float,
         jax.block_until_ready(f(model, x))
         ts.append(1e6 * (time.perf_counter() - t))
     return float(np.median(ts)), float(np.percentile(ts, 10)), float(np.percentile(ts, 90))
+
+
+def numpy_quadratic_form_us(W: np.ndarray, n: int) -> float:
+    """Median µs of ``k_o @ W_o @ k_o`` for both outputs in numpy (BLAS): the memory-bound floor."""
+    rng = np.random.default_rng(0)
+    ts = []
+    for _ in range(n):
+        k = rng.normal(size=W.shape[:2])
+        t = time.perf_counter()
+        [k[o] @ (W[o] @ k[o]) for o in range(W.shape[0])]
+        ts.append(1e6 * (time.perf_counter() - t))
+    return float(np.median(ts))
 
 
 def batch_throughput(model: gpfit.GPModel, X: np.ndarray, repeat: int = 5) -> float:
@@ -100,13 +113,14 @@ def main() -> None:
         f"(env split, seed 0); {len(Xtr)} training points, {len(Xte)} held-out points, d = {Xtr.shape[1]}, "
         f"2 torques (an independent GP each). ML-II: Adam, lr {BASE.lr}, "
         f"{30 if args.quick else BASE.steps} steps unless the row says otherwise; RBF ARD kernel; body features "
-        "with raw obstacle coordinates (the `gp.features` defaults).",
+        "weighted by the obstacle proximity, scale 1 m (the `gp.features` defaults); MPC data only, no DAgger.",
         "",
         "| model | points conditioned on | ML-II on | fit (s) | held-out NRMSE | ±2σ coverage | "
-        "single query µs (median) | p10–p90 | batched (points/s) |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "single query µs (median) | p10–p90 | mean only µs | batched (points/s) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     picks = [int(i) for i in args.only.split(",")] if args.only else range(len(CONFIGS))
+    gemv: dict[int, float] = {}
     for i in picks:
         label, cfg, n_sub = CONFIGS[i]
         if args.quick:
@@ -119,10 +133,13 @@ def main() -> None:
         model, rep = gpfit.fit(X, Y, cfg)
         acc = gp_accuracy(model, Xte, Yte)
         q50, q10, q90 = single_query_us(model, Xte, args.queries)
+        qm = single_query_us(model, Xte, args.queries, mean_only=True)[0]
         thr = batch_throughput(model, Xte)
+        if cfg.kind == "sgpr":
+            gemv[cfg.n_inducing] = numpy_quadratic_form_us(np.asarray(model.predictor.W), args.queries)
         lines.append(
             f"| {label} | {rep.n_train} | {rep.n_hyper} | {rep.seconds:.1f} | {acc['test_nrmse']:.3f} | "
-            f"{acc['test_coverage_2sigma']:.3f} | {q50:.1f} | {q10:.1f}–{q90:.1f} | {thr:,.0f} |"
+            f"{acc['test_coverage_2sigma']:.3f} | {q50:.1f} | {q10:.1f}–{q90:.1f} | {qm:.1f} | {thr:,.0f} |"
         )
         print(lines[-1], flush=True)
     lines += [
@@ -131,6 +148,14 @@ def main() -> None:
         "(24,) feature vector returning mean, latent and noisy variance of both torques, timed with "
         "`block_until_ready`, after a warm-up call. The machine is shared: compare rows of one run.",
     ]
+    if gemv:
+        lines += [
+            "",
+            "The variance term kᵀWk reads W (m × m per torque) on every query, so a single query is memory-bound. "
+            "Reference in this run, `numpy` (BLAS) computing only kᵀWk for both torques, median µs: "
+            + ", ".join(f"m = {m}: {us:.1f}" for m, us in sorted(gemv.items()))
+            + ".",
+        ]
     OUT.mkdir(exist_ok=True)
     text = "\n".join(lines) + "\n"
     (OUT / "gp.md").write_text(text)

@@ -61,7 +61,10 @@ class DatasetSpec:
 
     @property
     def key(self) -> str:
-        blob = json.dumps(self.as_dict(), sort_keys=True, default=float).encode()
+        """Cache key: a hash of :meth:`as_dict` with floats at 12 significant digits, so a value
+        typed in a config (0.000125) and the same value computed in Python (1.25e-4 + 3e-20)
+        share one data set."""
+        blob = json.dumps(_rounded(self.as_dict()), sort_keys=True, default=float).encode()
         return hashlib.sha256(blob).hexdigest()[:16]
 
     def sim_params(self) -> sim.SimParams:
@@ -72,6 +75,16 @@ class DatasetSpec:
         sp = self.scenario if self.modified_seed is None else scenarios.modified(self.scenario, self.modified_seed)
         envs = scenarios.make_envs(sp, self.robot)
         return envs if self.envs is None else scenarios.select(envs, list(self.envs), sp)
+
+
+def _rounded(v: Any) -> Any:
+    if isinstance(v, dict):
+        return {k: _rounded(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_rounded(x) for x in v]
+    if isinstance(v, float):
+        return float(f"{v:.12g}")
+    return v
 
 
 class Dataset(NamedTuple):

@@ -38,7 +38,7 @@ class FeatureSpec(NamedTuple):
 
     preview: tuple[int, ...] = (0, 5, 10)
     frame: str = "body"
-    obstacle_scale: float | None = None
+    obstacle_scale: float | None = 1.0
 
     @property
     def max_preview(self) -> int:

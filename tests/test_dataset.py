@@ -72,6 +72,10 @@ def test_interrupted_run_resumes_without_redoing_chunks(tiny, tmp_path, capsys):
 
 def test_different_settings_get_a_different_key():
     assert TINY.key != DS.DatasetSpec(**{**TINY.__dict__, "mpc": TINY.mpc._replace(horizon=8)}).key
+    # float noise below 12 significant digits (a config's 0.000125 vs a computed one) is the same data set
+    noisy = TINY.robot._replace(I_m=TINY.robot.I_m * (1 + 1e-15))
+    assert TINY.key == DS.DatasetSpec(**{**TINY.__dict__, "robot": noisy}).key
+    assert TINY.key != DS.DatasetSpec(**{**TINY.__dict__, "robot": TINY.robot._replace(I_m=1.01 * TINY.robot.I_m)}).key
     assert TINY.key != DS.DatasetSpec(**{**TINY.__dict__, "modified_seed": 1}).key
 
 

@@ -19,6 +19,8 @@ gp:
   steps: 20
   hyper_subset: null
 gpc:
+  dagger_rounds: 1
+  dagger_steps: 10
   test_fraction: 0.34
   timing_envs: 1
   timing_steps: 20

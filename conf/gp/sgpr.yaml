@@ -14,4 +14,4 @@ refine_steps: 0           # then this many Adam steps of ML-II on every point (~
 features:
   preview: [0, 5, 10]     # reference points ahead (steps) in the GP's input
   frame: body             # body (relative to the robot) | world (the paper's raw frame)
-  obstacle_scale: null    # metres: weight obstacle features by exp(-(d/scale)^2); null = raw
+  obstacle_scale: 1.0     # metres: weight obstacle features by exp(-(d/scale)^2); null = raw

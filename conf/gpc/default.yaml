@@ -2,7 +2,7 @@
 alpha: 0.0          # GPC in control while C_g < mu_m - alpha * sigma_m
 std_gate: null      # optional: back to the MPC where the GP's predictive std (N m) exceeds this
 split: env          # env | trajectory (no test reference curve in training)
-dagger_rounds: 0    # DAgger: GPC drives on the training envs, the MPC labels its states, refit
+dagger_rounds: 3    # DAgger: GPC drives on the training envs, the MPC labels its states, refit
 dagger_steps: 50    # ML-II steps of each refit, from the previous round's hyperparameters
 second_split: trajectory   # also evaluated and reported (gp_<split>, closed_loop_<split>); null: skip
 test_fraction: 0.2

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import hashlib
 import json
+import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -34,7 +36,7 @@ class GPCParams:
     std_gate: float | None = None
     split: str = "env"
     second_split: str | None = "trajectory"
-    dagger_rounds: int = 0
+    dagger_rounds: int = 3
     dagger_steps: int = 50
     test_fraction: float = 0.2
     timing_envs: int = 3
@@ -71,6 +73,43 @@ def gp_accuracy(model: gpfit.GPModel, X: np.ndarray, Y: np.ndarray) -> dict[str,
     return {"test_nrmse": float(nrmse.mean()), "test_coverage_2sigma": float(cover)}
 
 
+def cached_model(
+    cache_dir: Path, material: dict, input_dim: int, build: Callable[[], tuple[gpfit.GPModel, dict]], log=print
+) -> tuple[gpfit.GPModel, dict]:
+    """A GP cached as an orbax checkpoint under ``cache_dir/gp/<key>``, ``key`` hashing
+    ``material`` (everything that determines the model); ``build()`` makes it on a miss.
+    Returns the model and its ``gp`` metrics with ``reused`` set. A file lock makes parallel
+    sweep jobs that need the same model build it once."""
+    blob = json.dumps(material, sort_keys=True, default=str)
+    key = hashlib.sha256(blob.encode()).hexdigest()[:16]
+    path = Path(cache_dir) / "gp" / key
+    with file_lock(Path(cache_dir) / "gp" / f".{key}.lock"):
+        if (path / checkpoint.CONFIG_NAME).exists():
+            try:
+                model, saved = checkpoint.restore(path, expect_input_dim=input_dim, expect={"cache_key": key})
+                log(f"GP: reusing the model cached at {path}")
+                return model, {**saved["metadata"]["gp_metrics"], "reused": True}
+            except checkpoint.CheckpointError as e:
+                log(f"GP: cached model unusable ({e}); rebuilding")
+        model, metrics = build()
+        checkpoint.save(model, path, metadata={"cache_key": key, "gp_metrics": metrics, "material": material})
+    return model, {**metrics, "reused": False}
+
+
+def fit_metrics(cfg: gpfit.FitConfig, rep: gpfit.FitReport) -> dict[str, Any]:
+    m = {
+        "kind": cfg.kind,
+        "kernel": cfg.kernel,
+        "n_train": int(rep.n_train),
+        "n_hyper": int(rep.n_hyper),
+        "seconds": float(rep.seconds),
+        "final_objective_per_point": [float(v) for v in rep.objective[-1]],
+    }
+    if cfg.kind == "sgpr":
+        m["n_inducing"] = int(cfg.n_inducing)
+    return m
+
+
 def fit_gp(
     cache_dir: Path,
     dataset_key: str,
@@ -80,41 +119,76 @@ def fit_gp(
     feat: features.FeatureSpec,
     rows: Any,
     log=print,
-    init: Any = None,
 ) -> tuple[gpfit.GPModel, dict]:
-    """Fit (or reuse) the GP on ``X, Y``: fits are cached as orbax checkpoints under
-    ``cache_dir/gp/<key>``, the key hashing the data set, the rows used, the fit config and the
-    features, so experiments and sweep jobs that train the same GP fit it once. Returns the
-    model and its ``gp`` metrics (``seconds`` is the time of the fit that made it). ``init``:
-    hyperparameters to start from (see :func:`gpcjax.gp.fit.fit`)."""
-    blob = json.dumps(
-        {"dataset": dataset_key, "rows": np.asarray(rows).tolist(), "fit": asdict(cfg), "features": feat._asdict()},
-        sort_keys=True,
-        default=str,
-    )
-    key = hashlib.sha256(blob.encode()).hexdigest()[:16]
-    path = Path(cache_dir) / "gp" / key
-    with file_lock(Path(cache_dir) / "gp" / f".{key}.lock"):  # parallel sweep jobs: one fits
-        if (path / checkpoint.CONFIG_NAME).exists():
-            try:
-                model, saved = checkpoint.restore(path, expect_input_dim=X.shape[1], expect={"cache_key": key})
-                log(f"GP: reusing the fit cached at {path}")
-                return model, {**saved["metadata"]["gp_metrics"], "reused": True}
-            except checkpoint.CheckpointError as e:
-                log(f"GP: cached fit unusable ({e}); refitting")
-        model, rep = gpfit.fit(X, Y, cfg, init=init)
-        metrics = {
-            "kind": cfg.kind,
-            "kernel": cfg.kernel,
-            "n_train": int(rep.n_train),
-            "n_hyper": int(rep.n_hyper),
-            "seconds": float(rep.seconds),
-            "final_objective_per_point": [float(v) for v in rep.objective[-1]],
-        }
-        if cfg.kind == "sgpr":
-            metrics["n_inducing"] = int(cfg.n_inducing)
-        checkpoint.save(model, path, metadata={"cache_key": key, "gp_metrics": metrics, "features": feat._asdict()})
-    return model, {**metrics, "reused": False}
+    """Fit (or reuse) the GP on ``X, Y`` = the data set's ``rows`` with features ``feat``; cached
+    by (data set, rows, fit config, features) so experiments and sweep jobs that train the same
+    GP fit it once. ``seconds`` in the metrics is the time of the fit that made it."""
+
+    def build():
+        model, rep = gpfit.fit(X, Y, cfg)
+        return model, fit_metrics(cfg, rep)
+
+    material = {
+        "dataset": dataset_key,
+        "rows": np.asarray(rows).tolist(),
+        "fit": asdict(cfg),
+        "features": feat._asdict(),
+    }
+    return cached_model(cache_dir, material, X.shape[1], build, log)
+
+
+def train_gpc(
+    rp,
+    ds: dataset.Dataset,
+    envs_all: scenarios.Envs,
+    train: np.ndarray,
+    fit_cfg: gpfit.FitConfig,
+    feat: features.FeatureSpec,
+    gp_params: GPCParams,
+    dataset_key: str,
+    log=print,
+) -> tuple[gpfit.GPModel, dict]:
+    """The GPC's GP: fitted on the MPC data of the ``train`` rows, then ``gp_params.dagger_rounds``
+    rounds of DAgger on those environments (:func:`aggregate`), each refit starting from the
+    previous hyperparameters. The first fit and the final model are cached."""
+    Xtr, Ytr = dataset.training_arrays(ds, feat, train)
+    model, gp_metrics = fit_gp(rp.cache_dir, dataset_key, Xtr, Ytr, fit_cfg, feat, train, log)
+    R = gp_params.dagger_rounds
+    if R == 0:
+        return model, {**gp_metrics, "dagger_rounds": 0}
+
+    def build():
+        nonlocal model
+        X, Y = Xtr, Ytr
+        out: dict[str, Any] = {}
+        seconds = gp_metrics["seconds"]
+        refit_cfg = replace(fit_cfg, steps=gp_params.dagger_steps)
+        train_envs = jax.tree.map(lambda a: a[jnp.asarray(train)], envs_all)
+        for r in range(1, R + 1):
+            t0 = time.perf_counter()
+            Xa, Ya, summ = aggregate(rp, model, train_envs, feat)
+            X, Y = np.concatenate([X, Xa]), np.concatenate([Y, Ya])
+            out[f"dagger_{r}_train_collisions"] = int(summ["collision"].sum())
+            out[f"dagger_{r}_train_cost"] = float(summ["total_cost"].sum())
+            log(
+                f"DAgger round {r}/{R}: GPC on {len(train)} training envs ({out[f'dagger_{r}_train_collisions']} "
+                f"collisions), {len(Xa)} states labelled by the MPC; refitting on {len(X)} points"
+            )
+            model, rep = gpfit.fit(X, Y, refit_cfg, init=model.predictor.raw)
+            seconds += time.perf_counter() - t0
+        return model, {**fit_metrics(refit_cfg, rep), "seconds": seconds, "dagger_rounds": R, **out}
+
+    material = {
+        "dataset": dataset_key,
+        "rows": np.asarray(train).tolist(),
+        "fit": asdict(fit_cfg),
+        "features": feat._asdict(),
+        "dagger": [R, gp_params.dagger_steps],
+        "mpc": rp.mpc._asdict(),  # the labels' MPC
+        "robot": rp.robot._asdict(),
+        "cost": rp.cost._asdict(),
+    }
+    return cached_model(rp.cache_dir, material, Xtr.shape[1], build, log)
 
 
 def sim_params(rp, feat: features.FeatureSpec, n_steps: int | None = None) -> sim.SimParams:
@@ -225,38 +299,12 @@ def evaluate(
     sp = rp.scenario
     split = split or gp_params.split
     train, test = split_rows(ds, sp, split, gp_params.test_fraction, rp.seed)
-    Xtr, Ytr = dataset.training_arrays(ds, feat, train)
     Xte, Yte = dataset.training_arrays(ds, feat, test)
     log(
-        f"GP: {fit_cfg.kind}/{fit_cfg.kernel} on {len(Xtr)} points from {len(train)} environments; "
+        f"GP: {fit_cfg.kind}/{fit_cfg.kernel} on the MPC data of {len(train)} environments; "
         f"{len(test)} held out ({split} split)"
     )
-    model, gp_metrics = fit_gp(rp.cache_dir, dataset_key, Xtr, Ytr, fit_cfg, feat, train, log)
-    train_envs = jax.tree.map(lambda a: a[jnp.asarray(train)], envs_all)
-    rounds: dict[str, Any] = {"dagger_rounds": gp_params.dagger_rounds}
-    refit_cfg = replace(fit_cfg, steps=gp_params.dagger_steps)
-    for r in range(1, gp_params.dagger_rounds + 1):
-        Xa, Ya, summ = aggregate(rp, model, train_envs, feat)
-        Xtr, Ytr = np.concatenate([Xtr, Xa]), np.concatenate([Ytr, Ya])
-        rounds[f"dagger_{r}_train_collisions"] = int(summ["collision"].sum())
-        rounds[f"dagger_{r}_train_cost"] = float(summ["total_cost"].sum())
-        log(
-            f"DAgger round {r}/{gp_params.dagger_rounds}: GPC on {len(train)} training envs "
-            f"({rounds[f'dagger_{r}_train_collisions']} collisions), {len(Xa)} states labelled by the MPC; "
-            f"refitting on {len(Xtr)} points"
-        )
-        model, gp_metrics = fit_gp(
-            rp.cache_dir,
-            dataset_key,
-            Xtr,
-            Ytr,
-            refit_cfg,
-            feat,
-            {"train": train.tolist(), "dagger_round": r},
-            log,
-            init=model.predictor.raw,
-        )
-    gp_metrics.update(rounds)
+    model, gp_metrics = train_gpc(rp, ds, envs_all, train, fit_cfg, feat, gp_params, dataset_key, log)
     acc = gp_accuracy(model, Xte, Yte)
     gp_metrics.update(acc)
     log(f"GP held-out: NRMSE {acc['test_nrmse']:.3f}, ±2σ coverage {acc['test_coverage_2sigma']:.3f}")

@@ -15,7 +15,7 @@ directory ``metrics.json`` (computed keys only), ``report.md`` and ``figures/*.p
   environments beside the MPC's.
 
 ``table3``, ``timing`` and ``showcase`` use the GP of the default pipeline's split (fitted once
-and cached, see :func:`gpcjax.experiments.closed_loop.fit_gp`).
+and cached, see :func:`gpcjax.experiments.closed_loop.train_gpc`).
 """
 
 from __future__ import annotations
@@ -165,11 +165,13 @@ def envs_rows_of(envs: scenarios.Envs, env_ids) -> np.ndarray:
 
 
 def split_fit(rp: RunParams, ds: dataset.Dataset) -> tuple[np.ndarray, np.ndarray, gpfit.GPModel, dict]:
-    """(train rows, test rows, GP, gp metrics) of the default pipeline's split (cached fit)."""
+    """(train rows, test rows, GP, gp metrics) of the default pipeline's split: the same GPC as
+    the pipeline's (DAgger included), from the cache when the pipeline ran before."""
     train, test = closed_loop.split_rows(ds, rp.scenario, rp.gpc.split, rp.gpc.test_fraction, rp.seed)
-    Xtr, Ytr = dataset.training_arrays(ds, rp.features, train)
-    log(f"GP: {rp.gp.kind}/{rp.gp.kernel} on {len(Xtr)} points of {len(train)} environments ({rp.gpc.split} split)")
-    model, gm = closed_loop.fit_gp(rp.cache_dir, dataset_spec(rp).key, Xtr, Ytr, rp.gp, rp.features, train, log)
+    log(f"GP: {rp.gp.kind}/{rp.gp.kernel} on {len(train)} environments ({rp.gpc.split} split)")
+    model, gm = closed_loop.train_gpc(
+        rp, ds, build_envs(rp), train, rp.gp, rp.features, rp.gpc, dataset_spec(rp).key, log
+    )
     Xte, Yte = dataset.training_arrays(ds, rp.features, test)
     gm.update(closed_loop.gp_accuracy(model, Xte, Yte))
     return train, test, model, gm

@@ -258,8 +258,8 @@ def fit(
     Ys = (jnp.asarray(Y) - sc.y_mean) / sc.y_std
     d, o = Xs.shape[1], Ys.shape[1]
     if cfg.kind == "sgpr":
-        init = kmeans if cfg.inducing_init == "kmeans" else farthest_points
-        Z = jax.jit(init, static_argnums=(1, 2))(Xs, cfg.n_inducing, cfg.seed)
+        z_init = kmeans if cfg.inducing_init == "kmeans" else farthest_points
+        Z = jax.jit(z_init, static_argnums=(1, 2))(Xs, cfg.n_inducing, cfg.seed)
     else:
         Z = jnp.zeros((0, d))
     n = Xs.shape[0]

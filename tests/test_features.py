@@ -1,0 +1,73 @@
+"""GP input features: invariances of the body frame, the obstacle proximity weighting, batching."""
+
+import jax.numpy as jnp
+import numpy as np
+
+from gpcjax import features
+
+rng = np.random.default_rng(0)
+
+
+def scene(n_ref=11):
+    x = rng.normal(size=10)
+    ref = rng.normal(size=(n_ref, 8))
+    obs = rng.normal(size=4)
+    return x, ref, obs
+
+
+def rigid(x, ref, obs, a, t):
+    """The same scene rotated by ``a`` and shifted by ``t`` (positions, headings, velocities)."""
+    R = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+    x2 = x.copy()
+    x2[:2] = R @ x[:2] + t
+    x2[2] += a
+    x2[5:7] = R @ x[5:7]
+    ref2 = ref.copy()
+    ref2[:, :2] = ref[:, :2] @ R.T + t
+    ref2[:, 2] += a
+    ref2[:, 3:5] = ref[:, 3:5] @ R.T
+    ref2[:, 6:8] = ref[:, 6:8] @ R.T
+    obs2 = obs.copy()
+    obs2[:2] = R @ obs[:2] + t
+    obs2[2:] = R @ obs[2:]
+    return x2, ref2, obs2
+
+
+def test_body_features_are_invariant_to_rigid_motions_world_features_are_not():
+    x, ref, obs = scene()
+    x2, ref2, obs2 = rigid(x, ref, obs, 0.7, np.array([3.0, -2.0]))
+    for scale in (None, 1.0):
+        body = features.FeatureSpec(obstacle_scale=scale)
+        np.testing.assert_allclose(
+            features.features(body, x, ref, obs), features.features(body, x2, ref2, obs2), atol=1e-12
+        )
+    world = features.FeatureSpec(frame="world")
+    assert not np.allclose(features.features(world, x, ref, obs), features.features(world, x2, ref2, obs2))
+    assert features.features(world, x, ref, obs).shape == (world.dim,)
+
+
+def test_proximity_weight_fades_far_obstacles_and_keeps_near_ones():
+    x, ref, obs = scene()
+    raw = features.FeatureSpec(obstacle_scale=None)
+    w1 = features.FeatureSpec(obstacle_scale=1.0)
+    near = obs.copy()
+    near[:2] = x[:2]  # on the robot: weight exp(0) = 1
+    np.testing.assert_allclose(features.features(w1, x, ref, near), features.features(raw, x, ref, near), atol=1e-15)
+    far = obs.copy()
+    far[:2] = x[:2] + np.array([6.0, 0.0])  # 6 m away: weight e^-36
+    f_raw, f_w = features.features(raw, x, ref, far), features.features(w1, x, ref, far)
+    np.testing.assert_allclose(f_w[-4:], np.exp(-36.0) * f_raw[-4:], rtol=1e-9)
+    np.testing.assert_allclose(f_w[:-4], f_raw[:-4])  # robot and reference features untouched
+
+
+def test_batch_equals_per_point_features():
+    spec = features.FeatureSpec()
+    xs, refs, obss = zip(*(scene() for _ in range(6)))
+    X = features.batch(
+        spec,
+        jnp.asarray(np.stack(xs)).reshape(2, 3, 10),
+        jnp.asarray(np.stack(refs)).reshape(2, 3, 11, 8),
+        jnp.asarray(np.stack(obss)).reshape(2, 3, 4),
+    )
+    ref = np.stack([features.features(spec, a, b, c) for a, b, c in zip(xs, refs, obss)])
+    np.testing.assert_allclose(X, ref, atol=1e-13)

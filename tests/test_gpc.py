@@ -1,0 +1,104 @@
+"""The GP policy, the switching supervisor (eq:cg, eq:switch_condition) and the DAgger shadow
+policy against the plain MPC / GPC closed loops they are built from."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from gpcjax import features, gpc, mpc, scenarios, sim
+from gpcjax.cost import CostParams
+from gpcjax.dynamics import DDMRParams
+from gpcjax.gp import fit as gpfit
+
+FEAT = features.FeatureSpec(obstacle_scale=1.0)
+MP = mpc.MPCParams(iters=4)
+T = 12
+
+
+@pytest.fixture(scope="module")
+def setup():
+    sp = scenarios.ScenarioParams(trajectories=("lemniscate_1", "ellipse_1", "sine_1"), pad=20)
+    envs = scenarios.select(scenarios.make_envs(sp), [0, 3], sp)
+    robot, cp = DDMRParams(), CostParams()
+    spm = sim.SimParams(dt=sp.dt, n_steps=T, preview=MP.horizon, tau_max=MP.tau_max)
+    rec_m = sim.rollout(mpc.mpc_policy(MP), (robot, cp), envs, robot, cp, spm)
+    # a small exact GP of the MPC's own first steps: any fitted model serves these tests
+    X = np.asarray(features.batch(FEAT, rec_m.x[:, :T], rec_m.obs_ref, rec_m.obstacle[:, :T]))
+    Y = np.asarray(rec_m.tau).reshape(-1, 2)
+    model, _ = gpfit.fit(X, Y, gpfit.FitConfig(kind="exact", steps=10, hyper_subset=None), progress=False)
+    return envs, robot, cp, spm, rec_m, model
+
+
+def sup_params(model, robot, cp, alpha, gate=np.inf, mu=1.0, sigma=1.0):
+    return gpc.SupervisorParams(
+        gp=model,
+        mpc=(robot, cp),
+        mu_m=jnp.asarray(mu),
+        sigma_m=jnp.asarray(sigma),
+        alpha=jnp.asarray(alpha),
+        std_gate=jnp.asarray(gate),
+    )
+
+
+def test_gpc_torque_is_the_clipped_batched_gp_mean(setup):
+    envs, robot, cp, spm, _, model = setup
+    rec = sim.rollout(gpc.gpc_policy(FEAT, MP.tau_max), model, envs, robot, cp, spm)
+    X = features.batch(FEAT, rec.x[:, :T], rec.obs_ref, rec.obstacle[:, :T])
+    mu, _, var = gpfit.predict(model, X)
+    np.testing.assert_allclose(np.asarray(rec.tau).reshape(-1, 2), np.clip(mu, -MP.tau_max, MP.tau_max), atol=1e-12)
+    np.testing.assert_allclose(np.asarray(rec.info["var"]).reshape(-1, 2), var, rtol=1e-9)
+
+
+def test_supervisor_reduces_to_mpc_or_gpc_and_follows_its_rule(setup):
+    envs, robot, cp, spm, rec_m, model = setup
+    pol = gpc.supervisor_policy(FEAT, MP)
+    never = sim.rollout(pol, sup_params(model, robot, cp, alpha=0.0, gate=1e-12), envs, robot, cp, spm)
+    np.testing.assert_allclose(never.x, rec_m.x, atol=1e-12)
+    assert not np.asarray(never.info["use_gpc"]).any()
+    rec_g = sim.rollout(gpc.gpc_policy(FEAT, MP.tau_max), model, envs, robot, cp, spm)
+    always = sim.rollout(pol, sup_params(model, robot, cp, alpha=-1e9), envs, robot, cp, spm)
+    np.testing.assert_allclose(always.x, rec_g.x, atol=1e-12)
+    # an intermediate threshold: the recorded decisions are eq:switch_condition on the recorded C_g
+    sigma, alpha = 0.5, 0.2
+    mu = float(np.median(np.asarray(rec_m.cost)[:, :T])) + alpha * sigma  # threshold: the MPC's median cost
+    mixed = sim.rollout(pol, sup_params(model, robot, cp, alpha, mu=mu, sigma=sigma), envs, robot, cp, spm)
+    use = np.asarray(mixed.info["use_gpc"])
+    np.testing.assert_array_equal(use, np.asarray(mixed.info["c_g"]) < mu - alpha * sigma)
+    assert 0 < use.mean() < 1
+    tau = np.asarray(mixed.tau)
+    np.testing.assert_allclose(tau[~use], np.asarray(mixed.info["tau_mpc"])[~use], atol=1e-12)
+    mu, _, _ = gpfit.predict(model, features.batch(FEAT, mixed.x[:, :T], mixed.obs_ref, mixed.obstacle[:, :T]))
+    gp_tau = np.clip(np.asarray(mu).reshape(tau.shape), -MP.tau_max, MP.tau_max)
+    np.testing.assert_allclose(tau[use], gp_tau[use], atol=1e-12)
+
+
+def test_shadow_policy_drives_like_the_gpc_and_labels_with_the_mpc(setup):
+    envs, robot, cp, spm, rec_m, model = setup
+    rec_g = sim.rollout(gpc.gpc_policy(FEAT, MP.tau_max), model, envs, robot, cp, spm)
+    rec_s = sim.rollout(gpc.shadow_policy(FEAT, MP), sup_params(model, robot, cp, 0.0), envs, robot, cp, spm)
+    np.testing.assert_allclose(rec_s.x, rec_g.x, atol=1e-12)
+    # the first label is the MPC's first decision (same state, same cold warm start)
+    np.testing.assert_allclose(rec_s.info["tau_mpc"][:, 0], rec_m.tau[:, 0], atol=1e-12)
+    # a later label: the MPC solved at the GPC's state, from the warm start the applied inputs left
+    t = 5
+    obs = sim.observe(scenarios.Envs(*(a[0] for a in envs)), rec_s.x[0, t], jnp.asarray(t), spm.preview)
+    U_prev = rec_s.tau[0, :t] / MP.tau_max
+    state = mpc.MPCState(U=jnp.zeros((MP.horizon, 2)), u_prev=jnp.zeros(2))
+    for k in range(t):  # the shadow MPC's warm start follows the applied (GPC) inputs
+        state = mpc.MPCState(U=mpc.shift(state.U).at[0].set(U_prev[k]), u_prev=U_prev[k])
+    tau, _, _ = mpc.mpc_policy(MP).apply((robot, cp), state, obs)
+    np.testing.assert_allclose(rec_s.info["tau_mpc"][0, t], tau, atol=1e-10)
+
+
+@pytest.mark.parametrize("kind", ["exact", "sgpr"])
+def test_fit_starts_from_given_hyperparameters(setup, kind):
+    *_, model = setup
+    rng = np.random.default_rng(1)
+    X, Y = rng.normal(size=(80, FEAT.dim)), rng.normal(size=(80, 2))
+    cfg = gpfit.FitConfig(kind=kind, n_inducing=16, steps=1, lr=0.01, hyper_subset=None)
+    m2, _ = gpfit.fit(X, Y, cfg, progress=False, init=model.predictor.raw)
+    # one Adam step moves every unconstrained parameter by at most about lr
+    for a, b in zip(model.predictor.raw, m2.predictor.raw):
+        assert np.max(np.abs(np.asarray(a) - np.asarray(b))) <= 0.0101
+    with pytest.raises(ValueError, match="init hyperparameters"):
+        gpfit.fit(X[:, :5], Y, cfg, progress=False, init=model.predictor.raw)
