@@ -38,10 +38,16 @@ def overrides(job: Path) -> dict[str, str]:
     return dict(item.split("=", 1) for item in items if "=" in item)
 
 
+def _job_order(job: Path) -> tuple[int, str]:
+    """Hydra's job number first (``10_…`` after ``9_…``), then the name."""
+    head = job.name.split("_", 1)[0]
+    return (int(head) if head.isdigit() else 1 << 30, job.name)
+
+
 def collect(sweep_dir: Path) -> tuple[list[str], list[str], list[dict[str, Any]]]:
     """(override columns, metric columns, rows) of every job folder (one holding ``.hydra/``)
     under ``sweep_dir``."""
-    jobs = sorted({p.parent.parent for p in Path(sweep_dir).glob("**/.hydra/overrides.yaml")})
+    jobs = sorted({p.parent.parent for p in Path(sweep_dir).glob("**/.hydra/overrides.yaml")}, key=_job_order)
     if not jobs:
         raise FileNotFoundError(f"no Hydra job folders (.hydra/overrides.yaml) under {sweep_dir}")
     rows, ov_cols, m_cols = [], [], []

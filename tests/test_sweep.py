@@ -43,7 +43,7 @@ def test_multirun_with_joblib_and_summary(tmp_path, smoke_cache, smoke_run):
 
 
 def test_summary_marks_a_failed_job(tmp_path):
-    for i, ok in enumerate((True, False)):
+    for i, ok in ((2, True), (10, False)):  # job 10 sorts after job 2
         job = tmp_path / f"{i}_gpc.alpha={i}"
         (job / ".hydra").mkdir(parents=True)
         (job / ".hydra" / "overrides.yaml").write_text(f"- gpc.alpha={i}\n")
