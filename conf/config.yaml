@@ -22,5 +22,8 @@ hydra:
     subdir: ${hydra.job.num}_${hydra.job.override_dirname}
   job:
     chdir: false
+    config:
+      override_dirname:
+        exclude_keys: [cache_dir, figures, hydra.sweep.dir]   # paths do not belong in job folder names
   launcher:
     n_jobs: 2         # parallel sweep jobs; each also uses every core via XLA, so 2 fits this machine

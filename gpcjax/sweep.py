@@ -53,7 +53,7 @@ def collect(sweep_dir: Path) -> tuple[list[str], list[str], list[dict[str, Any]]
     rows, ov_cols, m_cols = [], [], []
     for job in jobs:
         ov = overrides(job)
-        row: dict[str, Any] = {"job": job.name, **ov}
+        row: dict[str, Any] = {"job": str(job.relative_to(sweep_dir)), **ov}
         mfile = job / "metrics.json"
         if mfile.exists():
             row["status"] = "ok"

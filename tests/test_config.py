@@ -47,12 +47,15 @@ def test_smoke_pipeline_writes_metrics_and_figures(smoke_run: Path):
     d = metrics["dataset"]
     assert d["n_samples"] == d["n_envs"] * d["n_steps"] == 360
     assert 0 <= d["mpc_collisions"] <= 6
-    assert metrics["gp"]["kind"] == "sgpr" and metrics["gp"]["n_train"] == 240
+    gp = metrics["gp"]
+    # 240 MPC samples of the 4 training envs, plus 240 states of one DAgger round labelled by the MPC
+    assert gp["kind"] == "sgpr" and gp["dagger_rounds"] == 1 and gp["n_train"] == 480
+    assert 0 <= gp["dagger_1_train_collisions"] <= 4
     assert 0.0 <= metrics["gp"]["test_coverage_2sigma"] <= 1.0
     cl = metrics["closed_loop"]
     assert cl["test_envs"] == 2 and cl["cost_ratio_median"] > 0 and cl["split"] == "env"
     assert metrics["closed_loop_trajectory"]["split"] == "trajectory"  # the second split, reported too
-    assert metrics["gp_trajectory"]["n_train"] == 240
+    assert metrics["gp_trajectory"]["n_train"] == 480
     assert 0.0 <= cl["supervised_gpc_share"] <= 1.0
     t = metrics["timing"]
     assert t["mpc_step_ms_mean"] > 0 and t["gpc_step_ms_mean"] > 0
