@@ -11,7 +11,7 @@ Writes ``benchmarks/results/gp.md`` (and prints it). For each configuration, on 
   over repeated calls after compilation, and its spread;
 * batched throughput: points per second of one jitted call on every held-out point.
 
-Usage: ``python benchmarks/gp.py [--quick] [--queries 2000]``. The data set is generated
+Usage: ``python benchmarks/gp.py [--quick] [--queries 2000] [--only 1,4 --out gp_m256.md]``. The data set is generated
 (~40 s) or reused from ``runs/cache/datasets``.
 """
 
@@ -49,6 +49,7 @@ CONFIGS: list[tuple[str, gpfit.FitConfig, int | None]] = [
         dataclasses.replace(BASE, optimizer="lbfgs", steps=30),
         None,
     ),
+    ("SGPR m=256, ML-II on a 6,000 subset", dataclasses.replace(BASE, n_inducing=256), None),
 ]
 
 
@@ -95,6 +96,7 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="fewer ML-II steps (30) for a fast look")
     ap.add_argument("--queries", type=int, default=2000, help="single queries timed per model")
     ap.add_argument("--only", default="", help="comma list of config indices to run (default: all)")
+    ap.add_argument("--out", default="gp.md", help="results file name under benchmarks/results/")
     args = ap.parse_args()
     spec = dataset.DatasetSpec(
         robot=DDMRParams(), scenario=scenarios.ScenarioParams(), cost=CostParams(), mpc=MPCParams()
@@ -158,7 +160,7 @@ def main() -> None:
         ]
     OUT.mkdir(exist_ok=True)
     text = "\n".join(lines) + "\n"
-    (OUT / "gp.md").write_text(text)
+    (OUT / args.out).write_text(text)
     print(text)
 
 
