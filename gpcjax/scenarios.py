@@ -298,6 +298,11 @@ def select(envs: Envs, which: int | str | Sequence[int | str], sp: ScenarioParam
         if hit.size == 0:
             raise ValueError(f"environment {w} is not in this batch")
         rows.append(int(hit[0]))
+    return take(envs, rows)
+
+
+def take(envs: Envs, rows) -> Envs:
+    """The batch rows ``rows`` (positions in this batch, not environment ids) of ``envs``."""
     idx = jnp.asarray(rows)
     return jax.tree.map(lambda a: a[idx], envs)
 

@@ -163,7 +163,7 @@ def train_gpc(
         out: dict[str, Any] = {}
         seconds = gp_metrics["seconds"]
         refit_cfg = replace(fit_cfg, steps=gp_params.dagger_steps)
-        train_envs = jax.tree.map(lambda a: a[jnp.asarray(train)], envs_all)
+        train_envs = scenarios.take(envs_all, train)
         for r in range(1, R + 1):
             t0 = time.perf_counter()
             Xa, Ya, summ = aggregate(rp, model, train_envs, feat)
@@ -310,7 +310,7 @@ def evaluate(
     log(f"GP held-out: NRMSE {acc['test_nrmse']:.3f}, ±2σ coverage {acc['test_coverage_2sigma']:.3f}")
 
     # closed loops on the held-out environments
-    test_envs = jax.tree.map(lambda a: a[jnp.asarray(test)], envs_all)
+    test_envs = scenarios.take(envs_all, test)
     runs = closed_loops(rp, model, ds.cost[train], test_envs, feat, gp_params)
     s_g, s_s = runs["gpc"], runs["sup"]
     rec_g, rec_s = runs["rec_gpc"], runs["rec_sup"]

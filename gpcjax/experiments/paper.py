@@ -26,7 +26,6 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -154,14 +153,9 @@ def closed_loop_summary(rows: list[dict]) -> dict[str, Any]:
     }
 
 
-def take(envs: scenarios.Envs, idx) -> scenarios.Envs:
-    return jax.tree.map(lambda a: a[jnp.asarray(idx)], envs)
-
-
-def envs_rows_of(envs: scenarios.Envs, env_ids) -> np.ndarray:
-    """Positions in ``envs`` of the environment ids ``env_ids``."""
-    ids = np.asarray(envs.env_id)
-    return np.array([int(np.nonzero(ids == e)[0][0]) for e in env_ids])
+def pick(rp: RunParams, envs: scenarios.Envs, env_ids) -> scenarios.Envs:
+    """The environments with ids ``env_ids`` (e.g. ``ds.env_id[rows]``) out of ``envs``."""
+    return scenarios.select(envs, [int(i) for i in np.atleast_1d(env_ids)], rp.scenario)
 
 
 def split_fit(rp: RunParams, ds: dataset.Dataset) -> tuple[np.ndarray, np.ndarray, gpfit.GPModel, dict]:
@@ -207,7 +201,7 @@ def s1(rp: RunParams, run_dir: Path) -> dict:
     acc_tr = closed_loop.gp_accuracy(model, X[:h], Y[:h])
     # the GPC in closed loop over the second half, from the MPC's state at step h
     envs = build_envs(rp)
-    one = take(envs, envs_rows_of(envs, [e]))
+    one = pick(rp, envs, [e])
     shifted = scenarios.time_shift(one, jnp.array([h]), rp.scenario.dt, rp.robot)._replace(
         x0=jnp.asarray(ds.x[r, h])[None]
     )
@@ -315,8 +309,8 @@ def s5(rp: RunParams, run_dir: Path) -> dict:
     ep = rp.experiment
     if ep.n_train + ep.n_test > ds.n_envs:
         raise ValueError(f"experiment.n_train + n_test = {ep.n_train + ep.n_test} exceeds the {ds.n_envs} environments")
-    pick = np.random.default_rng(rp.seed).choice(ds.n_envs, ep.n_train + ep.n_test, replace=False)
-    train, test = np.sort(pick[: ep.n_train]), np.sort(pick[ep.n_train :])
+    chosen = np.random.default_rng(rp.seed).choice(ds.n_envs, ep.n_train + ep.n_test, replace=False)
+    train, test = np.sort(chosen[: ep.n_train]), np.sort(chosen[ep.n_train :])
     feat = rp.features
     Xtr, Ytr = dataset.training_arrays(ds, feat, train)
     Xte, Yte = dataset.training_arrays(ds, feat, test)
@@ -325,7 +319,7 @@ def s5(rp: RunParams, run_dir: Path) -> dict:
     model, gm = closed_loop.fit_gp(rp.cache_dir, dataset_spec(rp).key, Xtr, Ytr, cfg, feat, train, log)
     mu, sd, acc = open_loop(model, Xte, Yte)
     envs = build_envs(rp)
-    test_envs = take(envs, envs_rows_of(envs, ds.env_id[test]))
+    test_envs = pick(rp, envs, ds.env_id[test])
     runs = closed_loop.closed_loops(rp, model, ds.cost[train], test_envs, feat, rp.gpc)
     rows = closed_loop_rows(rp, names, ds.env_id[test], ds.total_cost[test], ds.min_obstacle_distance[test], runs)
     cl = closed_loop_summary(rows)
@@ -380,7 +374,12 @@ def table3(rp: RunParams, run_dir: Path) -> dict:
     rows_ds = np.concatenate([seen, held])
     envs = build_envs(rp)
     runs = closed_loop.closed_loops(
-        rp, model, ds.cost[train], take(envs, envs_rows_of(envs, ds.env_id[rows_ds])), rp.features, rp.gpc
+        rp,
+        model,
+        ds.cost[train],
+        pick(rp, envs, ds.env_id[rows_ds]),
+        rp.features,
+        rp.gpc,
     )
     rows = closed_loop_rows(
         rp, names, ds.env_id[rows_ds], ds.total_cost[rows_ds], ds.min_obstacle_distance[rows_ds], runs
@@ -418,7 +417,8 @@ def timing_exp(rp: RunParams, run_dir: Path) -> dict:
     envs = build_envs(rp)
     k = min(rp.gpc.timing_envs, len(test))
     n = min(rp.gpc.timing_steps, ds.n_steps)
-    rows = [closed_loop.row(envs, int(i)) for i in envs_rows_of(envs, ds.env_id[test[:k]])]
+    picked = pick(rp, envs, ds.env_id[test[:k]])
+    rows = [closed_loop.row(picked, i) for i in range(k)]
     log(f"timing: MPC and GPC, {n} steps in each of {k} held-out environments, one at a time")
     t0 = time.perf_counter()
     t_m, t_g = closed_loop.timing_runs(rp, model, rp.features, rows, n)
@@ -518,7 +518,12 @@ def showcase(rp: RunParams, run_dir: Path) -> dict:
     rows_ds = np.array([env_row(ds, rp, n) for n in present])
     envs = build_envs(rp)
     runs = closed_loop.closed_loops(
-        rp, model, ds.cost[train], take(envs, envs_rows_of(envs, ds.env_id[rows_ds])), rp.features, rp.gpc
+        rp,
+        model,
+        ds.cost[train],
+        pick(rp, envs, ds.env_id[rows_ds]),
+        rp.features,
+        rp.gpc,
     )
     rows = closed_loop_rows(
         rp, names, ds.env_id[rows_ds], ds.total_cost[rows_ds], ds.min_obstacle_distance[rows_ds], runs
