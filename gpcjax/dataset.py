@@ -125,6 +125,11 @@ class Dataset(NamedTuple):
         return self.x.shape[1]
 
 
+def path(ds: Dataset, r: int) -> np.ndarray:
+    """The MPC's closed-loop states (T+1, 10) of row ``r``, the final state included."""
+    return np.concatenate([ds.x[r], ds.x_final[r][None]])
+
+
 def training_arrays(
     ds: Dataset, spec: features.FeatureSpec, envs: Sequence[int] | None = None, steps: slice | None = None
 ) -> tuple[np.ndarray, np.ndarray]:

@@ -87,10 +87,11 @@ def torque_figure(
     )
 
 
-def closed_loop_rows(
-    rp: RunParams, names: list[str], env_ids: np.ndarray, mpc_cost: np.ndarray, mpc_dmin: np.ndarray, runs: dict
-) -> list[dict[str, Any]]:
-    """Per-environment comparison rows (MPC, GPC alone, supervisor) of :func:`closed_loops` output."""
+def closed_loop_rows(names: list[str], ds: dataset.Dataset, rows, runs: dict) -> list[dict[str, Any]]:
+    """Per-environment comparison rows: the MPC of ``ds`` rows ``rows`` beside the GPC alone and
+    the supervisor of :func:`closed_loops` output on the same environments (same order)."""
+    rows = np.atleast_1d(rows)
+    env_ids, mpc_cost, mpc_dmin = ds.env_id[rows], ds.total_cost[rows], ds.min_obstacle_distance[rows]
     g, s = runs["gpc"], runs["sup"]
     return [
         {
@@ -207,7 +208,7 @@ def s1(rp: RunParams, run_dir: Path) -> dict:
     )
     runs = closed_loop.closed_loops(rp, model, ds.cost[r, :h], shifted, feat, rp.gpc, n_steps=T - h)
     mpc_cost = float(ds.cost[r, h:].sum() + final_cost(ds, r))
-    x_mpc = np.concatenate([ds.x[r, h:], ds.x_final[r][None]])
+    x_mpc = dataset.path(ds, r)[h:]
     mpc_dmin = float(np.linalg.norm(x_mpc[:-1, :2] - ds.obstacle[r, h:, :2], axis=1).min())
     g = runs["gpc"]
     m = {
@@ -275,7 +276,7 @@ def s2(rp: RunParams, run_dir: Path) -> dict:
     mu, sd, acc = open_loop(model, Xte, Yte)
     env_m = spec_m.make_envs()
     runs = closed_loop.closed_loops(rp, model, ds.cost[r], env_m, feat, rp.gpc)
-    rows = closed_loop_rows(rp, names, [e], ds_m.total_cost, ds_m.min_obstacle_distance, runs)
+    rows = closed_loop_rows(names, ds_m, [0], runs)
     m = {**rows[0], "modified_seed": rp.seed + 1, "gp_kind": cfg.kind, **acc}
     log(
         f"s2: modified env NRMSE {acc['test_nrmse']:.3f}, coverage {acc['test_coverage_2sigma']:.3f}; "
@@ -286,8 +287,8 @@ def s2(rp: RunParams, run_dir: Path) -> dict:
     if rp.figures:
         figs = run_dir / "figures"
         torque_figure(figs / "s2_torques.png", ds_m.time, Yte, mu, sd, f"s2: trained on {names[e]}, tested modified")
-        x_m = np.concatenate([ds_m.x[0], ds_m.x_final[0][None]])
-        x_orig = np.concatenate([ds.x[r], ds.x_final[r][None]])
+        x_m = dataset.path(ds_m, 0)
+        x_orig = dataset.path(ds, r)
         plots.environment(
             ds_m.ref[0, :, 0],
             ds_m.obstacle[0],
@@ -321,7 +322,7 @@ def s5(rp: RunParams, run_dir: Path) -> dict:
     envs = build_envs(rp)
     test_envs = pick(rp, envs, ds.env_id[test])
     runs = closed_loop.closed_loops(rp, model, ds.cost[train], test_envs, feat, rp.gpc)
-    rows = closed_loop_rows(rp, names, ds.env_id[test], ds.total_cost[test], ds.min_obstacle_distance[test], runs)
+    rows = closed_loop_rows(names, ds, test, runs)
     cl = closed_loop_summary(rows)
     m = {
         "train_envs": [names[int(i)] for i in ds.env_id[train]],
@@ -381,9 +382,7 @@ def table3(rp: RunParams, run_dir: Path) -> dict:
         rp.features,
         rp.gpc,
     )
-    rows = closed_loop_rows(
-        rp, names, ds.env_id[rows_ds], ds.total_cost[rows_ds], ds.min_obstacle_distance[rows_ds], runs
-    )
+    rows = closed_loop_rows(names, ds, rows_ds, runs)
     for i, r in enumerate(rows):
         r["seen_in_training"] = i < len(seen)
     out = {"rows": rows}
@@ -525,15 +524,13 @@ def showcase(rp: RunParams, run_dir: Path) -> dict:
         rp.features,
         rp.gpc,
     )
-    rows = closed_loop_rows(
-        rp, names, ds.env_id[rows_ds], ds.total_cost[rows_ds], ds.min_obstacle_distance[rows_ds], runs
-    )
+    rows = closed_loop_rows(names, ds, rows_ds, runs)
     for r, i in zip(rows, rows_ds):
         r["seen_in_training"] = bool(i in train)
     for i, (n, r) in enumerate(zip(present, rows)):
         log(f"showcase {n} ({'seen' if r['seen_in_training'] else 'held out'}): GPC/MPC {r['cost_ratio']:.3f}")
         if rp.figures:
-            x_mpc = np.concatenate([ds.x[rows_ds[i]], ds.x_final[rows_ds[i]][None]])
+            x_mpc = dataset.path(ds, rows_ds[i])
             plots.environment(
                 ds.ref[rows_ds[i], :, 0],
                 ds.obstacle[rows_ds[i]],

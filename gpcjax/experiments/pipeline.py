@@ -107,7 +107,7 @@ def dataset_stage(rp: RunParams, run_dir: Path, figures: bool | None = None) -> 
         for name in SHOWCASE:
             if name in names and names.index(name) in ds.env_id:
                 r = int(np.nonzero(ds.env_id == names.index(name))[0][0])
-                x = np.concatenate([ds.x[r], ds.x_final[r][None]])
+                x = dataset.path(ds, r)
                 plots.environment(
                     ds.ref[r, :, 0],
                     ds.obstacle[r],
@@ -153,7 +153,7 @@ def gpc_stage(rp: RunParams, ds: dataset.Dataset, envs: scenarios.Envs, run_dir:
         r = int(test[0])
         e = int(ds.env_id[r])
         rec = res["rec_gpc"]
-        x_mpc = np.concatenate([ds.x[r], ds.x_final[r][None]])
+        x_mpc = dataset.path(ds, r)
         plots.environment(
             ds.ref[r, :, 0],
             ds.obstacle[r],
