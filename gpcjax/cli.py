@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
@@ -10,6 +11,7 @@ from omegaconf import DictConfig, OmegaConf
 
 import gpcjax  # noqa: F401  (float64)
 from gpcjax.config import ConfigError, parse
+from gpcjax.dataset import GenerationStalled
 
 CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
 
@@ -43,5 +45,10 @@ def main(cfg: DictConfig) -> float | None:
     except ConfigError as e:
         print(f"config error: {e}", file=sys.stderr)
         sys.exit(2)
+    except GenerationStalled as e:
+        # the stuck computation still holds XLA's threads: leave without waiting for them
+        print(f"stalled: {e}", file=sys.stderr, flush=True)
+        sys.stdout.flush()
+        os._exit(3)
     cl = metrics.get("closed_loop", {})
     return cl.get("cost_ratio_median")

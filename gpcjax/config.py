@@ -193,17 +193,26 @@ MPC_CHECKS: dict[str, Check] = {
 }
 
 
-def parse_mpc(section: Mapping[str, Any] | None, dt: float, tau_max: float) -> tuple[mpc.MPCParams, int]:
-    """``mpc`` group → (MPCParams with the scenario's dt and the torque bound, chunk_steps)."""
+def parse_mpc(section: Mapping[str, Any] | None, dt: float, tau_max: float):
+    """``mpc`` group → (MPCParams with the scenario's dt and the torque bound, chunk_steps,
+    the data-set generation :class:`~gpcjax.dataset.Watchdog`)."""
+    from gpcjax.dataset import Watchdog
+
     section = dict(section or {})
     chunk = _coerce("mpc.chunk_steps", int, section.pop("chunk_steps", 50))
     if chunk < 1:
         raise ConfigError(f"mpc.chunk_steps: must be >= 1, got {chunk}")
+    wd = {}
+    for key, field in (("stall_factor", "factor"), ("stall_floor_s", "floor_s"), ("heartbeat_s", "heartbeat_s")):
+        v = _coerce(f"mpc.{key}", float, section.pop(key, Watchdog._field_defaults[field]))
+        if not v > 0:
+            raise ConfigError(f"mpc.{key}: must be > 0, got {v}")
+        wd[field] = v
     for k in ("dt", "tau_max"):
         if k in section:
             raise ConfigError(f"mpc.{k}: set {'scenario.dt' if k == 'dt' else 'tau_max'} instead")
     mp = build(mpc.MPCParams, section, "mpc", MPC_CHECKS)._replace(dt=dt, tau_max=tau_max)
-    return mp, chunk
+    return mp, chunk, Watchdog(**wd)
 
 
 def parse_gp(section: Mapping[str, Any] | None):
@@ -320,6 +329,7 @@ class RunParams:
     envs: list[int] | None
     mpc: mpc.MPCParams
     chunk_steps: int
+    watchdog: Any
     gp: Any
     features: Any
     gpc: Any
@@ -337,7 +347,7 @@ def parse(cfg: Mapping[str, Any]) -> RunParams:
     if tau_max <= 0:
         raise ConfigError(f"tau_max: must be > 0, got {tau_max!r}")
     exp = parse_experiment(cfg.get("experiment"), sp)
-    mp, chunk = parse_mpc(cfg.get("mpc"), sp.dt, tau_max)
+    mp, chunk, watchdog = parse_mpc(cfg.get("mpc"), sp.dt, tau_max)
     gp_cfg, feat = parse_gp(cfg.get("gp"))
     if feat.max_preview > mp.horizon:
         raise ConfigError(f"gp.features.preview: offsets up to {feat.max_preview} exceed mpc.horizon={mp.horizon}")
@@ -347,6 +357,7 @@ def parse(cfg: Mapping[str, Any]) -> RunParams:
         robot=parse_robot(cfg.get("robot")),
         mpc=mp,
         chunk_steps=chunk,
+        watchdog=watchdog,
         gp=gp_cfg,
         features=feat,
         gpc=parse_gpc(cfg.get("gpc")),

@@ -19,6 +19,7 @@ import dataclasses
 import hashlib
 import io
 import json
+import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -28,7 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from gpcjax import dynamics, features, mpc, scenarios, sim
+from gpcjax import devices, dynamics, features, mpc, scenarios, sim
 from gpcjax.cost import CostParams
 from gpcjax.runio import atomic_write_bytes, file_lock, write_json
 
@@ -155,6 +156,8 @@ def shard_envs(tree: Any) -> Any:
     """Place a pytree with leading environment axis across all devices (``jax.sharding``).
 
     With one device, or a batch not divisible by the device count, it stays where it is.
+    (The data-set generator and DAgger use :mod:`gpcjax.devices` instead, which gives the
+    one-device result to the bit.)
     """
     devs = jax.devices()
     n = len(devs)
@@ -162,8 +165,62 @@ def shard_envs(tree: Any) -> Any:
     if n == 1 or not leaves or leaves[0].shape[0] % n:
         return tree
     mesh = jax.sharding.Mesh(np.array(devs), ("env",))
-    shard = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("env"))
-    return jax.device_put(tree, shard)
+    return jax.device_put(tree, jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("env")))
+
+
+# --------------------------------------------------------------------------- watchdog
+
+
+class GenerationStalled(RuntimeError):
+    """A stage made no progress within its time limit (see :class:`Watchdog`)."""
+
+
+class Watchdog(NamedTuple):
+    """Progress and stall limits of a long batched computation.
+
+    A chunk may run for ``max(floor_s, factor × the last finished chunk's time per step × its
+    steps)`` (the first chunk: ``floor_s``); past that the stage stops with
+    :class:`GenerationStalled`. While a chunk runs, a progress line is printed every
+    ``heartbeat_s`` seconds. Not part of any cache key.
+    """
+
+    factor: float = 10.0
+    floor_s: float = 300.0
+    heartbeat_s: float = 30.0
+
+    def limit(self, sec_per_step: float | None, steps: int) -> float:
+        return self.floor_s if sec_per_step is None else max(self.floor_s, self.factor * sec_per_step * steps)
+
+
+def await_ready(tree: Any, limit_s: float, heartbeat_s: float, what: str, log=None) -> float:
+    """Block until every array of ``tree`` is computed; return the seconds waited.
+
+    Prints ``what`` with the time elapsed every ``heartbeat_s`` seconds (through ``log``);
+    raises :class:`GenerationStalled` after ``limit_s`` seconds. A computation that is stuck
+    inside XLA cannot be cancelled from Python: the waiting happens on a daemon thread, so the
+    caller gets the error (and can exit) while the stuck computation is abandoned.
+    """
+    done = threading.Event()
+    err: list[BaseException] = []
+
+    def wait():
+        try:
+            jax.block_until_ready(tree)
+        except BaseException as e:  # noqa: BLE001  (re-raised in the caller's thread)
+            err.append(e)
+        done.set()
+
+    t0 = time.perf_counter()
+    threading.Thread(target=wait, daemon=True, name="gpcjax-await").start()
+    while not done.wait(timeout=max(min(heartbeat_s, limit_s - (time.perf_counter() - t0)), 1e-3)):
+        el = time.perf_counter() - t0
+        if el >= limit_s:
+            raise GenerationStalled(f"{what}: no result after {el:.0f} s (limit {limit_s:.0f} s)")
+        if log is not None:
+            log(f"{what}: still running after {el:.0f} s")
+    if err:
+        raise err[0]
+    return time.perf_counter() - t0
 
 
 # --------------------------------------------------------------------------- chunk I/O
@@ -190,15 +247,46 @@ def _log(msg: str) -> None:
     print(f"[gpcjax dataset {time.strftime('%H:%M:%S')}] {msg}", flush=True)
 
 
+def chunk_path(chunk_dir: Path, a: int, b: int) -> Path:
+    """File of the chunk holding steps ``a … b−1``: the range is in its name and its contents."""
+    return Path(chunk_dir) / f"chunk_{a:06d}_{b:06d}.npz"
+
+
+def _find_chunk(chunk_dir: Path, a: int, T: int) -> tuple[Path, int] | None:
+    """A finished chunk starting at step ``a`` (the longest one that ends by ``T``), or None."""
+    found = []
+    for p in chunk_dir.glob(f"chunk_{a:06d}_*.npz"):
+        try:
+            b = int(p.stem.split("_")[2])
+        except (IndexError, ValueError):
+            continue
+        if a < b <= T:
+            found.append((b, p))
+    if not found:
+        return None
+    b, p = max(found)
+    return p, b
+
+
 def generate(
-    spec: DatasetSpec, cache_root: Path, chunk_steps: int = 50, progress: bool = True, stop_after: int | None = None
+    spec: DatasetSpec,
+    cache_root: Path,
+    chunk_steps: int = 50,
+    progress: bool = True,
+    stop_after: int | None = None,
+    watchdog: Watchdog = Watchdog(),
 ) -> Dataset:
     """Generate (or load) the MPC data set of ``spec`` under ``cache_root/<spec.key>/``.
 
     ``stop_after`` (chunks) ends early after writing that many new chunks (for resume tests);
-    it then returns ``None``.
+    it then returns ``None``. A resumed run reuses every finished chunk whose step range fits,
+    whatever ``chunk_steps`` wrote it, and computes only the missing steps. ``watchdog`` bounds
+    the time a chunk may take (:class:`GenerationStalled` names the stage and the settings; the
+    chunks written so far stay and a rerun resumes from them).
     """
     mpc.validate(spec.mpc)
+    if chunk_steps < 1:
+        raise ValueError(f"chunk_steps: must be >= 1, got {chunk_steps}")
     out = Path(cache_root) / spec.key
     final_path = out / "dataset.npz"
     with file_lock(Path(cache_root) / f".{spec.key}.lock"):  # parallel sweep jobs: one generates
@@ -207,76 +295,102 @@ def generate(
                 _log(f"reusing {out}")
             return load(out)
         envs = spec.make_envs()
-        return _generate(spec, envs, out, chunk_steps, progress, stop_after)
+        return _generate(spec, envs, out, chunk_steps, progress, stop_after, watchdog)
 
 
-def _generate(spec, envs, out, chunk_steps, progress, stop_after):
+def _generate(spec, envs, out, chunk_steps, progress, stop_after, watchdog=Watchdog()):
     scenarios.check_finite(envs)
     final_path = out / "dataset.npz"
     spm = spec.sim_params()
     policy = mpc.mpc_policy(spec.mpc)
     params = (spec.robot, spec.cost)
-    T = spm.n_steps
-    bounds = [(a, min(a + chunk_steps, T)) for a in range(0, T, chunk_steps)]
+    T, E = spm.n_steps, envs.n_envs
     chunk_dir = out / "chunks"
     chunk_dir.mkdir(parents=True, exist_ok=True)
     write_json(out / "spec.json", spec.as_dict())
+    n_dev = len(jax.devices())
+    settings = (
+        f"solver {spec.mpc.solver}, horizon {spec.mpc.horizon}, {E} environments on {n_dev} device(s), "
+        f"{T} steps, key {spec.key}"
+    )
+    log = _log if progress else None
 
     t_wall = time.perf_counter()
-    envs_d = shard_envs(envs)
-    carry = sim.init_carry(policy, params, envs_d, spm)
+    env_parts = devices.split(envs)  # one part per device, each run by the same one-device program
+    params_d = [jax.device_put((params, spec.robot, spec.cost), d) for d in jax.devices()]
+    carry = [sim.init_carry(policy, p[0], e, spm) for p, e in zip(params_d, env_parts)]
     template_rows = None
     chunks: list[dict] = []
-    t_start = time.perf_counter()
-    new_chunks, resumed = 0, 0
+    new_chunks, resumed, computed_steps = 0, 0, 0
     compute_s = compile_s = 0.0
-    compiled: dict[int, Any] = {}
-    for ci, (a, b) in enumerate(bounds):
-        path = chunk_dir / f"chunk_{ci:04d}.npz"
-        if path.exists():
+    sec_per_step = None
+    compiled: dict[tuple[int, int], Any] = {}
+    a = 0
+    while a < T:
+        found = _find_chunk(chunk_dir, a, T)
+        if found is not None:
+            path, b = found
             with np.load(path) as z:
                 arrays = dict(z)
-            carry = shard_envs(_unflatten("carry_", carry, arrays))
+            if "t_range" not in arrays or list(arrays["t_range"]) != [a, b]:
+                raise ValueError(f"{path}: its stored step range does not match its name; delete it")
+            carry = devices.split(_unflatten("carry_", carry[0], arrays))
             chunks.append(arrays)
             resumed += 1
+            a = b
             continue
-        carry = shard_envs(carry)  # the compiled chunk expects env-sharded inputs
-        if b - a not in compiled:  # ahead-of-time compile, timed apart from the solves
+        b = min(a + chunk_steps, T)
+        if (b - a, 0) not in compiled:  # ahead-of-time compile (one per device), timed apart from the solves
+            if progress:
+                _log(f"compiling a {b - a}-step chunk ({settings})")
             t0 = time.perf_counter()
-            compiled[b - a] = sim.rollout_chunk.lower(
-                policy, params, envs_d, spec.robot, spec.cost, spm, carry, b - a
-            ).compile()
+            for i, (p, e, c) in enumerate(zip(params_d, env_parts, carry)):
+                compiled[b - a, i] = sim.rollout_chunk.lower(policy, p[0], e, p[1], p[2], spm, c, b - a).compile()
             compile_s += time.perf_counter() - t0
         t0 = time.perf_counter()
-        carry, rows = compiled[b - a](params, envs_d, spec.robot, spec.cost, carry)
-        jax.block_until_ready(rows)
+        outs = [
+            compiled[b - a, i](p[0], e, p[1], p[2], c) for i, (p, e, c) in enumerate(zip(params_d, env_parts, carry))
+        ]
+        what = f"MPC data set, steps {a}-{b} of {T}"
+        try:
+            await_ready(outs, watchdog.limit(sec_per_step, b - a), watchdog.heartbeat_s, what, log)
+        except GenerationStalled as e:
+            raise GenerationStalled(
+                f"{e}; {settings}. The {resumed + new_chunks} finished chunk(s) stay in {chunk_dir} and a rerun "
+                "resumes from them. Raise mpc.stall_floor_s if this stage is just slow; if it is stuck, "
+                "try GPCJAX_CPU_DEVICES=1."
+            ) from None
         el = time.perf_counter() - t0
         compute_s += el
+        computed_steps += b - a
+        sec_per_step = el / (b - a)
+        carry = [o[0] for o in outs]
+        rows, carry_real = devices.join([o[1] for o in outs], E), devices.join(carry, E)
         template_rows = rows
         arrays = {
             **_flatten("rows_", rows),
-            **_flatten("carry_", carry),
+            **_flatten("carry_", carry_real),
             "solve_ms": np.full(b - a, 1000.0 * el / (b - a)),
+            "t_range": np.array([a, b]),
         }
-        _save_npz(path, arrays)
+        _save_npz(chunk_path(chunk_dir, a, b), arrays)
         chunks.append(arrays)
         new_chunks += 1
         if progress:
-            done = b
-            rate = (done - bounds[resumed][0]) / max(time.perf_counter() - t_start, 1e-9)
-            eta = (T - done) / max(rate, 1e-9)
+            rate = computed_steps / max(compute_s, 1e-9)
             _log(
-                f"steps {done}/{T} ({100 * done / T:.0f}%), {rate:.1f} steps/s for {envs.n_envs} envs, "
-                f"ETA {eta:.0f} s" + (f" (resumed {resumed} chunks)" if resumed and ci == resumed else "")
+                f"steps {b}/{T} ({100 * b / T:.0f}%), {rate:.1f} steps/s for {E} envs, "
+                f"ETA {(T - b) / max(rate, 1e-9):.0f} s" + (f" (resumed {resumed} chunks)" if resumed else "")
             )
+        a = b
         if stop_after is not None and new_chunks >= stop_after:
             return None
     if template_rows is None:  # everything resumed: build a template to unflatten into
         _, template_rows = jax.eval_shape(
-            lambda c: sim.rollout_chunk(policy, params, envs_d, spec.robot, spec.cost, spm, c, 1), carry
+            lambda c: sim.rollout_chunk(policy, params, env_parts[0], spec.robot, spec.cost, spm, c, 1), carry[0]
         )
     row_list = [_unflatten("rows_", template_rows, c) for c in chunks]
-    rec = sim.concat_chunks(row_list, carry, envs, spec.cost)
+    rec = sim.concat_chunks(row_list, jax.tree.map(jnp.asarray, devices.join(carry, E)), envs, spec.cost)
     summ = sim.summarize(rec, spec.scenario.collision_radius)
     ds = Dataset(
         x=np.asarray(rec.x[:, :-1]),
@@ -296,6 +410,7 @@ def _generate(spec, envs, out, chunk_steps, progress, stop_after):
         collision=np.asarray(summ["collision"]),
         total_cost=np.asarray(summ["total_cost"]),
     )
+    validate(ds, E, T, spec.mpc.horizon)
     _save_npz(final_path, ds._asdict())
     manifest = {
         "key": spec.key,
@@ -314,6 +429,31 @@ def _generate(spec, envs, out, chunk_steps, progress, stop_after):
     for p in chunk_dir.glob("chunk_*.npz"):
         p.unlink()
     return ds
+
+
+def validate(ds: Dataset, n_envs: int, n_steps: int, horizon: int) -> None:
+    """Raise ``ValueError`` naming the field if a data set's shapes disagree with its settings
+    (``n_envs`` environments, ``n_steps`` steps, preview ``horizon``) or a state, torque or
+    cost is not finite, before it is cached."""
+    want = {
+        "x": (n_envs, n_steps, 10),
+        "x_final": (n_envs, 10),
+        "ref": (n_envs, n_steps, horizon + 1, 8),
+        "obstacle": (n_envs, n_steps, 4),
+        "tau": (n_envs, n_steps, 2),
+        "cost": (n_envs, n_steps),
+        "time": (n_steps,),
+        "solve_ms": (n_steps,),
+        "iters": (n_envs, n_steps),
+    }
+    for f, shape in want.items():
+        if getattr(ds, f).shape != shape:
+            raise ValueError(f"data set field {f!r} has shape {getattr(ds, f).shape}, expected {shape}")
+    for f in ("x", "x_final", "tau", "cost"):
+        a = getattr(ds, f)
+        if not np.isfinite(a).all():
+            row = int(np.nonzero(~np.isfinite(a.reshape(n_envs, -1)).all(axis=1))[0][0])
+            raise ValueError(f"data set field {f!r} is not finite in environment row {row}")
 
 
 def load(path: Path) -> Dataset:

@@ -35,7 +35,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from gpcjax import dynamics
+from gpcjax import dynamics, linalg
 from gpcjax.cost import CostParams, running_cost, tracking_error, tracking_weights
 from gpcjax.sim import Observation, Policy
 
@@ -210,7 +210,7 @@ def _projected_second_order(
         if psd:
             lmax = jnp.maximum(jnp.max(jnp.abs(jnp.diag(Hf))), 1e-8)
             Hreg = Hf + (1e-8 + 1e-6 * lmax) * jnp.eye(z.size)
-            d = -jax.scipy.linalg.cho_solve(jax.scipy.linalg.cho_factor(Hreg), gf)
+            d = -linalg.cho_solve(linalg.cholesky(Hreg), gf)  # plain XLA: no LAPACK call (see linalg)
         else:
             w, V = jnp.linalg.eigh(Hf)
             lmax = jnp.maximum(jnp.max(jnp.abs(w)), 1e-8)

@@ -6,13 +6,14 @@ import subprocess
 import sys
 import textwrap
 
+import jax
 import numpy as np
 import pytest
 
 from gpcjax import dataset as DS
+from gpcjax import devices, mpc
 from gpcjax import dynamics as D
 from gpcjax import features as F
-from gpcjax import mpc
 from gpcjax import scenarios as S
 from gpcjax.cost import CostParams
 
@@ -79,26 +80,117 @@ def test_different_settings_get_a_different_key():
     assert TINY.key != DS.DatasetSpec(**{**TINY.__dict__, "modified_seed": 1}).key
 
 
-def test_two_devices_give_the_same_data(tiny, tmp_path):
-    _, ds = tiny
+# Horizon 30 and 9 environments: padded to 10, so 5 (odd) per device. Before the fix of issue 12
+# this configuration deadlocked on two devices (jaxlib's batched LAPACK Cholesky blocked both
+# pool threads); the 6-environment, horizon-10 data set never reached that code path.
+SHARDED = DS.DatasetSpec(
+    robot=D.DDMRParams(),
+    scenario=S.ScenarioParams(run_steps=20),
+    cost=CostParams(),
+    mpc=mpc.MPCParams(horizon=30),
+    envs=tuple(range(0, 90, 10)),
+)
+
+
+def test_two_devices_give_the_same_data_at_another_horizon_and_an_odd_batch(tmp_path):
+    ds = DS.generate(SHARDED, tmp_path / "one", chunk_steps=10, progress=False)
     code = textwrap.dedent(
         f"""
         import sys, numpy as np, jax
         sys.path.insert(0, {os.path.dirname(__file__)!r})
-        from test_dataset import TINY
-        from gpcjax import dataset as DS
+        from test_dataset import SHARDED
+        from gpcjax import dataset as DS, devices
         assert jax.device_count() == 2, jax.devices()
-        envs = DS.shard_envs(TINY.make_envs())
-        assert len(envs.ref.sharding.device_set) == 2
-        ds = DS.generate(TINY, {str(tmp_path)!r}, chunk_steps=10, progress=False)
+        parts = devices.split(SHARDED.make_envs())
+        assert [p.n_envs for p in parts] == [5, 5]
+        assert [p.ref.devices() for p in parts] == [{{d}} for d in jax.devices()]
+        ds = DS.generate(SHARDED, {str(tmp_path / "two")!r}, chunk_steps=10, progress=False)
         np.save({str(tmp_path / "x.npy")!r}, ds.x)
         np.save({str(tmp_path / "tau.npy")!r}, ds.tau)
         """
     )
     env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2", "JAX_PLATFORMS": "cpu"}
-    subprocess.run([sys.executable, "-c", code], check=True, env=env, timeout=300)
+    env.pop("PJRT_NPROC", None)  # the fix must not depend on the larger thread pool
+    subprocess.run([sys.executable, "-c", code], check=True, env=env, timeout=240)
+    assert ds.x.shape == (9, 20, 10)
     np.testing.assert_allclose(np.load(tmp_path / "x.npy"), ds.x, rtol=0, atol=1e-12)
     np.testing.assert_allclose(np.load(tmp_path / "tau.npy"), ds.tau, rtol=0, atol=1e-12)
+
+
+def test_split_pads_and_join_restores_the_rows():
+    envs = TINY.make_envs()
+    padded = devices.pad_rows(envs, 4)
+    assert padded.n_envs == 8
+    np.testing.assert_array_equal(np.asarray(padded.x0[:6]), np.asarray(envs.x0))
+    np.testing.assert_array_equal(np.asarray(padded.x0[6:]), np.asarray(envs.x0)[[5, 5]])
+    assert devices.pad_rows(envs, 3) is envs
+    parts = devices.split(envs, [jax.devices()[0]] * 4)
+    assert [p.n_envs for p in parts] == [2, 2, 2, 2]
+    np.testing.assert_array_equal(devices.join(parts, 6).x0, np.asarray(envs.x0))
+
+
+def test_resume_with_other_chunking_reuses_exact_ranges(tiny, tmp_path, capsys):
+    """Chunks are matched by their step range, not their index (a 10-step chunking resumed
+    with 15-step chunks once gave a 20-step data set for a 30-step spec)."""
+    _, ds = tiny
+    DS.generate(TINY, tmp_path, chunk_steps=10, progress=False, stop_after=2)
+    resumed = DS.generate(TINY, tmp_path, chunk_steps=15, progress=True)
+    out = capsys.readouterr().out
+    assert out.count("steps 30/30") == 1 and "resumed 2 chunks" in out  # only steps 20-30 computed
+    assert resumed.x.shape == ds.x.shape
+    np.testing.assert_array_equal(resumed.x, ds.x)
+    np.testing.assert_array_equal(resumed.tau, ds.tau)
+
+
+def test_await_ready_reports_progress_and_stops_a_stalled_computation(capsys):
+    import time
+
+    class Pending:
+        """Stands for an array whose computation takes ``seconds`` (jax.block_until_ready calls this)."""
+
+        def __init__(self, seconds):
+            self.seconds = seconds
+
+        def block_until_ready(self):
+            time.sleep(self.seconds)
+            return self
+
+    with pytest.raises(DS.GenerationStalled, match=r"test stage: no result after"):
+        DS.await_ready([Pending(2.0)], limit_s=0.3, heartbeat_s=0.1, what="test stage", log=print)
+    assert "test stage: still running after" in capsys.readouterr().out
+    waited = DS.await_ready([Pending(0.5)], limit_s=30, heartbeat_s=10, what="test stage")
+    assert 0.4 < waited < 30
+
+
+def test_stalled_chunk_names_the_settings_and_leaves_a_resumable_cache(tiny, tmp_path, monkeypatch):
+    _, ds = tiny
+    real, calls = DS.await_ready, []
+
+    def stall_second(tree, limit_s, heartbeat_s, what, log=None):
+        calls.append(limit_s)
+        if len(calls) == 2:
+            raise DS.GenerationStalled(f"{what}: no result after 1 s (limit {limit_s:.0f} s)")
+        return real(tree, limit_s, heartbeat_s, what, log)
+
+    monkeypatch.setattr(DS, "await_ready", stall_second)
+    wd = DS.Watchdog(factor=10.0, floor_s=7.0, heartbeat_s=60.0)
+    with pytest.raises(DS.GenerationStalled, match=r"steps 10-20 of 30.*horizon 10, 6 environments.*1 finished"):
+        DS.generate(TINY, tmp_path, chunk_steps=10, progress=False, watchdog=wd)
+    assert calls[0] == 7.0  # the first chunk gets the floor
+    monkeypatch.setattr(DS, "await_ready", real)
+    again = DS.generate(TINY, tmp_path, chunk_steps=10, progress=False)
+    np.testing.assert_array_equal(again.x, ds.x)
+    assert DS.manifest(tmp_path / TINY.key)["chunks_resumed"] == 1
+
+
+def test_validate_names_the_bad_field(tiny):
+    _, ds = tiny
+    DS.validate(ds, 6, 30, TINY.mpc.horizon)
+    with pytest.raises(ValueError, match="'x' has shape"):
+        DS.validate(ds, 6, 60, TINY.mpc.horizon)
+    bad = ds._replace(tau=np.where(np.arange(6)[:, None, None] == 4, np.nan, ds.tau))
+    with pytest.raises(ValueError, match="'tau' is not finite in environment row 4"):
+        DS.validate(bad, 6, 30, TINY.mpc.horizon)
 
 
 def test_nan_in_environment_rejected_before_compute(tmp_path):

@@ -8,3 +8,6 @@ r_u: 1.0e-3           # input penalty on (tau/tau_max)^2 -- not in the paper
 r_du: 0.0             # input-rate penalty -- not in the paper
 lr: 0.05              # step size of the first-order solvers
 chunk_steps: 50       # data-set generation: steps per atomically written chunk
+stall_factor: 10      # a chunk may take 10x the last chunk's time (the first: stall_floor_s) ...
+stall_floor_s: 300    # ... and never less than this (s) before generation stops with an error
+heartbeat_s: 30       # progress line while a chunk runs (s)

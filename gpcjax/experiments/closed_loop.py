@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from gpcjax import dataset, features, gpc, mpc, scenarios, sim
+from gpcjax import dataset, devices, features, gpc, mpc, scenarios, sim
 from gpcjax.experiments.timing import time_policy
 from gpcjax.gp import checkpoint
 from gpcjax.gp import fit as gpfit
@@ -268,7 +268,9 @@ def aggregate(
         std_gate=jnp.asarray(np.inf),
     )
     spm = sim_params(rp, feat)
-    rec = sim.rollout(gpc.shadow_policy(feat, rp.mpc), params, dataset.shard_envs(envs), rp.robot, rp.cost, spm)
+    policy = gpc.shadow_policy(feat, rp.mpc)
+    run = lambda prm, robot, cost, e: sim.rollout(policy, prm, e, robot, cost, spm)  # noqa: E731
+    rec = devices.run_split(run, (params, rp.robot, rp.cost), (envs,), envs.n_envs)  # every device, any batch
     T = spm.n_steps
     X = np.asarray(features.batch(feat, rec.x[:, :T], rec.obs_ref, rec.obstacle[:, :T]))
     Y = np.asarray(rec.info["tau_mpc"]).reshape(-1, 2)

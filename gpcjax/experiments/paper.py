@@ -269,7 +269,7 @@ def s2(rp: RunParams, run_dir: Path) -> dict:
     Xtr, Ytr = dataset.training_arrays(ds, feat, [r])
     spec_m = dataclasses.replace(dataset_spec(rp), envs=(e,), modified_seed=rp.seed + 1)
     log(f"s2: {names[e]}; MPC data in its modified copy ({spec_m.key})")
-    ds_m = dataset.generate(spec_m, rp.cache_dir / "datasets", chunk_steps=rp.chunk_steps)
+    ds_m = dataset.generate(spec_m, rp.cache_dir / "datasets", chunk_steps=rp.chunk_steps, watchdog=rp.watchdog)
     Xte, Yte = dataset.training_arrays(ds_m, feat)
     cfg = small_fit(rp.gp, len(Xtr))
     model, gm = closed_loop.fit_gp(rp.cache_dir, dataset_spec(rp).key, Xtr, Ytr, cfg, feat, [r], log)

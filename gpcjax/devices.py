@@ -1,0 +1,63 @@
+"""Run one batched computation on every CPU device: split the environment axis, run the *same*
+single-device program on each part, join the parts.
+
+Why not ``jax.sharding`` / ``shard_map`` over the whole batch: both compile one SPMD program for
+all devices, and XLA compiles that program differently from the single-device one, so its
+rounding differs (1e-12 after one MPC solve, 1.6e-7 after 20 closed-loop steps at horizon 30:
+the closed loop amplifies it). A single-device program gives the same bits for any batch size,
+so the split run equals the one-device run exactly. The parts are dispatched asynchronously
+and run concurrently, one per device (each device is an XLA:CPU client thread; see
+``gpcjax/__init__.py``); there is no communication between them, so no device ever waits on
+another inside a solver loop.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+__all__ = ["pad_rows", "split", "join", "run_split"]
+
+
+def pad_rows(tree: Any, multiple: int) -> Any:
+    """Repeat the last row of every leaf (leading axis E) until E is a multiple of ``multiple``.
+    The copies' results are dropped by :func:`join`."""
+    E = jax.tree.leaves(tree)[0].shape[0]
+    pad = -E % multiple
+    if not pad:
+        return tree
+    return jax.tree.map(lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], pad, axis=0)]), tree)
+
+
+def split(tree: Any, devices: Sequence[jax.Device] | None = None) -> list[Any]:
+    """``tree`` (leading axis E) padded and cut into one contiguous part per device, each part
+    placed on its device. Part sizes differ by at most one padded row."""
+    devices = list(devices or jax.devices())
+    n = len(devices)
+    padded = pad_rows(tree, n)
+    size = jax.tree.leaves(padded)[0].shape[0] // n
+    return [
+        jax.device_put(jax.tree.map(lambda a, i=i: a[i * size : (i + 1) * size], padded), d)
+        for i, d in enumerate(devices)
+    ]
+
+
+def join(parts: Sequence[Any], n_rows: int) -> Any:
+    """The parts' leaves concatenated along axis 0 (as numpy arrays), cut to ``n_rows`` rows."""
+    return jax.tree.map(lambda *a: np.concatenate([np.asarray(x) for x in a])[:n_rows], *parts)
+
+
+def run_split(fn: Callable[..., Any], shared: tuple, batched: tuple, n_rows: int) -> Any:
+    """``fn(*shared, *batched)`` with every ``batched`` argument's leading axis split over the
+    devices (:func:`split`); ``fn`` is a jitted function, compiled once per device. Returns the
+    joined result (numpy leaves, ``n_rows`` rows)."""
+    devices = jax.devices()
+    if len(devices) == 1:
+        return jax.tree.map(np.asarray, fn(*shared, *batched))
+    parts = list(zip(*[split(b, devices) for b in batched]))
+    outs = [fn(*jax.device_put(shared, d), *p) for d, p in zip(devices, parts)]  # dispatched async
+    return join(outs, n_rows)
