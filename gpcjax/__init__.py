@@ -28,11 +28,15 @@ else:
 if "PJRT_NPROC" not in os.environ and _n > 1:
     os.environ["PJRT_NPROC"] = str(max(os.cpu_count() or 1, _n + 1))
 
-import jax  # noqa: E402
+try:
+    import jax  # noqa: E402
+except ImportError:  # a robot computer with numpy only: gpcjax.runtime still works
+    jax = None
+    __all__ = []
+else:
+    jax.config.update("jax_enable_x64", True)
 
-jax.config.update("jax_enable_x64", True)
+    from gpcjax import dynamics  # noqa: E402
 
-from gpcjax import dynamics  # noqa: E402
-
-__all__ = ["dynamics"]
+    __all__ = ["dynamics"]
 __version__ = "0.1.0"

@@ -252,7 +252,8 @@ def parse_gp(section: Mapping[str, Any] | None):
 
 
 def parse_gpc(section: Mapping[str, Any] | None):
-    from gpcjax.experiments.closed_loop import GPCParams
+    from gpcjax.controller import VARIANCE_PATHS
+    from gpcjax.gpc import GPCParams
 
     return build(
         GPCParams,
@@ -260,6 +261,8 @@ def parse_gpc(section: Mapping[str, Any] | None):
         "gpc",
         {
             "split": one_of("env", "trajectory"),
+            "variance": one_of(*VARIANCE_PATHS),
+            "variance_rank": positive,
             "test_fraction": lambda v: None if 0 < v < 1 else "must be in (0, 1)",
             "timing_envs": nonnegative,
             "timing_steps": positive,

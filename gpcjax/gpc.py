@@ -17,47 +17,73 @@ controllers gives the compute a per-environment deployment saves (``experiments.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from functools import cache
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 
-from gpcjax import features, mpc
+from gpcjax import controller, mpc
+from gpcjax.controller import Controller
 from gpcjax.cost import running_cost
-from gpcjax.gp.fit import GPModel, predict_point
 from gpcjax.sim import Observation, Policy
 
 Array = jax.Array
 
 
-def _gp_torque(model: GPModel, spec: features.FeatureSpec, obs: Observation, tau_max: float):
-    f = features.features(spec, obs.x, obs.ref, obs.obstacle)
-    mean, _, var = predict_point(model, f)
-    return jnp.clip(mean, -tau_max, tau_max), var
+@dataclass(frozen=True)
+class GPCParams:
+    """``gpc`` config group: switching rule, variance path, splits, on-policy data aggregation, timing.
+
+    ``variance``: the controller's variance path (:data:`gpcjax.controller.VARIANCE_PATHS`) used
+    by the supervisor's gate and recorded by the GPC; ``variance_rank``: its rank for
+    ``lowrank``. ``dagger_rounds``: after the first fit, this many rounds of DAgger on the
+    training environments: the GPC drives, the MPC labels every state it visits
+    (:func:`shadow_policy`), the labelled states join the data and the GP is refitted from the
+    previous hyperparameters with ``dagger_steps`` ML-II steps.
+    """
+
+    alpha: float = 0.0
+    std_gate: float | None = None
+    variance: str = "exact"
+    variance_rank: int = 32
+    split: str = "env"
+    second_split: str | None = "trajectory"
+    dagger_rounds: int = 3
+    dagger_steps: int = 50
+    test_fraction: float = 0.2
+    timing_envs: int = 3
+    timing_steps: int = 100
+
+
+def _decide(c: Controller, obs: Observation, with_variance: bool = True):
+    return controller.decide(c, obs.x, obs.ref, obs.obstacle, with_variance)
 
 
 @cache
-def gpc_policy(spec: features.FeatureSpec, tau_max: float) -> Policy:
-    """GP policy; ``params`` = a fitted :class:`GPModel`; info: ``var`` (2,) predictive variance."""
-    features.validate(spec)
+def gpc_policy(with_variance: bool = True) -> Policy:
+    """GP policy; ``params`` = a :class:`~gpcjax.controller.Controller` (features, GP and bound in
+    one). info: ``var`` (2,) predictive variance, only ``with_variance`` (the GPC alone need not
+    pay for it)."""
 
     def init(params, obs):
         return ()
 
-    def apply(model, state, obs):
-        tau, var = _gp_torque(model, spec, obs, tau_max)
-        return tau, state, {"var": var}
+    def apply(c: Controller, state, obs):
+        tau, var = _decide(c, obs, with_variance)
+        return tau, state, ({"var": var} if with_variance else {})
 
     return Policy(init=init, apply=apply)
 
 
 class SupervisorParams(NamedTuple):
-    """``gp``: the fitted GP; ``mpc``: (robot, cost) of the MPC; ``mu_m``, ``sigma_m``: MPC cost
-    statistics of the training data; ``alpha`` (eq:switch_condition); ``std_gate``: largest GP
-    predictive std (N·m) the GPC may act with (``inf``: no gate)."""
+    """``gp``: the GPC's :class:`~gpcjax.controller.Controller`; ``mpc``: (robot, cost) of the MPC;
+    ``mu_m``, ``sigma_m``: MPC cost statistics of the training data; ``alpha``
+    (eq:switch_condition); ``std_gate``: largest GP predictive std (N·m) the GPC may act with
+    (``inf``: no gate)."""
 
-    gp: GPModel
+    gp: Controller
     mpc: tuple
     mu_m: Array
     sigma_m: Array
@@ -65,17 +91,24 @@ class SupervisorParams(NamedTuple):
     std_gate: Array
 
 
-def _both(p: SupervisorParams, mpc_pol: Policy, mp: mpc.MPCParams, spec, state, obs):
+class ShadowParams(NamedTuple):
+    """``gp``: the driving :class:`~gpcjax.controller.Controller`; ``mpc``: (robot, cost) of the labelling MPC."""
+
+    gp: Controller
+    mpc: tuple
+
+
+def _both(p, mpc_pol: Policy, mp: mpc.MPCParams, state, obs):
     """The GPC's and the MPC's decisions at ``obs``, and the MPC state after each: while the GPC
     drives, the MPC's warm start follows the applied input."""
-    tau_g, var = _gp_torque(p.gp, spec, obs, mp.tau_max)
+    tau_g, var = _decide(p.gp, obs)
     tau_m, state_m, _ = mpc_pol.apply(p.mpc, state, obs)
     state_g = state._replace(U=mpc.shift(state.U).at[0].set(tau_g / mp.tau_max), u_prev=tau_g / mp.tau_max)
     return tau_g, var, tau_m, state_g, state_m
 
 
 @cache
-def supervisor_policy(spec: features.FeatureSpec, mp: mpc.MPCParams) -> Policy:
+def supervisor_policy(mp: mpc.MPCParams) -> Policy:
     """The switching supervisor over the MPC and the GPC; info: ``use_gpc``, ``c_g``, ``var``, ``tau_mpc``."""
     mpc_pol = mpc.mpc_policy(mp)
 
@@ -84,7 +117,7 @@ def supervisor_policy(spec: features.FeatureSpec, mp: mpc.MPCParams) -> Policy:
 
     def apply(p: SupervisorParams, state, obs):
         c_g = running_cost(p.mpc[1], obs.x, obs.ref[0], obs.obstacle[:2])  # eq:cg
-        tau_g, var, tau_m, state_g, state_m = _both(p, mpc_pol, mp, spec, state, obs)
+        tau_g, var, tau_m, state_g, state_m = _both(p, mpc_pol, mp, state, obs)
         use_gpc = (c_g < p.mu_m - p.alpha * p.sigma_m) & (jnp.sqrt(jnp.max(var)) <= p.std_gate)
         tau = jnp.where(use_gpc, tau_g, tau_m)
         new = jax.tree.map(lambda a, b: jnp.where(use_gpc, a, b), state_g, state_m)
@@ -94,17 +127,17 @@ def supervisor_policy(spec: features.FeatureSpec, mp: mpc.MPCParams) -> Policy:
 
 
 @cache
-def shadow_policy(spec: features.FeatureSpec, mp: mpc.MPCParams) -> Policy:
+def shadow_policy(mp: mpc.MPCParams) -> Policy:
     """The GPC drives while the MPC decides in its shadow at every state the GPC visits — the
-    expert labels of on-policy data aggregation (DAgger). ``params``: a :class:`SupervisorParams`
-    (only ``gp`` and ``mpc`` are used); info: ``tau_mpc`` (2,), ``var`` (2,)."""
+    expert labels of on-policy data aggregation (DAgger). ``params``: a :class:`ShadowParams`;
+    info: ``tau_mpc`` (2,), ``var`` (2,)."""
     mpc_pol = mpc.mpc_policy(mp)
 
-    def init(p: SupervisorParams, obs):
+    def init(p: ShadowParams, obs):
         return mpc_pol.init(p.mpc, obs)
 
-    def apply(p: SupervisorParams, state, obs):
-        tau_g, var, tau_m, state_g, _ = _both(p, mpc_pol, mp, spec, state, obs)
+    def apply(p: ShadowParams, state, obs):
+        tau_g, var, tau_m, state_g, _ = _both(p, mpc_pol, mp, state, obs)
         return tau_g, state_g, {"var": var, "tau_mpc": tau_m}
 
     return Policy(init=init, apply=apply)

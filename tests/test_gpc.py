@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from gpcjax import features, gpc, mpc, scenarios, sim
+from gpcjax import controller, features, gpc, mpc, scenarios, sim
 from gpcjax.cost import CostParams
 from gpcjax.dynamics import DDMRParams
 from gpcjax.gp import fit as gpfit
@@ -29,9 +29,13 @@ def setup():
     return envs, robot, cp, spm, rec_m, model
 
 
+def ctrl(model):
+    return controller.from_model(model, FEAT, MP.tau_max)
+
+
 def sup_params(model, robot, cp, alpha, gate=np.inf, mu=1.0, sigma=1.0):
     return gpc.SupervisorParams(
-        gp=model,
+        gp=ctrl(model),
         mpc=(robot, cp),
         mu_m=jnp.asarray(mu),
         sigma_m=jnp.asarray(sigma),
@@ -42,20 +46,24 @@ def sup_params(model, robot, cp, alpha, gate=np.inf, mu=1.0, sigma=1.0):
 
 def test_gpc_torque_is_the_clipped_batched_gp_mean(setup):
     envs, robot, cp, spm, _, model = setup
-    rec = sim.rollout(gpc.gpc_policy(FEAT, MP.tau_max), model, envs, robot, cp, spm)
+    rec = sim.rollout(gpc.gpc_policy(), ctrl(model), envs, robot, cp, spm)
     X = features.batch(FEAT, rec.x[:, :T], rec.obs_ref, rec.obstacle[:, :T])
     mu, _, var = gpfit.predict(model, X)
     np.testing.assert_allclose(np.asarray(rec.tau).reshape(-1, 2), np.clip(mu, -MP.tau_max, MP.tau_max), atol=1e-12)
     np.testing.assert_allclose(np.asarray(rec.info["var"]).reshape(-1, 2), var, rtol=1e-9)
+    # the mean-only policy drives the same closed loop and records no variance
+    mean_only = sim.rollout(gpc.gpc_policy(with_variance=False), ctrl(model), envs, robot, cp, spm)
+    np.testing.assert_allclose(mean_only.x, rec.x, rtol=0, atol=1e-12)
+    assert "var" not in mean_only.info
 
 
 def test_supervisor_reduces_to_mpc_or_gpc_and_follows_its_rule(setup):
     envs, robot, cp, spm, rec_m, model = setup
-    pol = gpc.supervisor_policy(FEAT, MP)
+    pol = gpc.supervisor_policy(MP)
     never = sim.rollout(pol, sup_params(model, robot, cp, alpha=0.0, gate=1e-12), envs, robot, cp, spm)
     np.testing.assert_allclose(never.x, rec_m.x, atol=1e-12)
     assert not np.asarray(never.info["use_gpc"]).any()
-    rec_g = sim.rollout(gpc.gpc_policy(FEAT, MP.tau_max), model, envs, robot, cp, spm)
+    rec_g = sim.rollout(gpc.gpc_policy(), ctrl(model), envs, robot, cp, spm)
     always = sim.rollout(pol, sup_params(model, robot, cp, alpha=-1e9), envs, robot, cp, spm)
     np.testing.assert_allclose(always.x, rec_g.x, atol=1e-12)
     # an intermediate threshold: the recorded decisions are eq:switch_condition on the recorded C_g
@@ -74,8 +82,9 @@ def test_supervisor_reduces_to_mpc_or_gpc_and_follows_its_rule(setup):
 
 def test_shadow_policy_drives_like_the_gpc_and_labels_with_the_mpc(setup):
     envs, robot, cp, spm, rec_m, model = setup
-    rec_g = sim.rollout(gpc.gpc_policy(FEAT, MP.tau_max), model, envs, robot, cp, spm)
-    rec_s = sim.rollout(gpc.shadow_policy(FEAT, MP), sup_params(model, robot, cp, 0.0), envs, robot, cp, spm)
+    rec_g = sim.rollout(gpc.gpc_policy(), ctrl(model), envs, robot, cp, spm)
+    shadow = gpc.ShadowParams(gp=ctrl(model), mpc=(robot, cp))
+    rec_s = sim.rollout(gpc.shadow_policy(MP), shadow, envs, robot, cp, spm)
     np.testing.assert_allclose(rec_s.x, rec_g.x, atol=1e-12)
     # the first label is the MPC's first decision (same state, same cold warm start)
     np.testing.assert_allclose(rec_s.info["tau_mpc"][:, 0], rec_m.tau[:, 0], atol=1e-12)

@@ -1,6 +1,8 @@
 # GPC and the MPC->GPC supervisor (eq:cg, eq:switch_condition)
 alpha: 0.0          # GPC in control while C_g < mu_m - alpha * sigma_m
 std_gate: null      # optional: back to the MPC where the GP's predictive std (N m) exceeds this
+variance: exact     # the controller's variance path: exact | float32 | lowrank (gate, records)
+variance_rank: 32   # rank of W for variance=lowrank
 split: env          # env | trajectory (no test reference curve in training)
 dagger_rounds: 3    # DAgger: GPC drives on the training envs, the MPC labels its states, refit
 dagger_steps: 50    # ML-II steps of each refit, from the previous round's hyperparameters

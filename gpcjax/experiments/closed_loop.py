@@ -7,7 +7,7 @@ import hashlib
 import json
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
 
@@ -15,32 +15,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from gpcjax import dataset, devices, features, gpc, mpc, scenarios, sim
+from gpcjax import controller, dataset, devices, features, gpc, mpc, scenarios, sim
 from gpcjax.experiments.timing import time_policy
 from gpcjax.gp import checkpoint
 from gpcjax.gp import fit as gpfit
 from gpcjax.runio import file_lock
 
-
-@dataclass(frozen=True)
-class GPCParams:
-    """``gpc`` config group: switching rule, splits, on-policy data aggregation, timing.
-
-    ``dagger_rounds``: after the first fit, this many rounds of DAgger on the training
-    environments: the GPC drives, the MPC labels every state it visits
-    (:func:`gpcjax.gpc.shadow_policy`), the labelled states join the data and the GP is refitted
-    from the previous hyperparameters with ``dagger_steps`` ML-II steps.
-    """
-
-    alpha: float = 0.0
-    std_gate: float | None = None
-    split: str = "env"
-    second_split: str | None = "trajectory"
-    dagger_rounds: int = 3
-    dagger_steps: int = 50
-    test_fraction: float = 0.2
-    timing_envs: int = 3
-    timing_steps: int = 100
+GPCParams = gpc.GPCParams  # the config group lives beside the GPC
 
 
 def split_rows(ds: dataset.Dataset, sp: scenarios.ScenarioParams, how: str, test_fraction: float, seed: int):
@@ -191,6 +172,13 @@ def train_gpc(
     return cached_model(rp.cache_dir, material, Xtr.shape[1], build, log)
 
 
+def make_controller(rp, model: gpfit.GPModel, feat: features.FeatureSpec, gp_params=None) -> controller.Controller:
+    """The deployable controller of ``model``: its features, the run's torque bound and the
+    configured variance path (``gpc.variance``; exact without ``gp_params``)."""
+    variance, rank = ("exact", 32) if gp_params is None else (gp_params.variance, gp_params.variance_rank)
+    return controller.from_model(model, feat, rp.tau_max, variance, rank)
+
+
 def sim_params(rp, feat: features.FeatureSpec, n_steps: int | None = None) -> sim.SimParams:
     """Closed-loop settings for the MPC, the GPC and the supervisor alike."""
     sp = rp.scenario
@@ -219,18 +207,18 @@ def closed_loops(
     :func:`gpcjax.sim.summarize`) and ``share`` (E,), the fraction of steps under GPC.
     """
     spm = sim_params(rp, feat, n_steps)
-    gpol = gpc.gpc_policy(feat, rp.mpc.tau_max)
-    rec_g = sim.rollout(gpol, model, envs, rp.robot, rp.cost, spm)
+    ctrl = make_controller(rp, model, feat, gp_params)
+    rec_g = sim.rollout(gpc.gpc_policy(), ctrl, envs, rp.robot, rp.cost, spm)
     c = np.asarray(train_costs).ravel()
     sup_p = gpc.SupervisorParams(
-        gp=model,
+        gp=ctrl,
         mpc=(rp.robot, rp.cost),
         mu_m=jnp.asarray(c.mean()),
         sigma_m=jnp.asarray(c.std()),
         alpha=jnp.asarray(gp_params.alpha),
         std_gate=jnp.asarray(np.inf if gp_params.std_gate is None else gp_params.std_gate),
     )
-    rec_s = sim.rollout(gpc.supervisor_policy(feat, rp.mpc), sup_p, envs, rp.robot, rp.cost, spm)
+    rec_s = sim.rollout(gpc.supervisor_policy(rp.mpc), sup_p, envs, rp.robot, rp.cost, spm)
     r = rp.scenario.collision_radius
     return {
         "rec_gpc": rec_g,
@@ -247,9 +235,10 @@ def timing_runs(
     """Per-step decision times (ms) of the MPC and the GPC over ``n`` steps of each environment
     in ``envs`` (unbatched rows), one environment at a time: ``(mpc (k n,), gpc (k n,))``."""
     spm = sim_params(rp, feat)
-    mpol, gpol = mpc.mpc_policy(rp.mpc), gpc.gpc_policy(feat, rp.mpc.tau_max)
+    ctrl = make_controller(rp, model, feat)
+    mpol, gpol = mpc.mpc_policy(rp.mpc), gpc.gpc_policy(with_variance=False)
     t_m = [time_policy(mpol, (rp.robot, rp.cost), e, rp.robot, spm, n)[0] for e in envs]
-    t_g = [time_policy(gpol, model, e, rp.robot, spm, n)[0] for e in envs]
+    t_g = [time_policy(gpol, ctrl, e, rp.robot, spm, n)[0] for e in envs]
     return np.concatenate(t_m), np.concatenate(t_g)
 
 
@@ -259,16 +248,9 @@ def aggregate(
     """One DAgger round's data: the GPC in closed loop on ``envs`` with the MPC deciding in its
     shadow; returns features of the visited states (n, d), the MPC's torques there (n, 2)
     (rows with a non-finite value dropped) and the rollouts' summary (collisions, cost)."""
-    params = gpc.SupervisorParams(
-        gp=model,
-        mpc=(rp.robot, rp.cost),
-        mu_m=jnp.asarray(0.0),
-        sigma_m=jnp.asarray(0.0),
-        alpha=jnp.asarray(0.0),
-        std_gate=jnp.asarray(np.inf),
-    )
+    params = gpc.ShadowParams(gp=make_controller(rp, model, feat), mpc=(rp.robot, rp.cost))
     spm = sim_params(rp, feat)
-    policy = gpc.shadow_policy(feat, rp.mpc)
+    policy = gpc.shadow_policy(rp.mpc)
     run = lambda prm, robot, cost, e: sim.rollout(policy, prm, e, robot, cost, spm)  # noqa: E731
     rec = devices.run_split(run, (params, rp.robot, rp.cost), (envs,), envs.n_envs)  # every device, any batch
     T = spm.n_steps

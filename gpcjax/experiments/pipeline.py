@@ -130,20 +130,14 @@ def dataset_stage(rp: RunParams, run_dir: Path, figures: bool | None = None) -> 
 
 def gpc_stage(rp: RunParams, ds: dataset.Dataset, envs: scenarios.Envs, run_dir: Path) -> dict:
     """GP fit on the training environments, GPC and supervisor on held-out ones, timing."""
+    from gpcjax import controller
     from gpcjax.experiments import closed_loop
-    from gpcjax.gp import checkpoint
 
     res = closed_loop.evaluate(rp, ds, envs, rp.gp, rp.features, rp.gpc, dataset_spec(rp).key, log=log)
-    checkpoint.save(
-        res["model"],
-        run_dir / "gp_checkpoint",
-        metadata={
-            "features": rp.features._asdict(),
-            "tau_max": rp.tau_max,
-            "dataset": dataset_spec(rp).key,
-            "train_rows": res["train"].tolist(),
-        },
-    )
+    ctrl = closed_loop.make_controller(rp, res["model"], rp.features, rp.gpc)
+    extra = {"dataset": dataset_spec(rp).key, "train_rows": res["train"].tolist()}
+    controller.save(res["model"], ctrl, run_dir / "gp_checkpoint", extra)  # controller.restore() runs it
+    controller.export_npz(ctrl, run_dir / "gpc_controller.npz")  # for gpcjax.runtime (numpy only)
     for k in ("gp", "closed_loop", "timing"):
         update_metrics(run_dir, k, res[k])
     if rp.figures:

@@ -1,0 +1,245 @@
+"""The GPC as one deployable object: features + GP + torque bound, fast to query, saved as a unit.
+
+A :class:`Controller` holds everything a decision needs, precomputed once from a fitted
+:class:`~gpcjax.gp.fit.GPModel`:
+
+* the input standardisation and, per output ``o``, the support points pre-scaled by the ARD
+  length scales ``Z̃ = Z/ℓ`` (o, m, d) with their squared norms ``|z̃|²`` (o, m), so the kernel
+  vector of one query is one batched matrix–vector product:
+  ``r² = |x̃|² + |z̃|² − 2 Z̃ x̃``, ``k = κ(r²)`` (the profile of ``gpcjax.gp.kernels``);
+* the weights ``w`` (mean ``μ = kᵀw``, the predictor of ``gpcjax.gp.model``) and the
+  variance term ``kᵀ W k`` in one of three forms (``variance``):
+
+  - ``"exact"``: ``W`` (o, m, m) in float64 — the reference;
+  - ``"float32"``: ``W`` and ``k`` in float32 for the quadratic form (half the memory traffic);
+  - ``"lowrank"``: ``W ≈ V Vᵀ`` with ``V`` (o, m, r) from the ``r`` largest eigenvalues of the
+    positive semi-definite ``W`` (its error on held-out data: :func:`variance_error`);
+
+* the :class:`~gpcjax.features.FeatureSpec` and ``tau_max`` as static fields, so a controller
+  cannot be run with the wrong features, and a restored checkpoint is a working controller.
+
+:func:`decide` is the policy step (features → mean → clipped torque, and the variance only when
+asked for); :func:`export_npz` writes the same arrays for the numpy-only runtime
+(:mod:`gpcjax.runtime`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from gpcjax import features
+from gpcjax.gp import kernels
+from gpcjax.gp import model as M
+from gpcjax.gp.fit import GPModel
+from gpcjax.runio import atomic_write_bytes
+
+Array = jax.Array
+
+VARIANCE_PATHS = ("exact", "float32", "lowrank")
+NPZ_FORMAT = "gpcjax-controller-npz-v1"
+
+
+@dataclasses.dataclass(frozen=True)
+class Controller:
+    """A deployable GPC (a pytree; the last four fields are static).
+
+    Attributes:
+        x_mean, x_std: (d,) input standardisation. y_mean, y_std: (o,) output standardisation.
+        inv_ls: (o, d) inverse ARD length scales 1/ℓ. Zs: (o, m, d) support points / ℓ.
+        zz: (o, m) their squared norms. w: (o, m) mean weights.
+        prior: (o,) kernel variance σ_f². noise: (o,) noise variance σ². alpha: (o,) RQ shape.
+        Wv: the variance term: (o, m, m) ``W`` (``exact``: float64, ``float32``: float32) or
+            (o, m, r) ``V`` with ``W ≈ V Vᵀ`` (``lowrank``).
+        spec: the features. tau_max: the torque bound. kernel: the kernel name.
+        variance: one of :data:`VARIANCE_PATHS`.
+    """
+
+    x_mean: Array
+    x_std: Array
+    y_mean: Array
+    y_std: Array
+    inv_ls: Array
+    Zs: Array
+    zz: Array
+    w: Array
+    prior: Array
+    noise: Array
+    alpha: Array
+    Wv: Array
+    spec: features.FeatureSpec
+    tau_max: float
+    kernel: str
+    variance: str
+
+    @property
+    def input_dim(self) -> int:
+        return int(self.x_mean.shape[0])
+
+    @property
+    def n_support(self) -> int:
+        return int(self.Zs.shape[1])
+
+
+_DATA = [f.name for f in dataclasses.fields(Controller)][:12]
+_META = ["spec", "tau_max", "kernel", "variance"]
+jax.tree_util.register_dataclass(Controller, data_fields=_DATA, meta_fields=_META)
+
+
+def from_model(
+    model: GPModel, spec: features.FeatureSpec, tau_max: float, variance: str = "exact", rank: int = 32
+) -> Controller:
+    """Precompute a :class:`Controller` from a fitted GP (any kind, any kernel).
+
+    ``rank``: kept eigenpairs of ``W`` for ``variance="lowrank"`` (capped at m).
+    """
+    features.validate(spec)
+    if variance not in VARIANCE_PATHS:
+        raise ValueError(f"controller variance: must be one of {list(VARIANCE_PATHS)}, got {variance!r}")
+    if model.input_dim != spec.dim:
+        raise ValueError(f"GP input dimension {model.input_dim} does not match features of dimension {spec.dim}")
+    if not tau_max > 0:
+        raise ValueError(f"tau_max: must be > 0, got {tau_max}")
+    kernels.get(model.config.kernel)  # names the choices for an unknown kernel
+    p = model.predictor
+    kp, noise = jax.vmap(M.constrain)(p.raw)
+    inv_ls = 1.0 / np.asarray(kp.lengthscale)  # (o, d)
+    Zs = np.asarray(p.support) * inv_ls[:, None, :]
+    W = np.asarray(p.W)
+    if variance == "exact":
+        Wv = jnp.asarray(W)
+    elif variance == "float32":
+        Wv = jnp.asarray(W, dtype=jnp.float32)
+    else:
+        lam, U = np.linalg.eigh(0.5 * (W + np.swapaxes(W, 1, 2)))  # ascending, per output
+        r = min(int(rank), W.shape[1])
+        if r < 1:
+            raise ValueError(f"controller rank: must be >= 1, got {rank}")
+        Wv = jnp.asarray(U[:, :, -r:] * np.sqrt(np.maximum(lam[:, -r:], 0.0))[:, None, :])
+    sc = model.scaler
+    return Controller(
+        x_mean=jnp.asarray(sc.x_mean),
+        x_std=jnp.asarray(sc.x_std),
+        y_mean=jnp.asarray(sc.y_mean),
+        y_std=jnp.asarray(sc.y_std),
+        inv_ls=jnp.asarray(inv_ls),
+        Zs=jnp.asarray(Zs),
+        zz=jnp.asarray(np.sum(Zs**2, axis=-1)),
+        w=jnp.asarray(p.w),
+        prior=jnp.asarray(kp.variance),
+        noise=jnp.asarray(noise),
+        alpha=jnp.asarray(kp.alpha),
+        Wv=Wv,
+        spec=spec,
+        tau_max=float(tau_max),
+        kernel=model.config.kernel,
+        variance=variance,
+    )
+
+
+def kernel_vector(c: Controller, f: Array) -> Array:
+    """``k(x)`` (o, m) at one raw feature vector ``f`` (d,)."""
+    a = (f - c.x_mean) / c.x_std * c.inv_ls  # (o, d)
+    r2 = jnp.maximum(c.zz + jnp.sum(a**2, axis=-1)[:, None] - 2.0 * jnp.einsum("omd,od->om", c.Zs, a), 0.0)
+    prof = kernels._profile(c.kernel)
+    return jax.vmap(lambda v, al, r: prof(kernels.KernelParams(None, v, al), r))(c.prior, c.alpha, r2)
+
+
+def _quad(c: Controller, k: Array) -> Array:
+    """``kᵀ W k`` per output (o,) by the configured variance path."""
+    if c.variance == "exact":
+        return jnp.einsum("om,omn,on->o", k, c.Wv, k)
+    if c.variance == "float32":
+        k32 = k.astype(jnp.float32)
+        return jnp.einsum("om,omn,on->o", k32, c.Wv, k32).astype(k.dtype)
+    return jnp.sum(jnp.einsum("omr,om->or", c.Wv, k) ** 2, axis=-1)
+
+
+def predict(c: Controller, f: Array, with_variance: bool = True) -> tuple[Array, Array | None]:
+    """Mean torque (o,) before clipping and, if asked, the predictive variance with noise (o,),
+    in N·m and (N·m)², at one raw feature vector ``f`` (d,)."""
+    k = kernel_vector(c, f)
+    mean = jnp.sum(k * c.w, axis=-1) * c.y_std + c.y_mean
+    if not with_variance:
+        return mean, None
+    var = jnp.maximum(c.prior - _quad(c, k), 0.0) + c.noise
+    return mean, var * c.y_std**2
+
+
+def decide(c: Controller, x: Array, ref_rows: Array, obstacle: Array, with_variance: bool = True):
+    """One GPC decision: ``(tau (2,), variance (2,) or None)`` from the robot state ``x`` (10,),
+    the reference rows from now on ``ref_rows`` (P+1, 8) and the obstacle state (4,)."""
+    mean, var = predict(c, features.features(c.spec, x, ref_rows, obstacle), with_variance)
+    return jnp.clip(mean, -c.tau_max, c.tau_max), var
+
+
+@jax.jit
+def predict_batch(c: Controller, F: Array) -> tuple[Array, Array]:
+    """:func:`predict` over rows of ``F`` (n, d): means and variances, each (n, o)."""
+    return jax.vmap(lambda f: predict(c, f))(F)
+
+
+def variance_error(approx: Controller, exact: Controller, F: Array) -> dict[str, float]:
+    """Largest and median absolute error of ``approx``'s predictive standard deviation against
+    ``exact``'s over the feature rows ``F`` (n, d), in N·m, and the largest relative to exact."""
+    _, va = predict_batch(approx, jnp.asarray(F))
+    _, ve = predict_batch(exact, jnp.asarray(F))
+    sa, se = np.sqrt(np.asarray(va)), np.sqrt(np.asarray(ve))
+    err = np.abs(sa - se)
+    return {
+        "std_err_max": float(err.max()),
+        "std_err_median": float(np.median(err)),
+        "std_err_rel_max": float((err / se).max()),
+    }
+
+
+# --------------------------------------------------------------------------- saving
+
+
+def metadata(c: Controller) -> dict[str, Any]:
+    """The static half of a controller as plain JSON values."""
+    return {"features": c.spec._asdict(), "tau_max": c.tau_max, "kernel": c.kernel, "variance": c.variance}
+
+
+def save(model: GPModel, c: Controller, path: Path, extra: dict | None = None) -> Path:
+    """Checkpoint (orbax, through :func:`gpcjax.gp.checkpoint.save`) the GP that ``c`` was built
+    from, with ``c``'s features, bound and variance path; :func:`restore` rebuilds ``c``."""
+    from gpcjax.gp import checkpoint
+
+    return checkpoint.save(model, path, metadata={"controller": metadata(c), **(extra or {})})
+
+
+def restore(path: Path, rank: int = 32, variance: str | None = None) -> tuple[Controller, GPModel, dict]:
+    """A working controller from a checkpoint written by :func:`save`: ``(controller, GP, config)``.
+    ``variance`` overrides the saved variance path."""
+    from gpcjax.gp import checkpoint
+
+    model, cfg = checkpoint.restore(path)
+    meta = cfg["metadata"].get("controller")
+    if meta is None:
+        raise checkpoint.CheckpointError(f"{path}: a GP checkpoint without controller metadata (features, tau_max)")
+    f = meta["features"]
+    spec = features.FeatureSpec(preview=tuple(f["preview"]), frame=f["frame"], obstacle_scale=f["obstacle_scale"])
+    if model.input_dim != spec.dim:
+        raise checkpoint.CheckpointError(
+            f"{path}: GP input dimension {model.input_dim} != feature dimension {spec.dim}"
+        )
+    c = from_model(model, spec, meta["tau_max"], variance or meta["variance"], rank)
+    return c, model, cfg
+
+
+def export_npz(c: Controller, path: Path) -> Path:
+    """Write ``c`` to one ``.npz`` for :mod:`gpcjax.runtime` (numpy only; written atomically)."""
+    import io
+
+    arrays = {k: np.asarray(getattr(c, k)) for k in _DATA}
+    arrays["meta"] = np.array(json.dumps({"format": NPZ_FORMAT, **metadata(c)}))
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    return atomic_write_bytes(Path(path), buf.getvalue())

@@ -1,0 +1,133 @@
+"""The deployable controller against the GP it is built from (gpcjax.gp.fit.predict, itself tested
+against scikit-learn), its variance paths, its checkpoint and the numpy-only runtime."""
+
+import os
+import subprocess
+import sys
+import textwrap
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from gpcjax import controller, features
+from gpcjax.gp import checkpoint
+from gpcjax.gp import fit as gpfit
+
+FEAT = features.FeatureSpec(preview=(0, 3), obstacle_scale=1.0)
+TAU = 0.2
+
+
+def observations(n, seed):
+    """Random states, reference previews (4 rows) and obstacles near the robot."""
+    rng = np.random.default_rng(seed)
+    x = rng.normal(size=(n, 10))
+    ref = x[:, None, [0, 1, 2, 5, 6, 7, 8, 9]] + 0.3 * rng.normal(size=(n, 4, 8))
+    obstacle = np.concatenate([x[:, :2] + rng.normal(size=(n, 2)), rng.normal(size=(n, 2))], axis=1)
+    return x, ref, obstacle
+
+
+@pytest.fixture(scope="module", params=[("sgpr", "rbf"), ("exact", "matern52"), ("sgpr", "rq")])
+def fitted(request):
+    kind, kernel = request.param
+    x, ref, ob = observations(300, 0)
+    X = np.asarray(features.batch(FEAT, jnp.asarray(x), jnp.asarray(ref), jnp.asarray(ob)))
+    Y = np.stack([np.tanh(X[:, 0] - X[:, -4]), 0.3 * np.sin(X[:, 2] + X[:, -3])], axis=1) * TAU
+    cfg = gpfit.FitConfig(kind=kind, kernel=kernel, n_inducing=48, steps=30, hyper_subset=None)
+    model, _ = gpfit.fit(X, Y, cfg, progress=False)
+    return model
+
+
+def test_exact_path_equals_the_gp_prediction(fitted):
+    c = controller.from_model(fitted, FEAT, TAU)
+    x, ref, ob = observations(50, 1)
+    F = features.batch(FEAT, jnp.asarray(x), jnp.asarray(ref), jnp.asarray(ob))
+    mu, _, var = (np.asarray(a) for a in gpfit.predict(fitted, F))
+    m, v = (np.asarray(a) for a in controller.predict_batch(c, F))
+    np.testing.assert_allclose(m, mu, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(v, var, rtol=1e-9, atol=1e-12)
+    decide = jax.jit(lambda c, x, r, o: controller.decide(c, x, r, o))
+    for i in range(3):  # the decision: features, mean clipped to the bound; jit == eager
+        tau, var_i = decide(c, x[i], ref[i], ob[i])
+        tau_e, _ = controller.decide(c, jnp.asarray(x[i]), jnp.asarray(ref[i]), jnp.asarray(ob[i]))
+        np.testing.assert_allclose(tau, np.clip(mu[i], -TAU, TAU), atol=1e-9)
+        np.testing.assert_allclose(tau, tau_e, atol=1e-12)
+        np.testing.assert_allclose(var_i, var[i], rtol=1e-9)
+    tau_m, none = controller.decide(c, jnp.asarray(x[0]), jnp.asarray(ref[0]), jnp.asarray(ob[0]), False)
+    assert none is None and np.allclose(tau_m, np.clip(mu[0], -TAU, TAU), atol=1e-9)
+
+
+def test_approximate_variance_paths(fitted):
+    exact = controller.from_model(fitted, FEAT, TAU)
+    x, ref, ob = observations(200, 2)
+    F = np.asarray(features.batch(FEAT, jnp.asarray(x), jnp.asarray(ref), jnp.asarray(ob)))
+    m = exact.n_support
+    full = controller.from_model(fitted, FEAT, TAU, "lowrank", rank=m)  # every eigenpair: exact again
+    np.testing.assert_allclose(
+        np.asarray(controller.predict_batch(full, F)[1]),
+        np.asarray(controller.predict_batch(exact, F)[1]),
+        rtol=1e-8,
+        atol=1e-12,
+    )
+    errs = {
+        r: controller.variance_error(controller.from_model(fitted, FEAT, TAU, "lowrank", r), exact, F)
+        for r in (2, m // 2)
+    }
+    assert errs[m // 2]["std_err_max"] <= errs[2]["std_err_max"] + 1e-12  # more rank, no larger error
+    e32 = controller.variance_error(controller.from_model(fitted, FEAT, TAU, "float32"), exact, F)
+    assert e32["std_err_rel_max"] < 1e-3
+    for c in (full, controller.from_model(fitted, FEAT, TAU, "float32")):  # the mean never changes
+        np.testing.assert_array_equal(
+            np.asarray(controller.predict_batch(c, F)[0]), np.asarray(controller.predict_batch(exact, F)[0])
+        )
+
+
+def test_bad_input_is_named(fitted):
+    with pytest.raises(ValueError, match="variance: must be one of"):
+        controller.from_model(fitted, FEAT, TAU, "cheap")
+    with pytest.raises(ValueError, match="does not match features of dimension"):
+        controller.from_model(fitted, features.FeatureSpec(preview=(0,)), TAU)
+
+
+def test_checkpoint_restores_a_working_controller(fitted, tmp_path):
+    c = controller.from_model(fitted, FEAT, TAU, "lowrank", rank=8)
+    controller.save(fitted, c, tmp_path / "ckpt", {"note": "test"})
+    r, model, cfg = controller.restore(tmp_path / "ckpt", rank=8)
+    assert (r.spec, r.tau_max, r.kernel, r.variance) == (FEAT, TAU, c.kernel, "lowrank")
+    assert cfg["metadata"]["note"] == "test"
+    x, ref, ob = observations(5, 3)
+    for i in range(5):
+        a = controller.decide(c, jnp.asarray(x[i]), jnp.asarray(ref[i]), jnp.asarray(ob[i]))
+        b = controller.decide(r, jnp.asarray(x[i]), jnp.asarray(ref[i]), jnp.asarray(ob[i]))
+        np.testing.assert_array_equal(np.asarray(a[0]), np.asarray(b[0]))
+        np.testing.assert_array_equal(np.asarray(a[1]), np.asarray(b[1]))
+    checkpoint.save(fitted, tmp_path / "bare")  # a plain GP checkpoint is not a controller
+    with pytest.raises(checkpoint.CheckpointError, match="without controller metadata"):
+        controller.restore(tmp_path / "bare")
+
+
+@pytest.mark.parametrize("variance", ["exact", "lowrank"])
+def test_numpy_runtime_equals_the_jax_controller_without_jax(fitted, tmp_path, variance):
+    c = controller.from_model(fitted, FEAT, TAU, variance, rank=16)
+    controller.export_npz(c, tmp_path / "gpc.npz")
+    x, ref, ob = observations(40, 4)
+    np.savez(tmp_path / "obs.npz", x=x, ref=ref, ob=ob)
+    code = textwrap.dedent(
+        f"""
+        import sys
+        sys.modules["jax"] = None  # importing jax now fails: the runtime must not need it
+        import numpy as np
+        from gpcjax.runtime import NumpyController
+        ctrl = NumpyController.load({str(tmp_path / "gpc.npz")!r})
+        z = np.load({str(tmp_path / "obs.npz")!r})
+        out = [ctrl.decide(z["x"][i], z["ref"][i], z["ob"][i]) for i in range(len(z["x"]))]
+        np.savez({str(tmp_path / "out.npz")!r}, tau=np.array([o[0] for o in out]), var=np.array([o[1] for o in out]))
+        """
+    )
+    subprocess.run([sys.executable, "-c", code], check=True, env=dict(os.environ), timeout=120)
+    out = np.load(tmp_path / "out.npz")
+    dec = jax.jit(jax.vmap(lambda a, b, o: controller.decide(c, a, b, o)))
+    tau, var = (np.asarray(a) for a in dec(jnp.asarray(x), jnp.asarray(ref), jnp.asarray(ob)))
+    np.testing.assert_allclose(out["tau"], tau, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(out["var"], var, rtol=1e-9, atol=1e-12)
