@@ -5,7 +5,8 @@ jitted ``vmap`` (sharded over every JAX device along the environment axis), in t
 each chunk is written atomically with the closed-loop carry at its end, so an interrupted run
 resumes from the last finished chunk. A finished data set lives in ``<cache>/<key>/`` where
 ``key`` hashes everything that determines it (robot, scenario, cost, MPC settings,
-environments): a later run asking for the same settings loads it instead of regenerating.
+environments, and a fingerprint of the code that runs the closed loop, ``gpcjax.fingerprint``):
+a later run asking for the same settings loads it instead of regenerating.
 
 Per step it stores the raw ingredients of the GP features (robot state, the reference rows
 ``t … t+N``, obstacle state), the label (applied torques), the running cost, the solver's
@@ -29,7 +30,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from gpcjax import devices, dynamics, features, mpc, scenarios, sim
+from gpcjax import devices, dynamics, features, fingerprint, mpc, scenarios, sim
 from gpcjax.cost import CostParams
 from gpcjax.runio import atomic_write_bytes, file_lock, write_json
 
@@ -58,6 +59,7 @@ class DatasetSpec:
             "mpc": self.mpc._asdict(),
             "envs": None if self.envs is None else list(self.envs),
             "modified_seed": self.modified_seed,
+            "code": fingerprint.code(fingerprint.DATASET_MODULES),
         }
 
     @property

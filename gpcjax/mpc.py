@@ -14,10 +14,12 @@ that keeps the problem strictly convex far from the obstacle, ``r_du`` to 0.
 
 Solvers (``MPCParams.solver``), all of one signature ``solve(f, z0, mp) -> (z, SolveInfo)``:
 
-* ``"newton"`` (default, chosen by measurement, see ``benchmarks/mpc.py``): projected Newton
-  (Bertsekas' two-metric projection) with the exact Hessian of the 2N variables, made positive
-  definite by eigenvalue clipping, a parallel backtracking line search along the projection arc,
-  in a fixed-length ``lax.scan`` (lanes of a ``vmap`` never wait on each other);
+* ``"gauss_newton"`` (default, chosen by measurement, see ``benchmarks/mpc.py``): projected
+  Newton (Bertsekas' two-metric projection) with the generalised Gauss–Newton curvature of the
+  tracking and collision terms (:func:`gauss_newton_model`, positive semi-definite, solved by the
+  plain-XLA Cholesky of ``gpcjax.linalg``), a parallel line search along the projection arc, in
+  a ``while_loop`` of at most ``iters`` iterations;
+* ``"newton"``: the same with the exact Hessian, made positive definite by eigenvalue clipping;
 * ``"pgd"``: ``jaxopt.ProjectedGradient`` on the box;
 * ``"lbfgsb"``: ``jaxopt.LBFGSB``;
 * ``"adam"``: optax Adam with ``optax.projections.projection_box`` in a fixed-length scan.

@@ -198,3 +198,18 @@ def test_nan_in_environment_rejected_before_compute(tmp_path):
     bad = envs._replace(obstacle=envs.obstacle.at[2, 5, 0].set(np.nan))
     with pytest.raises(ValueError, match=r"environment 2 \(batch row 2\): obstacle"):
         DS._generate(TINY, bad, tmp_path / "x", 10, False, None)
+
+
+def test_a_code_change_misses_the_cache(tmp_path, monkeypatch):
+    """The key holds a hash of the closed loop's source: edit a module and the key changes."""
+    from gpcjax import fingerprint
+
+    assert TINY.as_dict()["code"] == fingerprint.code(fingerprint.DATASET_MODULES)
+    mod = tmp_path / "gpcjax_fp_probe.py"
+    mod.write_text("X = 1\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    before = fingerprint.code(("gpcjax_fp_probe",))
+    mod.write_text("X = 2\n")
+    fingerprint.code.cache_clear()
+    assert fingerprint.code(("gpcjax_fp_probe",)) != before
+    fingerprint.code.cache_clear()

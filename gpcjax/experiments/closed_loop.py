@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from gpcjax import controller, dataset, devices, features, gpc, mpc, scenarios, sim
+from gpcjax import controller, dataset, devices, features, fingerprint, gpc, mpc, scenarios, sim
 from gpcjax.experiments.timing import time_policy
 from gpcjax.gp import checkpoint
 from gpcjax.gp import fit as gpfit
@@ -61,6 +61,7 @@ def cached_model(
     ``material`` (everything that determines the model); ``build()`` makes it on a miss.
     Returns the model and its ``gp`` metrics with ``reused`` set. A file lock makes parallel
     sweep jobs that need the same model build it once."""
+    material = {**material, "code": fingerprint.code(fingerprint.GP_MODULES)}  # a code change misses
     blob = json.dumps(material, sort_keys=True, default=str)
     key = hashlib.sha256(blob.encode()).hexdigest()[:16]
     path = Path(cache_dir) / "gp" / key
@@ -230,16 +231,19 @@ def closed_loops(
 
 
 def timing_runs(
-    rp, model: gpfit.GPModel, feat: features.FeatureSpec, envs: list[scenarios.Envs], n: int
-) -> tuple[np.ndarray, np.ndarray]:
-    """Per-step decision times (ms) of the MPC and the GPC over ``n`` steps of each environment
-    in ``envs`` (unbatched rows), one environment at a time: ``(mpc (k n,), gpc (k n,))``."""
+    rp, model: gpfit.GPModel, feat: features.FeatureSpec, envs: list[scenarios.Envs], n: int, gp_params=None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per-step decision times (ms) over ``n`` steps of each environment in ``envs`` (unbatched
+    rows), one environment at a time: ``(mpc, gpc, gpc_var)``, each (k n,). ``gpc`` is the GPC
+    alone (mean only: it uses no variance); ``gpc_var`` adds the variance by the configured path
+    (``gpc.variance``), as the supervisor's gate needs it."""
     spm = sim_params(rp, feat)
-    ctrl = make_controller(rp, model, feat)
-    mpol, gpol = mpc.mpc_policy(rp.mpc), gpc.gpc_policy(with_variance=False)
+    ctrl = make_controller(rp, model, feat, gp_params)
+    mpol = mpc.mpc_policy(rp.mpc)
     t_m = [time_policy(mpol, (rp.robot, rp.cost), e, rp.robot, spm, n)[0] for e in envs]
-    t_g = [time_policy(gpol, ctrl, e, rp.robot, spm, n)[0] for e in envs]
-    return np.concatenate(t_m), np.concatenate(t_g)
+    t_g = [time_policy(gpc.gpc_policy(False), ctrl, e, rp.robot, spm, n)[0] for e in envs]
+    t_v = [time_policy(gpc.gpc_policy(True), ctrl, e, rp.robot, spm, n)[0] for e in envs]
+    return np.concatenate(t_m), np.concatenate(t_g), np.concatenate(t_v)
 
 
 def aggregate(
@@ -328,12 +332,14 @@ def evaluate(
     # per-step compute, one environment at a time, as a user would run each controller
     k = min(gp_params.timing_envs, len(test))
     n = min(gp_params.timing_steps, sp.n_steps)
-    t_m, t_g = timing_runs(rp, model, feat, [row(test_envs, i) for i in range(k)], n)
+    t_m, t_g, t_v = timing_runs(rp, model, feat, [row(test_envs, i) for i in range(k)], n, gp_params)
     timing = {
         "mpc_step_ms_mean": float(t_m.mean()),
         "mpc_step_ms_std": float(t_m.std()),
         "gpc_step_ms_mean": float(t_g.mean()),
         "gpc_step_ms_std": float(t_g.std()),
+        "gpc_variance_step_ms_mean": float(t_v.mean()),
+        "gpc_variance_step_ms_std": float(t_v.std()),
         "speedup_mean": float(t_m.mean() / t_g.mean()),
         "steps_timed_per_controller": int(t_m.size),
         "supervisor_saved_ms_per_step_est": float(share * (t_m.mean() - t_g.mean())),
@@ -341,8 +347,8 @@ def evaluate(
     log(
         f"timing ({t_m.size} steps each, one env at a time): MPC {timing['mpc_step_ms_mean']:.2f} ± "
         f"{timing['mpc_step_ms_std']:.2f} ms, GPC {timing['gpc_step_ms_mean']:.3f} ± "
-        f"{timing['gpc_step_ms_std']:.3f} ms, "
-        f"speedup {timing['speedup_mean']:.1f}x"
+        f"{timing['gpc_step_ms_std']:.3f} ms (with {gp_params.variance} variance "
+        f"{timing['gpc_variance_step_ms_mean']:.3f} ms), speedup {timing['speedup_mean']:.1f}x"
     )
     out.update(timing=timing, t_mpc=t_m, t_gpc=t_g)
     return out

@@ -420,7 +420,7 @@ def timing_exp(rp: RunParams, run_dir: Path) -> dict:
     rows = [closed_loop.row(picked, i) for i in range(k)]
     log(f"timing: MPC and GPC, {n} steps in each of {k} held-out environments, one at a time")
     t0 = time.perf_counter()
-    t_m, t_g = closed_loop.timing_runs(rp, model, rp.features, rows, n)
+    t_m, t_g, t_v = closed_loop.timing_runs(rp, model, rp.features, rows, n, rp.gpc)
     per_m, per_g = t_m.reshape(k, n).sum(1) / 1000, t_g.reshape(k, n).sum(1) / 1000
     tm, tg = timing.summary(t_m), timing.summary(t_g)
     out = {
@@ -433,6 +433,8 @@ def timing_exp(rp: RunParams, run_dir: Path) -> dict:
         "mpc_step_ms_p99": tm["p99"],
         "gpc_step_ms_median": tg["median"],
         "gpc_step_ms_p99": tg["p99"],
+        "gpc_variance_step_ms_mean": float(t_v.mean()),
+        "gpc_variance_step_ms_std": float(t_v.std()),
         "envs_timed": k,
         "steps_per_env": n,
         "mpc_scenario_s_mean": float(per_m.mean()),
