@@ -47,6 +47,7 @@ class DatasetSpec:
     mpc: mpc.MPCParams
     envs: tuple[int, ...] | None = None
     modified_seed: int | None = None
+    block: int = 8  # lanes per vmap block (sim.rollout_chunk): the same bits on any number of devices
 
     def as_dict(self) -> dict:
         sc = dataclasses.asdict(self.scenario)
@@ -59,6 +60,7 @@ class DatasetSpec:
             "mpc": self.mpc._asdict(),
             "envs": None if self.envs is None else list(self.envs),
             "modified_seed": self.modified_seed,
+            "block": self.block,
             "code": fingerprint.code(fingerprint.DATASET_MODULES),
         }
 
@@ -289,6 +291,8 @@ def generate(
     mpc.validate(spec.mpc)
     if chunk_steps < 1:
         raise ValueError(f"chunk_steps: must be >= 1, got {chunk_steps}")
+    if spec.block < 1:
+        raise ValueError(f"dataset block: must be >= 1, got {spec.block}")
     out = Path(cache_root) / spec.key
     final_path = out / "dataset.npz"
     with file_lock(Path(cache_root) / f".{spec.key}.lock"):  # parallel sweep jobs: one generates
@@ -318,7 +322,8 @@ def _generate(spec, envs, out, chunk_steps, progress, stop_after, watchdog=Watch
     log = _log if progress else None
 
     t_wall = time.perf_counter()
-    env_parts = devices.split(envs)  # one part per device, each run by the same one-device program
+    # one part per device, each a multiple of the block size, run by the same one-device program
+    env_parts = devices.split(devices.pad_rows(envs, spec.block * n_dev))
     params_d = [jax.device_put((params, spec.robot, spec.cost), d) for d in jax.devices()]
     carry = [sim.init_carry(policy, p[0], e, spm) for p, e in zip(params_d, env_parts)]
     template_rows = None
@@ -336,7 +341,7 @@ def _generate(spec, envs, out, chunk_steps, progress, stop_after, watchdog=Watch
                 arrays = dict(z)
             if "t_range" not in arrays or list(arrays["t_range"]) != [a, b]:
                 raise ValueError(f"{path}: its stored step range does not match its name; delete it")
-            carry = devices.split(_unflatten("carry_", carry[0], arrays))
+            carry = devices.split(devices.pad_rows(_unflatten("carry_", carry[0], arrays), spec.block * n_dev))
             chunks.append(arrays)
             resumed += 1
             a = b
@@ -347,7 +352,9 @@ def _generate(spec, envs, out, chunk_steps, progress, stop_after, watchdog=Watch
                 _log(f"compiling a {b - a}-step chunk ({settings})")
             t0 = time.perf_counter()
             for i, (p, e, c) in enumerate(zip(params_d, env_parts, carry)):
-                compiled[b - a, i] = sim.rollout_chunk.lower(policy, p[0], e, p[1], p[2], spm, c, b - a).compile()
+                compiled[b - a, i] = sim.rollout_chunk.lower(
+                    policy, p[0], e, p[1], p[2], spm, c, b - a, spec.block
+                ).compile()
             compile_s += time.perf_counter() - t0
         t0 = time.perf_counter()
         outs = [

@@ -51,13 +51,15 @@ def join(parts: Sequence[Any], n_rows: int) -> Any:
     return jax.tree.map(lambda *a: np.concatenate([np.asarray(x) for x in a])[:n_rows], *parts)
 
 
-def run_split(fn: Callable[..., Any], shared: tuple, batched: tuple, n_rows: int) -> Any:
+def run_split(fn: Callable[..., Any], shared: tuple, batched: tuple, n_rows: int, multiple: int = 1) -> Any:
     """``fn(*shared, *batched)`` with every ``batched`` argument's leading axis split over the
-    devices (:func:`split`); ``fn`` is a jitted function, compiled once per device. Returns the
-    joined result (numpy leaves, ``n_rows`` rows)."""
+    devices (:func:`split`), each part padded to a multiple of ``multiple`` rows; ``fn`` is a
+    jitted function, compiled once per device. Returns the joined result (numpy leaves,
+    ``n_rows`` rows)."""
     devices = jax.devices()
+    batched = tuple(pad_rows(b, multiple * len(devices)) for b in batched)
     if len(devices) == 1:
-        return jax.tree.map(np.asarray, fn(*shared, *batched))
+        return join([fn(*shared, *batched)], n_rows)
     parts = list(zip(*[split(b, devices) for b in batched]))
     outs = [fn(*jax.device_put(shared, d), *p) for d, p in zip(devices, parts)]  # dispatched async
     return join(outs, n_rows)

@@ -163,7 +163,7 @@ def init_carry(policy: Policy, params: Any, envs: Envs, sp: SimParams) -> Carry:
     return jax.vmap(lambda e: init_one(policy, params, e, sp))(envs)
 
 
-@partial(jax.jit, static_argnames=("policy", "sp", "n"))
+@partial(jax.jit, static_argnames=("policy", "sp", "n", "block"))
 def rollout_chunk(
     policy: Policy,
     params: Any,
@@ -173,9 +173,34 @@ def rollout_chunk(
     sp: SimParams,
     carry: Carry,
     n: int,
+    block: int | None = None,
 ) -> tuple[Carry, Record]:
-    """``n`` steps of every environment from ``carry`` (for chunked, resumable runs)."""
-    return jax.vmap(lambda e, c: _chunk_one(policy, params, e, robot, cost, sp, c, n))(envs, carry)
+    """``n`` steps of every environment from ``carry`` (for chunked, resumable runs).
+
+    ``block``: run the environments in consecutive blocks of this many lanes (``lax.map`` over
+    blocks of one ``vmap``; E must divide by it). XLA compiles a ``vmap`` of a different width
+    differently, and the closed loop amplifies the last-bit differences (3e-14 after 20 steps
+    between 90 and 45 lanes at horizon 30); with a fixed block the compiled step is the same
+    whatever E, so splitting the environments over devices changes no bit.
+    """
+
+    def run(envs, carry):
+        return jax.vmap(lambda e, c: _chunk_one(policy, params, e, robot, cost, sp, c, n))(envs, carry)
+
+    return in_blocks(run, block, envs, carry)
+
+
+def in_blocks(f: Callable, block: int | None, *batched: Any) -> Any:
+    """``f(*batched)`` (leading axis E on every leaf), or with ``block`` the same over consecutive
+    blocks of ``block`` rows, one after the other (``lax.map``); E must divide by ``block``."""
+    if block is None:
+        return f(*batched)
+    E = jax.tree.leaves(batched)[0].shape[0]
+    if E % block:
+        raise ValueError(f"{E} environments do not divide into blocks of {block}")
+    fold = lambda t: jax.tree.map(lambda a: a.reshape(E // block, block, *a.shape[1:]), t)  # noqa: E731
+    out = jax.lax.map(lambda args: f(*args), tuple(fold(b) for b in batched))
+    return jax.tree.map(lambda a: a.reshape(E, *a.shape[2:]), out)
 
 
 def _finish(rows: Record, final: Carry, env: Envs, cost: CostParams) -> Record:
@@ -200,16 +225,23 @@ def rollout_one(
     return _finish(rows, final, env, cost)
 
 
-@partial(jax.jit, static_argnames=("policy", "sp"))
+@partial(jax.jit, static_argnames=("policy", "sp", "block"))
 def rollout(
-    policy: Policy, params: Any, envs: Envs, robot: dynamics.DDMRParams, cost: CostParams, sp: SimParams
+    policy: Policy,
+    params: Any,
+    envs: Envs,
+    robot: dynamics.DDMRParams,
+    cost: CostParams,
+    sp: SimParams,
+    block: int | None = None,
 ) -> Record:
-    """Closed loops of every environment in ``envs`` (leading axis E), jitted, one ``vmap``.
+    """Closed loops of every environment in ``envs`` (leading axis E), jitted, one ``vmap``
+    (with ``block``: over blocks of that many environments, see :func:`rollout_chunk`).
 
     Returns a :class:`Record` whose fields have a leading axis E. Inputs sharded along the
     environment axis (``jax.sharding``) are run in parallel on every device they live on.
     """
-    return jax.vmap(lambda e: rollout_one(policy, params, e, robot, cost, sp))(envs)
+    return in_blocks(jax.vmap(lambda e: rollout_one(policy, params, e, robot, cost, sp)), block, envs)
 
 
 def concat_chunks(chunks: list[Record], final: Carry, envs: Envs, cost: CostParams) -> Record:

@@ -80,7 +80,8 @@ def test_different_settings_get_a_different_key():
     assert TINY.key != DS.DatasetSpec(**{**TINY.__dict__, "modified_seed": 1}).key
 
 
-# Horizon 30 and 9 environments: padded to 10, so 5 (odd) per device. Before the fix of issue 12
+# Horizon 30 and 9 environments in blocks of 5: padded to 10, so 5 (odd) per device on two
+# devices and two blocks on one. Before the fix of issue 12
 # this configuration deadlocked on two devices (jaxlib's batched LAPACK Cholesky blocked both
 # pool threads); the 6-environment, horizon-10 data set never reached that code path.
 SHARDED = DS.DatasetSpec(
@@ -89,6 +90,7 @@ SHARDED = DS.DatasetSpec(
     cost=CostParams(),
     mpc=mpc.MPCParams(horizon=30),
     envs=tuple(range(0, 90, 10)),
+    block=5,
 )
 
 
@@ -101,7 +103,7 @@ def test_two_devices_give_the_same_data_at_another_horizon_and_an_odd_batch(tmp_
         from test_dataset import SHARDED
         from gpcjax import dataset as DS, devices
         assert jax.device_count() == 2, jax.devices()
-        parts = devices.split(SHARDED.make_envs())
+        parts = devices.split(devices.pad_rows(SHARDED.make_envs(), 10))
         assert [p.n_envs for p in parts] == [5, 5]
         assert [p.ref.devices() for p in parts] == [{{d}} for d in jax.devices()]
         ds = DS.generate(SHARDED, {str(tmp_path / "two")!r}, chunk_steps=10, progress=False)

@@ -255,8 +255,9 @@ def aggregate(
     params = gpc.ShadowParams(gp=make_controller(rp, model, feat), mpc=(rp.robot, rp.cost))
     spm = sim_params(rp, feat)
     policy = gpc.shadow_policy(rp.mpc)
-    run = lambda prm, robot, cost, e: sim.rollout(policy, prm, e, robot, cost, spm)  # noqa: E731
-    rec = devices.run_split(run, (params, rp.robot, rp.cost), (envs,), envs.n_envs)  # every device, any batch
+    B = dataset.DatasetSpec.block  # blocks as in the data set: the same bits on any number of devices
+    run = lambda prm, robot, cost, e: sim.rollout(policy, prm, e, robot, cost, spm, B)  # noqa: E731
+    rec = devices.run_split(run, (params, rp.robot, rp.cost), (envs,), envs.n_envs, B)  # every device, any batch
     T = spm.n_steps
     X = np.asarray(features.batch(feat, rec.x[:, :T], rec.obs_ref, rec.obstacle[:, :T]))
     Y = np.asarray(rec.info["tau_mpc"]).reshape(-1, 2)
