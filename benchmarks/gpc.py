@@ -25,7 +25,6 @@ import time
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 import gpcjax  # noqa: F401
@@ -50,15 +49,15 @@ def us_stats(us: np.ndarray) -> tuple[float, float, float, float]:
 def time_calls(decide, obs, repeat: int = 3) -> tuple[np.ndarray, float]:
     """Per-call µs of ``decide(x, ref, obstacle)`` over the observations (``repeat`` passes),
     each call waited on, and the first call's seconds (compile, for a jitted one)."""
-    x, ref, ob = obs
+    steps = list(zip(*[list(a) for a in obs]))  # per-step arrays, made before any timing
     t0 = time.perf_counter()
-    jax.block_until_ready(decide(x[0], ref[0], ob[0]))
+    jax.block_until_ready(decide(*steps[0]))
     first = time.perf_counter() - t0
     out = []
     for _ in range(repeat):
-        for i in range(len(x)):
+        for args in steps:
             t1 = time.perf_counter()
-            jax.block_until_ready(decide(x[i], ref[i], ob[i]))
+            jax.block_until_ready(decide(*args))
             out.append(1e6 * (time.perf_counter() - t1))
     return np.asarray(out), first
 
@@ -94,8 +93,8 @@ def main() -> None:
 
     r = int(test[0])
     n = min(args.steps, ds.n_steps)
-    obs = tuple(jnp.asarray(a[r, :n]) for a in (ds.x, ds.ref, ds.obstacle))
-    obs_np = tuple(np.asarray(a) for a in obs)
+    obs_np = tuple(np.asarray(a[r, :n]) for a in (ds.x, ds.ref, ds.obstacle))
+    obs = tuple([jax.device_put(row) for row in a] for a in obs_np)  # JAX arrays, one per step
     rows: list[tuple[str, np.ndarray, float | None]] = []
 
     def bare(c, with_variance):

@@ -76,9 +76,6 @@ class NumpyController:
         self.variance = meta["variance"]
         for k, v in arrays.items():
             setattr(self, k, v)
-        # the kernel vector as one matrix product over both outputs
-        o, m, d = self.Zs.shape
-        self._Zflat = self.Zs.reshape(o * m, d)
 
     @classmethod
     def load(cls, path: str | Path) -> NumpyController:
@@ -91,18 +88,18 @@ class NumpyController:
         """Mean (o,) and, if asked, predictive variance with noise (o,) at features ``f`` (d,)."""
         a = (f - self.x_mean) / self.x_std * self.inv_ls  # (o, d)
         o, m = self.zz.shape
-        dots = np.einsum("omd,od->om", self.Zs, a)
+        dots = np.matmul(self.Zs, a[:, :, None])[..., 0]  # one BLAS call per output (einsum: 2.5x slower)
         r2 = np.maximum(self.zz + np.sum(a * a, axis=1)[:, None] - 2.0 * dots, 0.0)
         k = _profile(self.kernel, r2, self.prior, self.alpha)
         mean = np.sum(k * self.w, axis=1) * self.y_std + self.y_mean
         if not with_variance:
             return mean, None
         if self.variance == "lowrank":
-            q = np.einsum("omr,om->or", self.Wv, k)
+            q = np.matmul(k[:, None, :], self.Wv)[:, 0, :]  # (o, r)
             quad = np.sum(q * q, axis=1)
         else:
             kk = k.astype(self.Wv.dtype)
-            quad = np.array([kk[i] @ self.Wv[i] @ kk[i] for i in range(o)], dtype=np.float64)
+            quad = np.array([kk[i] @ (self.Wv[i] @ kk[i]) for i in range(o)], dtype=np.float64)
         var = np.maximum(self.prior - quad, 0.0) + self.noise
         return mean, var * self.y_std**2
 

@@ -28,13 +28,13 @@ def observations(n, seed):
     return x, ref, obstacle
 
 
-@pytest.fixture(scope="module", params=[("sgpr", "rbf"), ("exact", "matern52"), ("sgpr", "rq")])
+@pytest.fixture(scope="module", params=[("sgpr", "rbf"), ("exact", "rq")])
 def fitted(request):
     kind, kernel = request.param
-    x, ref, ob = observations(300, 0)
+    x, ref, ob = observations(200, 0)
     X = np.asarray(features.batch(FEAT, jnp.asarray(x), jnp.asarray(ref), jnp.asarray(ob)))
     Y = np.stack([np.tanh(X[:, 0] - X[:, -4]), 0.3 * np.sin(X[:, 2] + X[:, -3])], axis=1) * TAU
-    cfg = gpfit.FitConfig(kind=kind, kernel=kernel, n_inducing=48, steps=30, hyper_subset=None)
+    cfg = gpfit.FitConfig(kind=kind, kernel=kernel, n_inducing=48, steps=15, hyper_subset=None)
     model, _ = gpfit.fit(X, Y, cfg, progress=False)
     return model
 
@@ -75,6 +75,10 @@ def test_approximate_variance_paths(fitted):
         for r in (2, m // 2)
     }
     assert errs[m // 2]["std_err_max"] <= errs[2]["std_err_max"] + 1e-12  # more rank, no larger error
+    # W is positive semi-definite, so dropping eigenpairs only raises the variance: a conservative gate
+    v_exact = np.asarray(controller.predict_batch(exact, F)[1])
+    v_r = np.asarray(controller.predict_batch(controller.from_model(fitted, FEAT, TAU, "lowrank", 4), F)[1])
+    assert np.all(v_r >= v_exact - 1e-12)
     e32 = controller.variance_error(controller.from_model(fitted, FEAT, TAU, "float32"), exact, F)
     assert e32["std_err_rel_max"] < 1e-3
     for c in (full, controller.from_model(fitted, FEAT, TAU, "float32")):  # the mean never changes

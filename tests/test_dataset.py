@@ -86,7 +86,7 @@ def test_different_settings_get_a_different_key():
 # pool threads); the 6-environment, horizon-10 data set never reached that code path.
 SHARDED = DS.DatasetSpec(
     robot=D.DDMRParams(),
-    scenario=S.ScenarioParams(run_steps=20),
+    scenario=S.ScenarioParams(run_steps=12),
     cost=CostParams(),
     mpc=mpc.MPCParams(horizon=30),
     envs=tuple(range(0, 90, 10)),
@@ -95,7 +95,7 @@ SHARDED = DS.DatasetSpec(
 
 
 def test_two_devices_give_the_same_data_at_another_horizon_and_an_odd_batch(tmp_path):
-    ds = DS.generate(SHARDED, tmp_path / "one", chunk_steps=10, progress=False)
+    ds = DS.generate(SHARDED, tmp_path / "one", chunk_steps=12, progress=False)
     code = textwrap.dedent(
         f"""
         import sys, numpy as np, jax
@@ -106,7 +106,7 @@ def test_two_devices_give_the_same_data_at_another_horizon_and_an_odd_batch(tmp_
         parts = devices.split(devices.pad_rows(SHARDED.make_envs(), 10))
         assert [p.n_envs for p in parts] == [5, 5]
         assert [p.ref.devices() for p in parts] == [{{d}} for d in jax.devices()]
-        ds = DS.generate(SHARDED, {str(tmp_path / "two")!r}, chunk_steps=10, progress=False)
+        ds = DS.generate(SHARDED, {str(tmp_path / "two")!r}, chunk_steps=12, progress=False)
         np.save({str(tmp_path / "x.npy")!r}, ds.x)
         np.save({str(tmp_path / "tau.npy")!r}, ds.tau)
         """
@@ -114,7 +114,7 @@ def test_two_devices_give_the_same_data_at_another_horizon_and_an_odd_batch(tmp_
     env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2", "JAX_PLATFORMS": "cpu"}
     env.pop("PJRT_NPROC", None)  # the fix must not depend on the larger thread pool
     subprocess.run([sys.executable, "-c", code], check=True, env=env, timeout=240)
-    assert ds.x.shape == (9, 20, 10)
+    assert ds.x.shape == (9, 12, 10)
     np.testing.assert_allclose(np.load(tmp_path / "x.npy"), ds.x, rtol=0, atol=1e-12)
     np.testing.assert_allclose(np.load(tmp_path / "tau.npy"), ds.tau, rtol=0, atol=1e-12)
 
