@@ -112,7 +112,9 @@ def test_two_devices_give_the_same_data_at_another_horizon_and_an_odd_batch(tmp_
         """
     )
     env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2", "JAX_PLATFORMS": "cpu"}
-    env.pop("PJRT_NPROC", None)  # the fix must not depend on the larger thread pool
+    # a pool of exactly as many threads as devices, the condition of the deadlock: the fix must not lean on the
+    # extra pool thread gpcjax/__init__ adds (PJRT_NPROC), only on the solver's LAPACK-free linear algebra
+    env["PJRT_NPROC"] = "2"
     subprocess.run([sys.executable, "-c", code], check=True, env=env, timeout=240)
     assert ds.x.shape == (9, 12, 10)
     np.testing.assert_allclose(np.load(tmp_path / "x.npy"), ds.x, rtol=0, atol=1e-12)

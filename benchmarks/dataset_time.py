@@ -1,0 +1,51 @@
+"""Wall time of the default MPC data set (90 environments x 400 steps) from an empty cache.
+
+Usage: ``GPCJAX_CPU_DEVICES=2 python benchmarks/dataset_time.py 20`` (the horizon). Prints one JSON line:
+horizon, devices, wall / compute / compile seconds (the last two from the data set's manifest) and the MPC's own
+quality (collisions, mean tracking RMSE, mean total cost, minimum obstacle distance), which must not depend on
+the number of devices. The issue-12 table was measured with this script, one process per (horizon, devices).
+"""
+
+import json
+import shutil
+import sys
+import tempfile
+import time
+
+import jax
+
+import gpcjax  # noqa: F401
+from gpcjax import dataset as DS
+from gpcjax import dynamics as D
+from gpcjax import mpc
+from gpcjax import scenarios as S
+from gpcjax.cost import CostParams
+
+H = int(sys.argv[1]) if len(sys.argv) > 1 else 10
+spec = DS.DatasetSpec(
+    robot=D.DDMRParams(), scenario=S.ScenarioParams(), cost=CostParams(), mpc=mpc.MPCParams(horizon=H)
+)
+root = tempfile.mkdtemp(prefix="gpcjax-dstime-")
+try:
+    t0 = time.perf_counter()
+    ds = DS.generate(spec, root, progress=False)
+    wall = time.perf_counter() - t0
+    m = DS.manifest(f"{root}/{spec.key}")
+finally:
+    shutil.rmtree(root, ignore_errors=True)
+print(
+    json.dumps(
+        dict(
+            H=H,
+            devices=jax.device_count(),
+            wall=round(wall, 1),
+            compute=round(m["compute_seconds_this_run"], 1),
+            compile=round(m["compile_seconds_this_run"], 1),
+            collisions=int(ds.collision.sum()),
+            rmse=float(ds.tracking_rmse.mean()),
+            total_cost_mean=float(ds.total_cost.mean()),
+            min_dist=float(ds.min_obstacle_distance.min()),
+        )
+    ),
+    flush=True,
+)
