@@ -106,7 +106,7 @@ def from_model(
         raise ValueError(f"GP input dimension {model.input_dim} does not match features of dimension {spec.dim}")
     if not tau_max > 0:
         raise ValueError(f"tau_max: must be > 0, got {tau_max}")
-    kernels.get(model.config.kernel)  # names the choices for an unknown kernel
+    kernels.profile(model.config.kernel)  # names the choices for an unknown kernel
     p = model.predictor
     kp, noise = jax.vmap(M.constrain)(p.raw)
     inv_ls = 1.0 / np.asarray(kp.lengthscale)  # (o, d)
@@ -147,7 +147,7 @@ def kernel_vector(c: Controller, f: Array) -> Array:
     """``k(x)`` (o, m) at one raw feature vector ``f`` (d,)."""
     a = (f - c.x_mean) / c.x_std * c.inv_ls  # (o, d)
     r2 = jnp.maximum(c.zz + jnp.sum(a**2, axis=-1)[:, None] - 2.0 * jnp.einsum("omd,od->om", c.Zs, a), 0.0)
-    prof = kernels._profile(c.kernel)
+    prof = kernels.profile(c.kernel)
     return jax.vmap(lambda v, al, r: prof(kernels.KernelParams(None, v, al), r))(c.prior, c.alpha, r2)
 
 

@@ -77,6 +77,12 @@ def _profile(name: str) -> Callable[[KernelParams, Array], Array]:
     return _PROFILES[name]
 
 
+def profile(name: str) -> Callable[[KernelParams, Array], Array]:
+    """The profile ``κ(params, r²)`` of kernel ``name`` (the ARD-scaled squared distance r²), as
+    :func:`gram` and the controller's kernel vector evaluate it."""
+    return _profile(name)
+
+
 def get(name: str) -> Callable[[KernelParams, Array, Array], Array]:
     """The single-pair kernel ``k(params, x, x')`` called ``name``; a ``ValueError`` lists the choices."""
     prof = _profile(name)
