@@ -312,16 +312,19 @@ def evaluate(
         "mpc_total_cost": float(mpc_cost.sum()),
         "gpc_total_cost": float(s_g["total_cost"].sum()),
         "cost_ratio_median": float(np.median(ratio)),
+        "cost_ratio_p90": float(np.percentile(ratio, 90)),
         "gpc_collisions": int(s_g["collision"].sum()),
         "mpc_collisions": int(ds.collision[test].sum()),
         "supervised_gpc_share": share,
         "supervised_total_cost": float(s_s["total_cost"].sum()),
         "supervised_cost_ratio_median": float(np.median(s_s["total_cost"] / mpc_cost)),
+        "supervised_cost_ratio_p90": float(np.percentile(s_s["total_cost"] / mpc_cost, 90)),
         "supervised_collisions": int(s_s["collision"].sum()),
         "gpc_min_obstacle_distance": float(s_g["min_obstacle_distance"].min()),
     }
     log(
         f"closed loop on {len(test)} held-out envs: GPC/MPC cost ratio median {cl['cost_ratio_median']:.3f}, "
+        f"p90 {cl['cost_ratio_p90']:.3f}, "
         f"GPC collisions {cl['gpc_collisions']}; supervisor: GPC share {share:.2f}, "
         f"ratio median {cl['supervised_cost_ratio_median']:.3f}, collisions {cl['supervised_collisions']}"
     )

@@ -147,6 +147,7 @@ def closed_loop_summary(rows: list[dict]) -> dict[str, Any]:
         "mpc_total_cost": float(sum(r["mpc_total_cost"] for r in rows)),
         "gpc_total_cost": float(sum(r["gpc_total_cost"] for r in rows)),
         "cost_ratio_median": float(np.median([r["cost_ratio"] for r in rows])),
+        "cost_ratio_p90": float(np.percentile([r["cost_ratio"] for r in rows], 90)),
         "gpc_collisions": int(sum(r["gpc_collision"] for r in rows)),
         "supervised_gpc_share": float(np.mean([r["supervised_gpc_share"] for r in rows])),
         "supervised_cost_ratio_median": float(np.median([r["supervised_cost_ratio"] for r in rows])),
