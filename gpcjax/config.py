@@ -221,6 +221,8 @@ def parse_gp(section: Mapping[str, Any] | None):
     from gpcjax.gp.kernels import KERNELS
 
     section = dict(section or {})
+    if "dt" in (section.get("features") or {}):
+        raise ConfigError("gp.features.dt: set scenario.dt instead (the features use the control period)")
     feat = build(
         FeatureSpec,
         section.pop("features", None),
@@ -352,6 +354,7 @@ def parse(cfg: Mapping[str, Any]) -> RunParams:
     exp = parse_experiment(cfg.get("experiment"), sp)
     mp, chunk, watchdog = parse_mpc(cfg.get("mpc"), sp.dt, tau_max)
     gp_cfg, feat = parse_gp(cfg.get("gp"))
+    feat = feat._replace(dt=sp.dt)  # offsets -> seconds for the encounter features
     if feat.max_preview > mp.horizon:
         raise ConfigError(f"gp.features.preview: offsets up to {feat.max_preview} exceed mpc.horizon={mp.horizon}")
     if sp.pad < mp.horizon:

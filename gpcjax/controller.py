@@ -225,7 +225,7 @@ def restore(path: Path, rank: int = 32, variance: str | None = None) -> tuple[Co
     if meta is None:
         raise checkpoint.CheckpointError(f"{path}: a GP checkpoint without controller metadata (features, tau_max)")
     f = meta["features"]
-    spec = features.FeatureSpec(preview=tuple(f["preview"]), frame=f["frame"], obstacle_scale=f["obstacle_scale"])
+    spec = features.FeatureSpec.from_dict(f)
     if model.input_dim != spec.dim:
         raise checkpoint.CheckpointError(
             f"{path}: GP input dimension {model.input_dim} != feature dimension {spec.dim}"

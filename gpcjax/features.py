@@ -17,6 +17,16 @@ Two frames:
 maps to ~0 whatever its position, so the tracking samples of all environments share one region
 of feature space instead of being spread over every obstacle position the kernel would have to
 bridge; near it the features keep their full spread, where the MPC's evasive torques live.
+
+``encounter`` (optional) adds what the MPC sees of the coming encounter through ``eq:pred``: at
+each preview offset ``k`` (time ``τ = k dt``) the obstacle predicted at constant velocity,
+``p̂_o = p_o + τ v_o``, relative to the reference point ``p_r,k`` and relative to the robot
+coasting at its current velocity, ``p + τ ṗ`` (both in the frame, 4 per offset), each weighted
+by the proximity weight of its own length. The current obstacle features only say where the
+obstacle *is*; these say whether it will stand on the path within the preview, and on which
+side, which is what the MPC's evasive decision depends on about one horizon before the meeting.
+
+The arithmetic lives in :mod:`gpcjax.featuremath`, shared with the numpy runtime.
 """
 
 from __future__ import annotations
@@ -27,18 +37,24 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from gpcjax import featuremath
+
 Array = jax.Array
 
 FRAMES = ("body", "world")
 
 
 class FeatureSpec(NamedTuple):
-    """Which features: ``preview`` offsets (steps ahead, 0 = now) of the reference, the frame, and
-    the optional obstacle proximity weighting (``None``: raw obstacle features)."""
+    """Which features: ``preview`` offsets (steps ahead, 0 = now) of the reference, the frame,
+    the optional obstacle proximity weighting (``None``: raw obstacle features), the optional
+    ``encounter`` features and the control period ``dt`` (s) that turns offsets into times.
+    The field order is :func:`gpcjax.featuremath.features`'s argument order."""
 
     preview: tuple[int, ...] = (0, 5, 10)
     frame: str = "body"
     obstacle_scale: float | None = 1.0
+    encounter: bool = False
+    dt: float = 0.1
 
     @property
     def max_preview(self) -> int:
@@ -46,8 +62,16 @@ class FeatureSpec(NamedTuple):
 
     @property
     def dim(self) -> int:
-        per_ref = 6
+        per_ref = 6 + (4 if self.encounter else 0)
         return (2 if self.frame == "body" else 7) + per_ref * len(self.preview) + 4
+
+    @classmethod
+    def from_dict(cls, d: dict) -> FeatureSpec:
+        """From :meth:`_asdict` output read back from JSON (lists → tuples; fields added since
+        default)."""
+        d = dict(d)
+        d["preview"] = tuple(int(k) for k in d["preview"])
+        return cls(**d)
 
 
 def validate(spec: FeatureSpec) -> None:
@@ -55,6 +79,8 @@ def validate(spec: FeatureSpec) -> None:
         raise ValueError(f"features.frame: must be one of {list(FRAMES)}, got {spec.frame!r}")
     if not spec.preview or min(spec.preview) < 0:
         raise ValueError(f"features.preview: non-empty offsets >= 0 needed, got {list(spec.preview)}")
+    if not spec.dt > 0:
+        raise ValueError(f"features.dt: must be > 0, got {spec.dt}")
     if spec.obstacle_scale is not None and not spec.obstacle_scale > 0:
         raise ValueError(f"features.obstacle_scale: must be > 0 or null, got {spec.obstacle_scale}")
 
@@ -62,23 +88,7 @@ def validate(spec: FeatureSpec) -> None:
 def features(spec: FeatureSpec, x: Array, ref_rows: Array, obstacle: Array) -> Array:
     """Feature vector (spec.dim,) from state ``x`` (10,), reference rows ``ref_rows`` (P+1, 8)
     starting at the current step (P ≥ ``spec.max_preview``) and obstacle ``(x, y, vx, vy)``."""
-    rows = ref_rows[jnp.array(spec.preview)]
-    th = x[2]
-    w = 1.0
-    if spec.obstacle_scale is not None:
-        w = jnp.exp(-jnp.sum((obstacle[:2] - x[:2]) ** 2) / spec.obstacle_scale**2)
-    if spec.frame == "world":
-        robot = jnp.array([x[0], x[1], jnp.cos(th), jnp.sin(th), x[5], x[6], x[7]])
-        refs = jnp.column_stack([rows[:, :2], jnp.cos(rows[:, 2]), jnp.sin(rows[:, 2]), rows[:, 3:5]])
-        return jnp.concatenate([robot, refs.ravel(), w * obstacle])
-    c, s = jnp.cos(th), jnp.sin(th)
-    Rt = jnp.array([[c, s], [-s, c]])  # world -> body
-    v = c * x[5] + s * x[6]
-    robot = jnp.array([v, x[7]])
-    dth = rows[:, 2] - th
-    refs = jnp.column_stack([(rows[:, :2] - x[:2]) @ Rt.T, jnp.cos(dth), jnp.sin(dth), rows[:, 3:5] @ Rt.T])
-    obs = w * jnp.concatenate([Rt @ (obstacle[:2] - x[:2]), Rt @ obstacle[2:4]])
-    return jnp.concatenate([robot, refs.ravel(), obs])
+    return featuremath.features(jnp, *spec, x, ref_rows, obstacle)
 
 
 def batch(spec: FeatureSpec, x: Array, ref_rows: Array, obstacle: Array) -> Array:

@@ -8,6 +8,11 @@
   deviation of the MPC's running costs in the training data; otherwise the MPC decides. An
   optional variance gate hands control back to the MPC where the GP's predictive standard
   deviation (either torque, in N·m) exceeds ``std_gate``.
+* :func:`lookahead_supervisor_policy`: the same rule applied to the future: before a GPC step
+  the GPC is rolled out over ``lookahead`` steps with the prediction model (the MPC's
+  ``dynamics.step``, the obstacle at constant velocity, ``eq:pred``), and the MPC decides when
+  the predicted running cost anywhere ahead crosses the threshold — before the encounter, not
+  once the robot is in it.
 * :func:`shadow_policy`: the GPC drives and the MPC labels every visited state (DAgger).
 
 Under ``vmap`` both branches of the supervisor are evaluated (a ``select``), so batched runs do
@@ -24,7 +29,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from gpcjax import controller, mpc
+from gpcjax import controller, dynamics, mpc
 from gpcjax.controller import Controller
 from gpcjax.cost import running_cost
 from gpcjax.sim import Observation, Policy
@@ -41,11 +46,14 @@ class GPCParams:
     ``lowrank``. ``dagger_rounds``: after the first fit, this many rounds of DAgger on the
     training environments: the GPC drives, the MPC labels every state it visits
     (:func:`shadow_policy`), the labelled states join the data and the GP is refitted from the
-    previous hyperparameters with ``dagger_steps`` ML-II steps.
+    previous hyperparameters with ``dagger_steps`` ML-II steps. ``lookahead``: steps of the
+    look-ahead supervisor (:func:`lookahead_supervisor_policy`), evaluated beside the paper's
+    rule (0: not evaluated).
     """
 
     alpha: float = 0.0
     std_gate: float | None = None
+    lookahead: int = 10
     variance: str = "exact"
     variance_rank: int = 32
     split: str = "env"
@@ -98,10 +106,10 @@ class ShadowParams(NamedTuple):
     mpc: tuple
 
 
-def _both(p, mpc_pol: Policy, mp: mpc.MPCParams, state, obs):
+def _both(p, mpc_pol: Policy, mp: mpc.MPCParams, state, obs, with_variance: bool = True):
     """The GPC's and the MPC's decisions at ``obs``, and the MPC state after each: while the GPC
     drives, the MPC's warm start follows the applied input."""
-    tau_g, var = _decide(p.gp, obs)
+    tau_g, var = _decide(p.gp, obs, with_variance)
     tau_m, state_m, _ = mpc_pol.apply(p.mpc, state, obs)
     state_g = state._replace(U=mpc.shift(state.U).at[0].set(tau_g / mp.tau_max), u_prev=tau_g / mp.tau_max)
     return tau_g, var, tau_m, state_g, state_m
@@ -126,18 +134,78 @@ def supervisor_policy(mp: mpc.MPCParams) -> Policy:
     return Policy(init=init, apply=apply)
 
 
+def predicted_costs(p: SupervisorParams, mp: mpc.MPCParams, obs: Observation, steps: int) -> Array:
+    """Running costs (steps,) of the GPC rolled out ``steps`` steps from ``obs`` with the
+    prediction model: the GPC decides at each predicted state (mean only) on the reference
+    preview from there and the obstacle predicted at constant velocity (``eq:pred``, delay δ).
+    Preview rows past the observed ones repeat the last (the scenario's padding does the same)."""
+    robot, cost = p.mpc
+    P = p.gp.spec.max_preview
+    ref = jnp.concatenate([obs.ref, jnp.repeat(obs.ref[-1:], steps + 1, axis=0)])
+    k = jnp.arange(steps + 1) * mp.dt + mp.delta
+    pos = obs.obstacle[None, :2] + k[:, None] * obs.obstacle[None, 2:4]  # (steps+1, 2)
+
+    def body(x, i):
+        rows = jax.lax.dynamic_slice_in_dim(ref, i, P + 1)
+        ob = jnp.concatenate([pos[i], obs.obstacle[2:4]])
+        tau, _ = controller.decide(p.gp, x, rows, ob, False)
+        xn = dynamics.step(robot, x, tau, mp.dt)
+        return xn, running_cost(cost, xn, ref[i + 1], pos[i + 1])
+
+    return jax.lax.scan(body, obs.x, jnp.arange(steps))[1]
+
+
+@cache
+def lookahead_supervisor_policy(mp: mpc.MPCParams, steps: int) -> Policy:
+    """The switching rule over the GPC's predicted future: the GPC is in control while the running
+    cost now (``eq:cg``) and at every one of the next ``steps`` predicted states
+    (:func:`predicted_costs`) stays below ``μ_m − α σ_m`` (and the variance gate holds); info as
+    :func:`supervisor_policy` plus ``c_ahead``, the largest predicted cost."""
+    mpc_pol = mpc.mpc_policy(mp)
+
+    def init(p: SupervisorParams, obs):
+        return mpc_pol.init(p.mpc, obs)
+
+    def apply(p: SupervisorParams, state, obs):
+        c_g = running_cost(p.mpc[1], obs.x, obs.ref[0], obs.obstacle[:2])
+        c_ahead = jnp.maximum(c_g, jnp.max(predicted_costs(p, mp, obs, steps)))
+        tau_g, var, tau_m, state_g, state_m = _both(p, mpc_pol, mp, state, obs)
+        use_gpc = (c_ahead < p.mu_m - p.alpha * p.sigma_m) & (jnp.sqrt(jnp.max(var)) <= p.std_gate)
+        tau = jnp.where(use_gpc, tau_g, tau_m)
+        new = jax.tree.map(lambda a, b: jnp.where(use_gpc, a, b), state_g, state_m)
+        return tau, new, {"use_gpc": use_gpc, "c_g": c_g, "c_ahead": c_ahead, "var": var, "tau_mpc": tau_m}
+
+    return Policy(init=init, apply=apply)
+
+
+@cache
+def lookahead_check_policy(mp: mpc.MPCParams, steps: int) -> Policy:
+    """The look-ahead supervisor's cost on a GPC step, for timing: the GPC decides (mean + the
+    configured variance, for the gate) and checks its predicted future; ``params``: a
+    :class:`SupervisorParams`; info: ``c_ahead``."""
+
+    def init(p, obs):
+        return ()
+
+    def apply(p: SupervisorParams, state, obs):
+        tau, _ = _decide(p.gp, obs)
+        return tau, state, {"c_ahead": jnp.max(predicted_costs(p, mp, obs, steps))}
+
+    return Policy(init=init, apply=apply)
+
+
 @cache
 def shadow_policy(mp: mpc.MPCParams) -> Policy:
     """The GPC drives while the MPC decides in its shadow at every state the GPC visits — the
     expert labels of on-policy data aggregation (DAgger). ``params``: a :class:`ShadowParams`;
-    info: ``tau_mpc`` (2,), ``var`` (2,)."""
+    info: ``tau_mpc`` (2,). The GPC computes no variance here (no one uses it)."""
     mpc_pol = mpc.mpc_policy(mp)
 
     def init(p: ShadowParams, obs):
         return mpc_pol.init(p.mpc, obs)
 
     def apply(p: ShadowParams, state, obs):
-        tau_g, var, tau_m, state_g, _ = _both(p, mpc_pol, mp, state, obs)
-        return tau_g, state_g, {"var": var, "tau_mpc": tau_m}
+        tau_g, _, tau_m, state_g, _ = _both(p, mpc_pol, mp, state, obs, False)
+        return tau_g, state_g, {"tau_mpc": tau_m}
 
     return Policy(init=init, apply=apply)

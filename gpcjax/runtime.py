@@ -4,8 +4,8 @@ Loads a controller exported by :func:`gpcjax.controller.export_npz` (one ``.npz`
 decision from the robot state, the reference rows and the obstacle state: the same features
 (``gpcjax.features``), kernel vector, mean and optional variance as the JAX controller
 (:mod:`gpcjax.controller`), which the tests hold it to 1e-9 against. Copy this file and the
-``.npz`` to the robot; it imports nothing but numpy and the standard library (``gpcjax``'s
-package import does not need JAX to be installed either).
+``.npz`` to the robot with ``gpcjax/__init__.py`` and ``gpcjax/featuremath.py``; they import
+nothing but numpy and the standard library (``gpcjax``'s package import does not need JAX).
 
 Example::
 
@@ -21,6 +21,8 @@ import json
 from pathlib import Path
 
 import numpy as np
+
+from gpcjax import featuremath
 
 NPZ_FORMAT = "gpcjax-controller-npz-v1"
 
@@ -43,24 +45,19 @@ def _profile(kernel: str, r2: np.ndarray, variance: np.ndarray, alpha: np.ndarra
 
 
 def features(spec: dict, x: np.ndarray, ref_rows: np.ndarray, obstacle: np.ndarray) -> np.ndarray:
-    """``gpcjax.features.features`` in numpy: ``spec`` has ``preview``, ``frame``,
-    ``obstacle_scale``; ``x`` (10,), ``ref_rows`` (P+1, 8), ``obstacle`` (4,)."""
-    rows = ref_rows[np.asarray(spec["preview"])]
-    th = x[2]
-    w = 1.0
-    if spec["obstacle_scale"] is not None:
-        w = np.exp(-np.sum((obstacle[:2] - x[:2]) ** 2) / spec["obstacle_scale"] ** 2)
-    if spec["frame"] == "world":
-        robot = np.array([x[0], x[1], np.cos(th), np.sin(th), x[5], x[6], x[7]])
-        refs = np.column_stack([rows[:, :2], np.cos(rows[:, 2]), np.sin(rows[:, 2]), rows[:, 3:5]])
-        return np.concatenate([robot, refs.ravel(), w * obstacle])
-    c, s = np.cos(th), np.sin(th)
-    Rt = np.array([[c, s], [-s, c]])
-    robot = np.array([c * x[5] + s * x[6], x[7]])
-    dth = rows[:, 2] - th
-    refs = np.column_stack([(rows[:, :2] - x[:2]) @ Rt.T, np.cos(dth), np.sin(dth), rows[:, 3:5] @ Rt.T])
-    obs = w * np.concatenate([Rt @ (obstacle[:2] - x[:2]), Rt @ obstacle[2:4]])
-    return np.concatenate([robot, refs.ravel(), obs])
+    """``gpcjax.features.features`` in numpy (the same :mod:`gpcjax.featuremath` code): ``spec``
+    is the exported ``FeatureSpec`` as a dict; ``x`` (10,), ``ref_rows`` (P+1, 8), ``obstacle`` (4,)."""
+    return featuremath.features(
+        np,
+        tuple(spec["preview"]),
+        spec["frame"],
+        spec["obstacle_scale"],
+        bool(spec.get("encounter", False)),
+        float(spec.get("dt", 0.1)),
+        x,
+        ref_rows,
+        obstacle,
+    )
 
 
 class NumpyController:

@@ -15,7 +15,7 @@ from gpcjax import controller, features
 from gpcjax.gp import checkpoint
 from gpcjax.gp import fit as gpfit
 
-FEAT = features.FeatureSpec(preview=(0, 3), obstacle_scale=1.0)
+FEAT = features.FeatureSpec(preview=(0, 3), obstacle_scale=1.0, encounter=True)
 TAU = 0.2
 
 

@@ -36,8 +36,8 @@ def rigid(x, ref, obs, a, t):
 def test_body_features_are_invariant_to_rigid_motions_world_features_are_not():
     x, ref, obs = scene()
     x2, ref2, obs2 = rigid(x, ref, obs, 0.7, np.array([3.0, -2.0]))
-    for scale in (None, 1.0):
-        body = features.FeatureSpec(obstacle_scale=scale)
+    for scale, enc in ((None, False), (1.0, False), (1.0, True), (None, True)):
+        body = features.FeatureSpec(obstacle_scale=scale, encounter=enc)
         np.testing.assert_allclose(
             features.features(body, x, ref, obs), features.features(body, x2, ref2, obs2), atol=1e-12
         )
@@ -71,3 +71,25 @@ def test_batch_equals_per_point_features():
     )
     ref = np.stack([features.features(spec, a, b, c) for a, b, c in zip(xs, refs, obss)])
     np.testing.assert_allclose(X, ref, atol=1e-13)
+
+
+def test_encounter_features_by_hand():
+    """Robot at the origin heading +x at 1 m/s; obstacle at (2, 1) moving at (-1, 0) m/s; the
+    reference point 10 steps (1 s) ahead at (1, 0). In 1 s the obstacle is at (1, 1): 1 m to
+    the left of the reference point and of the coasting robot, weight e^-1 at scale 1 m."""
+    x = np.zeros(10)
+    x[5] = 1.0
+    ref = np.zeros((11, 8))
+    ref[:, 0] = np.linspace(0.0, 1.0, 11)
+    obs = np.array([2.0, 1.0, -1.0, 0.0])
+    spec = features.FeatureSpec(preview=(0, 10), obstacle_scale=1.0, encounter=True, dt=0.1)
+    f = np.asarray(features.features(spec, jnp.asarray(x), jnp.asarray(ref), jnp.asarray(obs)))
+    assert f.shape == (spec.dim,) == (features.FeatureSpec(preview=(0, 10)).dim + 8,)
+    vs_ref, vs_robot = f[-8:-4].reshape(2, 2), f[-4:].reshape(2, 2)
+    w0 = np.exp(-5.0)  # now: the obstacle 5 m^2 away from both the reference point and the robot
+    np.testing.assert_allclose(vs_ref, [[2 * w0, w0], [0.0, np.exp(-1.0)]], atol=1e-14)
+    np.testing.assert_allclose(vs_robot, [[2 * w0, w0], [0.0, np.exp(-1.0)]], atol=1e-14)
+    x[5] = 0.5  # a slower robot coasts to (0.5, 0): the obstacle is 0.5 m ahead and 1 m left of it
+    f = np.asarray(features.features(spec, jnp.asarray(x), jnp.asarray(ref), jnp.asarray(obs)))
+    np.testing.assert_allclose(f[-2:], np.array([0.5, 1.0]) * np.exp(-1.25), atol=1e-14)
+    np.testing.assert_allclose(f[-6:-4], [0.0, np.exp(-1.0)], atol=1e-14)  # the reference point did not move

@@ -1,6 +1,7 @@
 """The GP policy, the switching supervisor (eq:cg, eq:switch_condition) and the DAgger shadow
 policy against the plain MPC / GPC closed loops they are built from."""
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -104,3 +105,52 @@ def test_fit_starts_from_given_hyperparameters(setup, kind):
         assert np.max(np.abs(np.asarray(a) - np.asarray(b))) <= 0.0101
     with pytest.raises(ValueError, match="init hyperparameters"):
         gpfit.fit(X[:, :5], Y, cfg, progress=False, init=model.predictor.raw)
+
+
+def test_predicted_costs_equal_an_explicit_rollout(setup):
+    """The look-ahead's prediction against a plain Python loop over the public pieces."""
+    from gpcjax import dynamics
+    from gpcjax.cost import running_cost
+
+    envs, robot, cp, spm, _, model = setup
+    p = sup_params(model, robot, cp, alpha=0.0)
+    env = jax.tree.map(lambda a: a[1], envs)
+    obs = sim.observe(env, env.x0, jnp.asarray(3), spm.preview)
+    steps = 6
+    got = np.asarray(gpc.predicted_costs(p, MP, obs, steps))
+    x, ref = obs.x, np.asarray(obs.ref)
+    ref = np.concatenate([ref, np.repeat(ref[-1:], steps + 1, axis=0)])
+    want = []
+    for i in range(steps):
+        pos = np.asarray(obs.obstacle[:2]) + i * MP.dt * np.asarray(obs.obstacle[2:])
+        ob = jnp.asarray(np.concatenate([pos, np.asarray(obs.obstacle[2:])]))
+        tau, _ = controller.decide(p.gp, x, jnp.asarray(ref[i : i + FEAT.max_preview + 1]), ob, False)
+        x = dynamics.step(robot, x, tau, MP.dt)
+        nxt = np.asarray(obs.obstacle[:2]) + (i + 1) * MP.dt * np.asarray(obs.obstacle[2:])
+        want.append(float(running_cost(cp, x, jnp.asarray(ref[i + 1]), jnp.asarray(nxt))))
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
+
+
+def test_lookahead_supervisor_limits_and_hands_over_no_later_than_the_paper_rule(setup):
+    envs, robot, cp, spm, rec_m, model = setup
+    pol = gpc.lookahead_supervisor_policy(MP, 5)
+    never = sim.rollout(pol, sup_params(model, robot, cp, alpha=1e9), envs, robot, cp, spm)
+    np.testing.assert_allclose(never.x, rec_m.x, atol=1e-12)
+    rec_g = sim.rollout(gpc.gpc_policy(), ctrl(model), envs, robot, cp, spm)
+    always = sim.rollout(pol, sup_params(model, robot, cp, alpha=-1e9), envs, robot, cp, spm)
+    np.testing.assert_allclose(always.x, rec_g.x, atol=1e-12)
+    # one threshold for both rules: c_ahead >= C_g at the same state, so until the first hand-over
+    # the closed loops coincide and the look-ahead's first MPC step comes no later
+    mu = float(np.median(np.asarray(rec_m.cost)[:, :T]))
+    p = sup_params(model, robot, cp, alpha=0.0, mu=mu)
+    look = sim.rollout(pol, p, envs, robot, cp, spm)
+    paper = sim.rollout(gpc.supervisor_policy(MP), p, envs, robot, cp, spm)
+    c_ahead, c_g = np.asarray(look.info["c_ahead"]), np.asarray(look.info["c_g"])
+    assert (c_ahead >= c_g).all()
+    np.testing.assert_array_equal(np.asarray(look.info["use_gpc"]), c_ahead < mu)
+    for e in range(envs.n_envs):
+        u_l, u_p = np.asarray(look.info["use_gpc"][e]), np.asarray(paper.info["use_gpc"][e])
+        first_l = np.argmin(u_l) if not u_l.all() else T
+        first_p = np.argmin(u_p) if not u_p.all() else T
+        assert first_l <= first_p
+    assert not np.asarray(look.info["use_gpc"]).all()  # the threshold bites somewhere

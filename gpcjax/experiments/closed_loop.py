@@ -221,29 +221,48 @@ def closed_loops(
     )
     rec_s = sim.rollout(gpc.supervisor_policy(rp.mpc), sup_p, envs, rp.robot, rp.cost, spm)
     r = rp.scenario.collision_radius
-    return {
+    out = {
         "rec_gpc": rec_g,
         "rec_sup": rec_s,
         "gpc": {k: np.asarray(v) for k, v in sim.summarize(rec_g, r).items()},
         "sup": {k: np.asarray(v) for k, v in sim.summarize(rec_s, r).items()},
         "share": np.asarray(rec_s.info["use_gpc"]).mean(axis=1),
+        "sup_params": sup_p,
     }
+    if gp_params.lookahead > 0:
+        pol = gpc.lookahead_supervisor_policy(rp.mpc, gp_params.lookahead)
+        rec_l = sim.rollout(pol, sup_p, envs, rp.robot, rp.cost, spm)
+        out["look"] = {k: np.asarray(v) for k, v in sim.summarize(rec_l, r).items()}
+        out["look_share"] = np.asarray(rec_l.info["use_gpc"]).mean(axis=1)
+    return out
 
 
 def timing_runs(
-    rp, model: gpfit.GPModel, feat: features.FeatureSpec, envs: list[scenarios.Envs], n: int, gp_params=None
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    rp,
+    model: gpfit.GPModel,
+    feat: features.FeatureSpec,
+    envs: list[scenarios.Envs],
+    n: int,
+    gp_params=None,
+    sup_params: gpc.SupervisorParams | None = None,
+) -> tuple[np.ndarray, ...]:
     """Per-step decision times (ms) over ``n`` steps of each environment in ``envs`` (unbatched
     rows), one environment at a time: ``(mpc, gpc, gpc_var)``, each (k n,). ``gpc`` is the GPC
     alone (mean only: it uses no variance); ``gpc_var`` adds the variance by the configured path
-    (``gpc.variance``), as the supervisor's gate needs it."""
+    (``gpc.variance``), as the supervisor's gate needs it. With ``sup_params`` and
+    ``gp_params.lookahead > 0`` a fourth: a GPC step of the look-ahead supervisor (decision,
+    variance and the predicted rollout)."""
     spm = sim_params(rp, feat)
     ctrl = make_controller(rp, model, feat, gp_params)
     mpol = mpc.mpc_policy(rp.mpc)
     t_m = [time_policy(mpol, (rp.robot, rp.cost), e, rp.robot, spm, n)[0] for e in envs]
     t_g = [time_policy(gpc.gpc_policy(False), ctrl, e, rp.robot, spm, n)[0] for e in envs]
     t_v = [time_policy(gpc.gpc_policy(True), ctrl, e, rp.robot, spm, n)[0] for e in envs]
-    return np.concatenate(t_m), np.concatenate(t_g), np.concatenate(t_v)
+    out = [np.concatenate(t_m), np.concatenate(t_g), np.concatenate(t_v)]
+    if sup_params is not None and gp_params is not None and gp_params.lookahead > 0:
+        pol = gpc.lookahead_check_policy(rp.mpc, gp_params.lookahead)
+        out.append(np.concatenate([time_policy(pol, sup_params, e, rp.robot, spm, n)[0] for e in envs]))
+    return tuple(out)
 
 
 def aggregate(
@@ -322,6 +341,20 @@ def evaluate(
         "supervised_collisions": int(s_s["collision"].sum()),
         "gpc_min_obstacle_distance": float(s_g["min_obstacle_distance"].min()),
     }
+    if "look" in runs:
+        r_l = runs["look"]["total_cost"] / mpc_cost
+        cl.update(
+            lookahead_steps=int(gp_params.lookahead),
+            lookahead_gpc_share=float(np.mean(runs["look_share"])),
+            lookahead_total_cost=float(runs["look"]["total_cost"].sum()),
+            lookahead_cost_ratio_median=float(np.median(r_l)),
+            lookahead_cost_ratio_p90=float(np.percentile(r_l, 90)),
+            lookahead_collisions=int(runs["look"]["collision"].sum()),
+        )
+        log(
+            f"look-ahead supervisor ({gp_params.lookahead} steps): GPC share {cl['lookahead_gpc_share']:.2f}, "
+            f"ratio median {cl['lookahead_cost_ratio_median']:.3f}, collisions {cl['lookahead_collisions']}"
+        )
     log(
         f"closed loop on {len(test)} held-out envs: GPC/MPC cost ratio median {cl['cost_ratio_median']:.3f}, "
         f"p90 {cl['cost_ratio_p90']:.3f}, "
@@ -336,7 +369,9 @@ def evaluate(
     # per-step compute, one environment at a time, as a user would run each controller
     k = min(gp_params.timing_envs, len(test))
     n = min(gp_params.timing_steps, sp.n_steps)
-    t_m, t_g, t_v = timing_runs(rp, model, feat, [row(test_envs, i) for i in range(k)], n, gp_params)
+    t_m, t_g, t_v, *t_l = timing_runs(
+        rp, model, feat, [row(test_envs, i) for i in range(k)], n, gp_params, runs["sup_params"]
+    )
     timing = {
         "mpc_step_ms_mean": float(t_m.mean()),
         "mpc_step_ms_std": float(t_m.std()),
@@ -348,6 +383,13 @@ def evaluate(
         "steps_timed_per_controller": int(t_m.size),
         "supervisor_saved_ms_per_step_est": float(share * (t_m.mean() - t_g.mean())),
     }
+    if t_l and "lookahead_gpc_share" in cl:
+        t_l = t_l[0]
+        s_l = cl["lookahead_gpc_share"]
+        timing["lookahead_gpc_step_ms_mean"] = float(t_l.mean())
+        timing["lookahead_gpc_step_ms_std"] = float(t_l.std())
+        # every step pays the look-ahead; the MPC solves only on the (1 - share) steps it decides
+        timing["lookahead_saved_ms_per_step_est"] = float(t_m.mean() - t_l.mean() - (1 - s_l) * t_m.mean())
     log(
         f"timing ({t_m.size} steps each, one env at a time): MPC {timing['mpc_step_ms_mean']:.2f} ± "
         f"{timing['mpc_step_ms_std']:.2f} ms, GPC {timing['gpc_step_ms_mean']:.3f} ± "

@@ -1,0 +1,55 @@
+"""The GP's input features as array arithmetic, written once for numpy and ``jax.numpy``.
+
+:mod:`gpcjax.features` (JAX: data set, GPC, training) and :mod:`gpcjax.runtime` (numpy only, a
+robot computer) both evaluate :func:`features` with their array module ``xp``, so the two can
+never drift apart. This module imports nothing but the standard library; see
+:mod:`gpcjax.features` for what the features are.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+
+def features(
+    xp: Any,
+    preview: tuple[int, ...],
+    frame: str,
+    obstacle_scale: float | None,
+    encounter: bool,
+    dt: float,
+    x: Any,
+    ref_rows: Any,
+    obstacle: Any,
+) -> Any:
+    """Feature vector from state ``x`` (10,), reference rows ``ref_rows`` (P+1, 8) starting at the
+    current step and obstacle ``(x, y, vx, vy)``; ``xp`` is ``numpy`` or ``jax.numpy``."""
+    rows = ref_rows[xp.asarray(preview)]
+    th = x[2]
+    p, pd = x[:2], x[5:7]
+    po, vo = obstacle[:2], obstacle[2:4]
+    w = 1.0
+    if obstacle_scale is not None:
+        w = xp.exp(-xp.sum((po - p) ** 2) / obstacle_scale**2)
+    if frame == "world":
+        robot = xp.stack([x[0], x[1], xp.cos(th), xp.sin(th), x[5], x[6], x[7]])
+        refs = xp.column_stack([rows[:, :2], xp.cos(rows[:, 2]), xp.sin(rows[:, 2]), rows[:, 3:5]])
+        obs = w * obstacle
+        Rt = xp.eye(2)
+    else:
+        c, s = xp.cos(th), xp.sin(th)
+        Rt = xp.stack([xp.stack([c, s]), xp.stack([-s, c])])  # world -> body
+        robot = xp.stack([c * pd[0] + s * pd[1], x[7]])
+        dth = rows[:, 2] - th
+        refs = xp.column_stack([(rows[:, :2] - p) @ Rt.T, xp.cos(dth), xp.sin(dth), rows[:, 3:5] @ Rt.T])
+        obs = w * xp.concatenate([Rt @ (po - p), Rt @ vo])
+    parts = [robot, refs.ravel(), obs]
+    if encounter:
+        tau = dt * xp.asarray(preview, dtype=x.dtype)[:, None]  # (P, 1) preview times
+        po_k = po + tau * vo  # the obstacle at constant velocity (eq:pred), (P, 2)
+        for rel in (po_k - rows[:, :2], po_k - (p + tau * pd)):  # vs the reference, vs the robot coasting
+            rel = rel @ Rt.T
+            if obstacle_scale is not None:
+                rel = rel * xp.exp(-xp.sum(rel**2, axis=1, keepdims=True) / obstacle_scale**2)
+            parts.append(rel.ravel())
+    return xp.concatenate(parts)
