@@ -26,6 +26,7 @@ DATASET_MODULES = (
 )
 GP_MODULES = (
     "gpcjax.features",
+    "gpcjax.featuremath",
     "gpcjax.gp.kernels",
     "gpcjax.gp.model",
     "gpcjax.gp.fit",

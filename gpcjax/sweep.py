@@ -15,6 +15,8 @@ import json
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from gpcjax.runio import write_text
 
 
@@ -84,8 +86,45 @@ def write(sweep_dir: Path, key_metrics: list[str] | None = None) -> tuple[Path, 
     shown = ["job", *ov_cols, "status", *[c for c in (key_metrics or []) if c in m_cols]]
     lines = [f"# Sweep {sweep_dir}", "", "| " + " | ".join(shown) + " |", "|" + "---|" * len(shown)]
     lines += ["| " + " | ".join(fmt(r.get(c)) for c in shown) + " |" for r in rows]
+    if "seed" in ov_cols:
+        lines += ["", "## Over seeds: median [min–max]", "", *seeds_table(rows, ov_cols, key_metrics or [])]
     md_path = write_text(Path(sweep_dir) / "summary.md", "\n".join(lines) + "\n")
     return csv_path, md_path
+
+
+def over_seeds(rows: list[dict[str, Any]], ov_cols: list[str], metrics: list[str]) -> list[dict[str, Any]]:
+    """Group ``rows`` by every override but ``seed``; per group and metric the median, min and
+    max over its seeds (``n`` jobs with that metric). Closed loops through an obstacle
+    encounter are chaotic, so a setting is judged by this, not by one seed."""
+    keys = [c for c in ov_cols if c != "seed"]
+    groups: dict[tuple, list[dict[str, Any]]] = {}
+    for r in rows:
+        groups.setdefault(tuple(r.get(k) for k in keys), []).append(r)
+    out = []
+    for g, members in groups.items():
+        agg: dict[str, Any] = dict(zip(keys, g))
+        agg["seeds"] = ",".join(str(r.get("seed", "")) for r in members)
+        for m in metrics:
+            vals = [float(r[m]) for r in members if isinstance(r.get(m), (int, float))]
+            if vals:
+                agg[m] = (float(np.median(vals)), float(min(vals)), float(max(vals)), len(vals))
+        out.append(agg)
+    return out
+
+
+def seeds_table(rows: list[dict[str, Any]], ov_cols: list[str], metrics: list[str]) -> list[str]:
+    """Markdown of :func:`over_seeds`: ``median [min–max]`` per metric."""
+    agg = over_seeds(rows, ov_cols, metrics)
+    keys = [c for c in ov_cols if c != "seed"]
+    shown = [m for m in metrics if any(m in a for a in agg)]
+    lines = ["| " + " | ".join([*keys, "seeds", *shown]) + " |", "|" + "---|" * (len(keys) + 1 + len(shown))]
+    for a in agg:
+        cells = [fmt(a.get(k)) for k in keys] + [a["seeds"]]
+        for m in shown:
+            v = a.get(m)
+            cells.append("" if v is None else f"{v[0]:.4g} [{v[1]:.4g}–{v[2]:.4g}]")
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines
 
 
 KEY_METRICS = [
@@ -95,7 +134,11 @@ KEY_METRICS = [
     "closed_loop.supervised_gpc_share",
     "closed_loop.supervised_cost_ratio_median",
     "closed_loop.supervised_collisions",
+    "closed_loop.lookahead_gpc_share",
+    "closed_loop.lookahead_cost_ratio_median",
+    "closed_loop.lookahead_collisions",
     "closed_loop_trajectory.cost_ratio_median",
+    "closed_loop_trajectory.cost_ratio_p90",
     "closed_loop_trajectory.gpc_collisions",
     "closed_loop_trajectory.supervised_collisions",
     "gp.test_nrmse",

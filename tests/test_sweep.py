@@ -54,3 +54,18 @@ def test_summary_marks_a_failed_job(tmp_path):
     assert [r["status"] for r in rows] == ["ok", "missing"]
     with pytest.raises(FileNotFoundError, match="no Hydra job folders"):
         sweep.collect(tmp_path / "empty")
+
+
+def test_over_seeds_groups_by_the_other_overrides(tmp_path):
+    vals = {("0", "0"): 1.2, ("0", "1"): 1.6, ("0", "2"): 1.3, ("1", "0"): 1.1, ("1", "1"): 1.05}
+    for i, ((alpha, seed), v) in enumerate(vals.items()):
+        job = tmp_path / f"{i}_a{alpha}_s{seed}"
+        (job / ".hydra").mkdir(parents=True)
+        (job / ".hydra" / "overrides.yaml").write_text(f"- gpc.alpha={alpha}\n- seed={seed}\n")
+        (job / "metrics.json").write_text(json.dumps({"closed_loop": {"cost_ratio_median": v}}))
+    ov, _, rows = sweep.collect(tmp_path)
+    agg = {a["gpc.alpha"]: a for a in sweep.over_seeds(rows, ov, ["closed_loop.cost_ratio_median"])}
+    assert agg["0"]["seeds"] == "0,1,2" and agg["0"]["closed_loop.cost_ratio_median"] == (1.3, 1.2, 1.6, 3)
+    assert agg["1"]["closed_loop.cost_ratio_median"] == pytest.approx((1.075, 1.05, 1.1, 2))
+    _, md = sweep.write(tmp_path, ["closed_loop.cost_ratio_median"])
+    assert "1.3 [1.2–1.6]" in md.read_text()

@@ -91,6 +91,7 @@ def dataset_stage(rp: RunParams, run_dir: Path, figures: bool | None = None) -> 
     metrics["reused"] = reused
     metrics["solve_ms_per_step_median"] = float(np.median(ds.solve_ms))
     metrics["converged_share"] = float(ds.converged.mean())
+    metrics["mpc_total_cost_mean"] = float(ds.total_cost.mean())  # every cost ratio's denominator
     metrics["fallback_steps"] = int(ds.fallback.sum())
     from gpcjax.runio import write_json
 

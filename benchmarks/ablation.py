@@ -1,0 +1,128 @@
+"""Ablation of the imitation levers (issue 9): each row is the full default pipeline
+(``python -m gpcjax``) with some overrides, run over seeds 0, 1, 2 (each seed changes both
+splits), judged by the median and the range over the seeds.
+
+``python benchmarks/ablation.py --rows baseline,encounter``   run rows (a Hydra multirun each,
+into ``runs/ablation/<row>``; finished jobs are not rerun), then collect;
+``python benchmarks/ablation.py --collect``                   only collect what is there.
+
+Writes ``benchmarks/results/ablation.md``: per row, median [min–max] over its seeds of the GPC
+alone (env split: cost ratio median and p90, collisions; trajectory split: median, collisions),
+the paper's supervisor and the look-ahead supervisor (GPC share, cost ratio, collisions), the
+DAgger training collisions, and the MPC's own cost (every ratio's denominator). One full row
+takes ~25 min on the 2-core CPU (two jobs in parallel, then one).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+RUNS = ROOT / "runs" / "ablation"
+OUT = Path(__file__).resolve().parent / "results" / "ablation.md"
+SEEDS = (0, 1, 2)
+
+# row name -> overrides (beyond seed); the first row is the paper's purely off-policy GPC
+ROWS: dict[str, list[str]] = {
+    "paper_offpolicy": ["gpc.dagger_rounds=0"],
+    "baseline": [],
+    "encounter": ["gp.features.encounter=true"],
+    "encounter_learnZ": ["gp.features.encounter=true", "gp.learn_inducing=true"],
+    "encounter_m1024": ["gp.features.encounter=true", "gp.n_inducing=1024"],
+    "encounter_h20": ["gp.features.encounter=true", "mpc.horizon=20", "mpc.r_du=0.5"],
+}
+
+COLUMNS = [  # (header, metrics section, key)
+    ("env: GPC/MPC median", "closed_loop", "cost_ratio_median"),
+    ("env: p90", "closed_loop", "cost_ratio_p90"),
+    ("env: GPC collisions", "closed_loop", "gpc_collisions"),
+    ("traj: GPC/MPC median", "closed_loop_trajectory", "cost_ratio_median"),
+    ("traj: GPC collisions", "closed_loop_trajectory", "gpc_collisions"),
+    ("env: sup. share", "closed_loop", "supervised_gpc_share"),
+    ("env: sup. median", "closed_loop", "supervised_cost_ratio_median"),
+    ("sup. collisions (env+traj)", None, "supervised_collisions"),
+    ("env: look-ahead share", "closed_loop", "lookahead_gpc_share"),
+    ("env: look-ahead median", "closed_loop", "lookahead_cost_ratio_median"),
+    ("look-ahead collisions (env+traj)", None, "lookahead_collisions"),
+    ("DAgger last-round train collisions (env)", "gp", None),
+    ("MPC mean total cost", "dataset", "mpc_total_cost_mean"),
+    ("MPC tracking RMSE (m)", "dataset", "mpc_tracking_rmse_mean"),
+]
+
+
+def run_row(name: str) -> None:
+    out = RUNS / name
+    todo = [s for s in SEEDS if not list(out.glob(f"*seed={s}*/metrics.json"))]
+    done = [p for p in out.glob("*/metrics.json") if "timing" in json.loads(p.read_text())]
+    if not todo or len(done) >= len(SEEDS):
+        print(f"{name}: all seeds done", flush=True)
+        return
+    cmd = [sys.executable, "-m", "gpcjax", "-m", f"seed={','.join(map(str, todo))}", "figures=false"]
+    cmd += [*ROWS[name], f"hydra.sweep.dir={out}"]
+    print(" ".join(cmd), flush=True)
+    subprocess.run(cmd, cwd=ROOT, check=True)
+
+
+def value(m: dict, sec: str | None, key: str | None):
+    if sec is None:  # summed over both splits
+        vals = [m.get(s, {}).get(key) for s in ("closed_loop", "closed_loop_trajectory")]
+        return None if any(v is None for v in vals) else sum(vals)
+    d = m.get(sec, {})
+    if key is None:  # the last DAgger round's training collisions
+        rounds = [k for k in d if k.startswith("dagger_") and k.endswith("_train_collisions")]
+        return d[max(rounds, key=lambda k: int(k.split("_")[1]))] if rounds else None
+    return d.get(key)
+
+
+def collect() -> list[str]:
+    lines = [
+        "# Imitation ablation (`benchmarks/ablation.py`)",
+        "",
+        "Every row: `python -m gpcjax -m seed=0,1,2 figures=false <overrides>` on this 2-core CPU; each cell is the",
+        "median [min–max] over the seeds that finished (n in the seeds column). Env split: 18 held-out environments;",
+        "trajectory split: the environments of 2 held-out reference curves. Supervisors: the paper's rule",
+        "(`eq:switch_condition`, α = 0) and the look-ahead rule (`gpc.lookahead` steps).",
+        "",
+        "| row | overrides | seeds | " + " | ".join(c[0] for c in COLUMNS) + " |",
+        "|" + "---|" * (3 + len(COLUMNS)),
+    ]
+    for name, ov in ROWS.items():
+        jobs = sorted((RUNS / name).glob("*/metrics.json"))
+        ms = [json.loads(p.read_text()) for p in jobs]
+        ms = [m for m in ms if "closed_loop" in m]
+        if not ms:
+            continue
+        cells = [name, " ".join(f"`{o}`" for o in ov) or "(defaults)", str(len(ms))]
+        for _, sec, key in COLUMNS:
+            vals = [v for v in (value(m, sec, key) for m in ms) if v is not None]
+            cells.append(f"{np.median(vals):.3g} [{min(vals):.3g}–{max(vals):.3g}]" if vals else "—")
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--rows", default="", help=f"comma list of {list(ROWS)}")
+    ap.add_argument("--collect", action="store_true", help="only collect finished runs")
+    args = ap.parse_args(argv)
+    if not args.collect:
+        for name in filter(None, args.rows.split(",")):
+            if name not in ROWS:
+                raise SystemExit(f"unknown row {name!r}; rows: {list(ROWS)}")
+            run_row(name)
+    lines = collect()
+    OUT.parent.mkdir(parents=True, exist_ok=True)
+    tmp = OUT.with_suffix(".tmp")
+    tmp.write_text("\n".join(lines) + "\n")
+    tmp.replace(OUT)
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
