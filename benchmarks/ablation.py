@@ -58,9 +58,14 @@ COLUMNS = [  # (header, metrics section, key)
 
 def run_row(name: str) -> None:
     out = RUNS / name
-    todo = [s for s in SEEDS if not list(out.glob(f"*seed={s}*/metrics.json"))]
-    done = [p for p in out.glob("*/metrics.json") if "timing" in json.loads(p.read_text())]
-    if not todo or len(done) >= len(SEEDS):
+
+    def finished(seed: int) -> bool:  # a job writes closed_loop_trajectory last
+        return any(
+            "closed_loop_trajectory" in json.loads(p.read_text()) for p in out.glob(f"*seed={seed}*/metrics.json")
+        )
+
+    todo = [s for s in SEEDS if not finished(s)]
+    if not todo:
         print(f"{name}: all seeds done", flush=True)
         return
     cmd = [sys.executable, "-m", "gpcjax", "-m", f"seed={','.join(map(str, todo))}", "figures=false"]

@@ -77,3 +77,23 @@ def test_timing_reports_both_controllers_and_slsqp(experiment_runs):
     assert t["speedup_mean"] == pytest.approx(t["mpc_step_ms_mean"] / t["gpc_step_ms_mean"])
     # per-scenario totals are the per-step times summed over the 20 steps
     assert t["mpc_scenario_s_mean"] == pytest.approx(20 * t["mpc_step_ms_mean"] / 1000, rel=1e-9)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_splits_are_disjoint_and_the_trajectory_split_holds_out_whole_curves(seed):
+    from types import SimpleNamespace
+
+    from gpcjax import scenarios
+    from gpcjax.experiments.closed_loop import split_rows
+
+    sp = scenarios.ScenarioParams()
+    ds = SimpleNamespace(n_envs=90, env_id=np.arange(90))
+    robot = np.array([p[0] for p in scenarios.env_pairs(len(sp.trajectories))])
+    for how in ("env", "trajectory"):
+        train, test = split_rows(ds, sp, how, 0.2, seed)
+        assert np.intersect1d(train, test).size == 0 and np.union1d(train, test).size == 90
+        assert test.size == 18  # 20 % of the environments; 2 of 10 curves, 9 environments each
+        if how == "trajectory":
+            held = np.unique(robot[test])
+            assert held.size == 2 and not np.isin(robot[train], held).any()
+            assert np.isin(robot, held).sum() == test.size  # every environment of a held-out curve

@@ -46,21 +46,35 @@ def time_slsqp(
 ) -> np.ndarray:
     """Decision wall times (ms, (n,)) of the SLSQP MPC (:func:`gpcjax.mpc.slsqp_decide`) over
     the first ``n`` steps of one environment; its jitted objective is compiled before timing."""
+    return slsqp_closed_loop(mp, robot, cost, env, sp, n)[0]
+
+
+def slsqp_closed_loop(
+    mp: mpc.MPCParams, robot: dynamics.DDMRParams, cost, env: scenarios.Envs, sp: sim.SimParams, n: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The paper's MPC (SLSQP, warm-started from the shifted last solution) stepped in closed
+    loop on one environment for ``n`` steps: decision times (ms, (n,)), states (n+1, 10) and
+    running costs ``C(x_t)`` (n+1,) as :func:`gpcjax.sim.rollout` records them."""
+    from gpcjax.cost import running_cost
+
     observe = jax.jit(lambda x, t: sim.observe(env, x, t, sp.preview))
     advance = jax.jit(lambda x, tau: sim.advance(robot, sp, x, tau)[0])
+    c_of = jax.jit(lambda x, t: running_cost(cost, x, env.ref[t], env.obstacle[t, :2]))
     pol = mpc.mpc_policy(mp)
     x = env.x0
     obs = observe(x, 0)
     state = pol.init((robot, cost), obs)
     mpc.slsqp_decide(mp, robot, cost, state, obs)  # compile the objective and its gradient
-    out = np.empty(n)
+    out, xs, cs = np.empty(n), [np.asarray(x)], [float(c_of(x, 0))]
     for t in range(n):
         obs = jax.block_until_ready(observe(x, t))
         t1 = time.perf_counter()
         tau, state, _ = mpc.slsqp_decide(mp, robot, cost, state, obs)
         out[t] = 1000 * (time.perf_counter() - t1)
         x = advance(x, tau)
-    return out
+        xs.append(np.asarray(x))
+        cs.append(float(c_of(x, t + 1)))
+    return out, np.stack(xs), np.asarray(cs)
 
 
 def summary(ms: np.ndarray) -> dict[str, float]:

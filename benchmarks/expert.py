@@ -1,0 +1,104 @@
+"""Is our MPC a good expert? Its closed loop against the paper's SLSQP-driven closed loop.
+
+Both solve the same OCP (``eq:opt``, same horizon, weights, bounds and warm start: the shifted
+last solution) at every step of the same environments; ours with its fixed iteration budget,
+SLSQP (exact JAX gradients, ftol 1e-12) to convergence. Per-instance parity at a warm start
+does not carry over to a closed loop by itself, so the closed loops are compared: total cost
+ours / SLSQP per environment, collisions, minimum obstacle distance.
+
+``python benchmarks/expert.py [--envs 8] [--horizon 10] [--iters 8] [--r-du 0.0] [--steps N]``
+writes ``benchmarks/results/expert_h<H>_i<iters>_rdu<r_du>.md``. SLSQP costs ~40 ms (H = 10)
+to ~0.2 s (H = 20) per step here, so 8 full environments take 2–15 min.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+import gpcjax  # noqa: F401  (float64)
+from gpcjax import mpc, scenarios, sim
+from gpcjax.cost import CostParams
+from gpcjax.dynamics import DDMRParams
+from gpcjax.experiments.timing import slsqp_closed_loop
+from gpcjax.runio import write_text
+
+OUT = Path(__file__).resolve().parent / "results"
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--envs", type=int, default=8, help="environments, spread over the 90")
+    ap.add_argument("--horizon", type=int, default=10)
+    ap.add_argument("--iters", type=int, default=8)
+    ap.add_argument("--r-du", type=float, default=0.0)
+    ap.add_argument("--steps", type=int, default=None, help="closed-loop steps (default: the whole run)")
+    args = ap.parse_args(argv)
+
+    sp = scenarios.ScenarioParams()
+    robot, cp = DDMRParams(), CostParams()
+    mp = mpc.MPCParams(horizon=args.horizon, iters=args.iters, r_du=args.r_du, dt=sp.dt)
+    T = args.steps or sp.n_steps
+    spm = sim.SimParams(dt=sp.dt, n_steps=T, preview=mp.horizon, tau_max=mp.tau_max)
+    envs_all = scenarios.make_envs(sp, robot)
+    rows = np.unique(np.linspace(0, envs_all.n_envs - 1, args.envs).round().astype(int))
+    envs = scenarios.take(envs_all, rows)
+    names = scenarios.env_names(sp)
+
+    t0 = time.perf_counter()
+    rec = sim.rollout(mpc.mpc_policy(mp), (robot, cp), envs, robot, cp, spm)
+    ours = {k: np.asarray(v) for k, v in sim.summarize(rec, sp.collision_radius).items()}
+    t_ours = time.perf_counter() - t0
+    print(f"our MPC: {len(rows)} environments x {T} steps in {t_ours:.1f} s (batched, compile included)", flush=True)
+
+    lines_env, ratios, s_coll, s_min = [], [], 0, np.inf
+    t_s = 0.0
+    for i in range(len(rows)):
+        env = jax.tree.map(lambda a: a[i], envs)  # noqa: B023
+        t1 = time.perf_counter()
+        ms, xs, cs = slsqp_closed_loop(mp, robot, cp, env, spm, T)
+        t_s += time.perf_counter() - t1
+        d = np.linalg.norm(xs[:, :2] - np.asarray(env.obstacle[: T + 1, :2]), axis=1)
+        s_cost = float(cs.sum())
+        ratio = float(ours["total_cost"][i]) / s_cost
+        ratios.append(ratio)
+        s_coll += int(d.min() < sp.collision_radius)
+        s_min = min(s_min, float(d.min()))
+        name = names[int(envs.env_id[i])]
+        lines_env.append(
+            f"| {name} | {ours['total_cost'][i]:.5g} | {s_cost:.5g} | {ratio:.4f} | "
+            f"{ours['min_obstacle_distance'][i]:.3f} | {d.min():.3f} | {np.median(ms):.1f} |"
+        )
+        print(lines_env[-1], flush=True)
+    ratios = np.asarray(ratios)
+    tag = f"h{mp.horizon}_i{mp.iters}_rdu{mp.r_du:g}"
+    lines = [
+        f"# Expert check: our MPC vs SLSQP in closed loop ({tag})",
+        "",
+        f"`python benchmarks/expert.py --envs {args.envs} --horizon {mp.horizon} --iters {mp.iters} "
+        f"--r-du {mp.r_du:g}{f' --steps {T}' if args.steps else ''}` on this 2-core CPU. Our MPC: {mp.solver}, "
+        f"{mp.iters} iterations, batched over the environments; SLSQP: scipy, exact JAX gradients, ftol 1e-12, "
+        f"stepped per environment. {T} steps each.",
+        "",
+        "| environment | ours: total cost | SLSQP: total cost | ours / SLSQP | ours: min dist (m) | "
+        "SLSQP: min dist (m) | SLSQP ms/step (median) |",
+        "|---|---|---|---|---|---|---|",
+        *lines_env,
+        "",
+        f"ours / SLSQP: median **{np.median(ratios):.4f}**, range {ratios.min():.4f}–{ratios.max():.4f}; "
+        f"collisions: ours {int(ours['collision'].sum())}, SLSQP {s_coll} of {len(rows)}; closest approach "
+        f"ours {ours['min_obstacle_distance'].min():.3f} m, SLSQP {s_min:.3f} m. Wall time: ours {t_ours:.1f} s "
+        f"(all environments at once), SLSQP {t_s:.0f} s.",
+        "",
+    ]
+    path = write_text(OUT / f"expert_{tag}.md", "\n".join(lines))
+    print("\n".join(lines[-3:]))
+    print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()
