@@ -6,7 +6,7 @@ defaults:
   - gp: sgpr
   - gpc: default
   - experiment: pipeline
-  - override hydra/launcher: joblib   # -m sweeps run jobs in parallel local processes
+  - override hydra/launcher: parallel   # joblib, 2 jobs at once; local (submitit jobs) | slurm
   - _self_
 
 seed: 0
@@ -25,5 +25,3 @@ hydra:
     config:
       override_dirname:
         exclude_keys: [cache_dir, figures, hydra.sweep.dir]   # paths do not belong in job folder names
-  launcher:
-    n_jobs: 2         # parallel sweep jobs; each also uses every core via XLA, so 2 fits this machine

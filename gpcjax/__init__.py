@@ -8,15 +8,25 @@ any JAX computation so that the CPU-device setting below takes effect.
 import os
 import re
 
-# One JAX CPU device per core, so that the batched MPC shards its environments over every core
-# (measured 2.2-2.6x on 2 cores). Must be set before JAX creates its CPU client; override with
-# GPCJAX_CPU_DEVICES, or by setting --xla_force_host_platform_device_count in XLA_FLAGS yourself.
+
+def _cores() -> int:
+    """Cores this process may run on (its CPU affinity: a SLURM or taskset allocation), else all."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+# One JAX CPU device per core this process may use, so that the batched MPC shards its
+# environments over every core (measured 2.2-2.6x on 2 cores). Must be set before JAX creates its
+# CPU client; override with GPCJAX_CPU_DEVICES, or by setting
+# --xla_force_host_platform_device_count in XLA_FLAGS yourself.
 _flags = os.environ.get("XLA_FLAGS", "")
 _forced = re.search(r"--xla_force_host_platform_device_count=(\d+)", _flags)
 if _forced:
     _n = int(_forced.group(1))
 else:
-    _n = int(os.environ.get("GPCJAX_CPU_DEVICES", str(os.cpu_count() or 1)))
+    _n = int(os.environ.get("GPCJAX_CPU_DEVICES", str(_cores())))
     os.environ["XLA_FLAGS"] = f"{_flags} --xla_force_host_platform_device_count={_n}".strip()
 # XLA:CPU runs each device's computation on a thread of its intra-op pool (one thread per
 # core), and jaxlib's batched LAPACK kernels (eigh, LU, Cholesky) block their pool thread
@@ -26,7 +36,7 @@ else:
 # thread more than devices keeps a thread free to run the queued tasks. PJRT_NPROC sizes
 # that pool; set it yourself to override.
 if "PJRT_NPROC" not in os.environ and _n > 1:
-    os.environ["PJRT_NPROC"] = str(max(os.cpu_count() or 1, _n + 1))
+    os.environ["PJRT_NPROC"] = str(max(_cores(), _n + 1))
 
 try:
     import jax  # noqa: E402

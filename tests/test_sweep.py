@@ -12,7 +12,10 @@ from gpcjax import sweep
 
 
 @pytest.mark.slow
-def test_multirun_with_joblib_and_summary(tmp_path, smoke_cache, smoke_run):
+@pytest.mark.parametrize("launcher", ["parallel", "local"])
+def test_multirun_and_summary(tmp_path, smoke_cache, smoke_run, launcher):
+    """Two smoke jobs through the joblib launcher (the default) and as real submitit jobs
+    (``hydra/launcher=local``: hydra-submitit-launcher's local executor)."""
     # the smoke run filled the cache: both jobs reuse its data set and its GP fit
     sweep_dir = tmp_path / "sweep"
     env = {**os.environ, "GPCJAX_CPU_DEVICES": "1"}
@@ -21,6 +24,7 @@ def test_multirun_with_joblib_and_summary(tmp_path, smoke_cache, smoke_run):
         "-m",
         "gpcjax",
         "-m",
+        f"hydra/launcher={launcher}",
         "experiment=smoke",
         "gpc.alpha=0,1",
         "gpc.second_split=null",
@@ -30,7 +34,12 @@ def test_multirun_with_joblib_and_summary(tmp_path, smoke_cache, smoke_run):
     ]
     res = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stderr[-3000:]
-    assert "reusing" in res.stdout  # the data set was not regenerated
+    if launcher == "local":  # submitit jobs: their own logs and pickled results
+        logs = "".join(p.read_text() for p in (sweep_dir / ".submitit").glob("*/*_log.out"))
+        assert len(list((sweep_dir / ".submitit").glob("*/*_result.pkl"))) == 2
+    else:
+        logs = res.stdout
+    assert "reusing" in logs  # the data set was not regenerated
     csv_path, md_path = sweep.write(sweep_dir, sweep.KEY_METRICS)
     rows = list(csv.DictReader(csv_path.open()))
     assert sorted(r["gpc.alpha"] for r in rows) == ["0", "1"]
