@@ -33,6 +33,7 @@ ROWS: dict[str, list[str]] = {
     "paper_offpolicy": ["gpc.dagger_rounds=0"],
     "baseline": [],
     "encounter": ["gp.features.encounter=true"],
+    "encounter_linear": ["gp.features.encounter=true", "gp.mean=linear"],
     "encounter_learnZ": ["gp.features.encounter=true", "gp.learn_inducing=true"],
     "encounter_m1024": ["gp.features.encounter=true", "gp.n_inducing=1024"],
     "encounter_h20": ["gp.features.encounter=true", "mpc.horizon=20", "mpc.r_du=0.5"],

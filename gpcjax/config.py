@@ -217,7 +217,7 @@ def parse_mpc(section: Mapping[str, Any] | None, dt: float, tau_max: float):
 
 def parse_gp(section: Mapping[str, Any] | None):
     from gpcjax.features import FRAMES, FeatureSpec
-    from gpcjax.gp.fit import KINDS, FitConfig
+    from gpcjax.gp.fit import KINDS, MEANS, FitConfig
     from gpcjax.gp.kernels import KERNELS
 
     section = dict(section or {})
@@ -240,6 +240,7 @@ def parse_gp(section: Mapping[str, Any] | None):
         {
             "kind": one_of(*KINDS),
             "kernel": one_of(*KERNELS),
+            "mean": one_of(*MEANS),
             "n_inducing": positive,
             "inducing_init": one_of("kmeans", "farthest"),
             "optimizer": one_of("adam", "lbfgs"),

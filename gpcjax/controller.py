@@ -57,6 +57,8 @@ class Controller:
         prior: (o,) kernel variance σ_f². noise: (o,) noise variance σ². alpha: (o,) RQ shape.
         Wv: the variance term: (o, m, m) ``W`` (``exact``: float64, ``float32``: float32) or
             (o, m, r) ``V`` with ``W ≈ V Vᵀ`` (``lowrank``).
+        lin: (o, d+1) the GP's linear prior mean on the standardised inputs and a constant
+            (zeros for the paper's zero mean; ``gpcjax.gp.fit.FitConfig.mean``).
         spec: the features. tau_max: the torque bound. kernel: the kernel name.
         variance: one of :data:`VARIANCE_PATHS`.
     """
@@ -73,6 +75,7 @@ class Controller:
     noise: Array
     alpha: Array
     Wv: Array
+    lin: Array
     spec: features.FeatureSpec
     tau_max: float
     kernel: str
@@ -87,8 +90,8 @@ class Controller:
         return int(self.Zs.shape[1])
 
 
-_DATA = [f.name for f in dataclasses.fields(Controller)][:12]
 _META = ["spec", "tau_max", "kernel", "variance"]
+_DATA = [f.name for f in dataclasses.fields(Controller) if f.name not in _META]
 jax.tree_util.register_dataclass(Controller, data_fields=_DATA, meta_fields=_META)
 
 
@@ -136,6 +139,7 @@ def from_model(
         noise=jnp.asarray(noise),
         alpha=jnp.asarray(kp.alpha),
         Wv=Wv,
+        lin=jnp.zeros((model.n_outputs, model.input_dim + 1)) if model.mean is None else jnp.asarray(model.mean),
         spec=spec,
         tau_max=float(tau_max),
         kernel=model.config.kernel,
@@ -165,7 +169,8 @@ def predict(c: Controller, f: Array, with_variance: bool = True) -> tuple[Array,
     """Mean torque (o,) before clipping and, if asked, the predictive variance with noise (o,),
     in N·m and (N·m)², at one raw feature vector ``f`` (d,)."""
     k = kernel_vector(c, f)
-    mean = jnp.sum(k * c.w, axis=-1) * c.y_std + c.y_mean
+    xs = (f - c.x_mean) / c.x_std
+    mean = (jnp.sum(k * c.w, axis=-1) + c.lin[:, :-1] @ xs + c.lin[:, -1]) * c.y_std + c.y_mean
     if not with_variance:
         return mean, None
     var = jnp.maximum(c.prior - _quad(c, k), 0.0) + c.noise

@@ -28,13 +28,13 @@ def observations(n, seed):
     return x, ref, obstacle
 
 
-@pytest.fixture(scope="module", params=[("sgpr", "rbf"), ("exact", "rq")])
+@pytest.fixture(scope="module", params=[("sgpr", "rbf", "zero"), ("exact", "rq", "linear")])
 def fitted(request):
-    kind, kernel = request.param
+    kind, kernel, mean = request.param
     x, ref, ob = observations(200, 0)
     X = np.asarray(features.batch(FEAT, jnp.asarray(x), jnp.asarray(ref), jnp.asarray(ob)))
     Y = np.stack([np.tanh(X[:, 0] - X[:, -4]), 0.3 * np.sin(X[:, 2] + X[:, -3])], axis=1) * TAU
-    cfg = gpfit.FitConfig(kind=kind, kernel=kernel, n_inducing=48, steps=15, hyper_subset=None)
+    cfg = gpfit.FitConfig(kind=kind, kernel=kernel, n_inducing=48, steps=15, hyper_subset=None, mean=mean)
     model, _ = gpfit.fit(X, Y, cfg, progress=False)
     return model
 

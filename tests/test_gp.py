@@ -186,3 +186,28 @@ def test_checkpoint_roundtrip_and_errors(tmp_path):
     (path / checkpoint.CONFIG_NAME).write_text("{not json")
     with pytest.raises(checkpoint.CheckpointError, match="corrupt"):
         checkpoint.restore(path)
+
+
+def test_linear_mean_is_the_least_squares_law_and_the_gp_fits_its_residual(tmp_path):
+    """An explicit basis mean (x, 1): its coefficients equal numpy's least squares on the
+    standardised data, the GP models what is left, and far from the data the prediction follows
+    the linear law."""
+    rng = np.random.default_rng(3)
+    X = rng.normal(size=(300, 3))
+    Y = np.stack([X @ [0.5, -1.0, 0.2] + 0.3 + 0.1 * np.sin(3 * X[:, 0]), 2.0 * X[:, 1] - 0.1], axis=1)
+    cfg = F.FitConfig(kind="exact", steps=100, hyper_subset=None, mean="linear")
+    model, _ = F.fit(X, Y, cfg, progress=False)
+    sc = model.scaler
+    Xs, Ys = (X - np.asarray(sc.x_mean)) / np.asarray(sc.x_std), (Y - np.asarray(sc.y_mean)) / np.asarray(sc.y_std)
+    B, *_ = np.linalg.lstsq(np.column_stack([Xs, np.ones(len(X))]), Ys, rcond=None)
+    np.testing.assert_allclose(np.asarray(model.mean), B.T, atol=1e-4)
+    far = np.array([[8.0, -6.0, 5.0]])  # many length scales from every training point
+    law = far @ np.array([[0.5, -1.0, 0.2], [0.0, 2.0, 0.0]]).T + np.array([0.3, -0.1])
+    np.testing.assert_allclose(np.asarray(F.predict(model, far)[0]), law, atol=0.05)
+    mu = np.asarray(F.predict(model, X)[0])
+    assert np.sqrt(np.mean((mu - Y) ** 2)) < 0.035  # the sine (RMS 0.07) is learnt, not left as noise
+    checkpoint.save(model, tmp_path / "lin")
+    back, _ = checkpoint.restore(tmp_path / "lin")
+    np.testing.assert_array_equal(np.asarray(F.predict(back, far)[0]), np.asarray(F.predict(model, far)[0]))
+    with pytest.raises(ValueError, match="gp.mean"):
+        F.fit(X, Y, F.FitConfig(kind="exact", mean="quadratic"), progress=False)

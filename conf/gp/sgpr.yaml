@@ -1,6 +1,7 @@
 # The GP controller (sec:gp, eq:rbf). kind: exact | sgpr; kernel: rbf | matern32 | matern52 | rq
 kind: sgpr
 kernel: rbf
+mean: zero                # zero (the paper) | linear: explicit basis (x, 1), the GP on its residuals
 n_inducing: 512
 inducing_init: kmeans     # kmeans | farthest
 learn_inducing: false

@@ -21,6 +21,7 @@ from gpcjax.gp import model as M
 Array = jax.Array
 
 KINDS = ("exact", "sgpr")
+MEANS = ("zero", "linear")
 
 
 @dataclass(frozen=True)
@@ -42,6 +43,12 @@ class FitConfig:
             learning on all of them takes minutes; the subset keeps a fit near a minute.
         refine_steps: with a subset, this many further Adam steps of ML-II on every point,
             starting from the subset's optimum (0: none).
+        mean: the prior mean. ``zero`` (the paper's GP) or ``linear``: an explicit basis
+            ``h(x) = (x, 1)`` in the standardised inputs (Rasmussen & Williams §2.7) whose
+            coefficients are the ridge least-squares fit to every training point, with the GP on
+            the residuals (a plug-in estimate: the coefficients are not marginalised, so their
+            uncertainty is not in the predictive variance). Far from the data the prediction
+            reverts to the linear law instead of to zero torque.
     """
 
     kind: str = "sgpr"
@@ -56,6 +63,7 @@ class FitConfig:
     max_exact: int = 5000
     hyper_subset: int | None = 6000
     refine_steps: int = 0
+    mean: str = "zero"
 
 
 # the fit configuration is static metadata of a GPModel pytree (hashable, no leaves)
@@ -72,11 +80,14 @@ class Scaler(NamedTuple):
 
 
 class GPModel(NamedTuple):
-    """A fitted GP over ``o`` outputs (leading axis o on ``predictor`` leaves)."""
+    """A fitted GP over ``o`` outputs (leading axis o on ``predictor`` leaves). ``mean``: the
+    linear prior mean's coefficients (o, d+1) on the standardised inputs and a constant, in
+    standardised output units (``None``: zero mean)."""
 
     config: FitConfig
     scaler: Scaler
     predictor: M.Predictor
+    mean: Array | None = None
 
     @property
     def input_dim(self) -> int:
@@ -147,6 +158,21 @@ def farthest_points(X: Array, m: int, seed: int) -> Array:
     return X[jnp.concatenate([i0[None], rest])]
 
 
+def linear_mean(Xs: Array, Ys: Array, ridge: float = 1e-6) -> Array:
+    """Ridge least-squares coefficients (o, d+1) of ``Ys ≈ [Xs, 1] Bᵀ`` (standardised units);
+    ``ridge`` per point keeps constant or collinear feature columns harmless."""
+    A = np.concatenate([np.asarray(Xs), np.ones((Xs.shape[0], 1))], axis=1)
+    G = A.T @ A + ridge * A.shape[0] * np.eye(A.shape[1])
+    return jnp.asarray(np.linalg.solve(G, A.T @ np.asarray(Ys)).T)
+
+
+def mean_at(mean: Array | None, xs: Array) -> Array:
+    """The prior mean (o,) at one standardised input ``xs`` (d,); 0 for a zero mean."""
+    if mean is None:
+        return jnp.zeros(())
+    return mean[:, :-1] @ xs + mean[:, -1]
+
+
 def init_raw(d: int, n_outputs: int) -> M.RawParams:
     """Length scales √d (standardised inputs: unit-order scaled distances), unit signal variance,
     noise variance 0.1, α = 1; stacked over outputs."""
@@ -172,6 +198,8 @@ def _validate(cfg: FitConfig, n: int) -> None:
         raise ValueError(f"gp.kind=exact on {n} points exceeds gp.max_exact={cfg.max_exact} (O(n³)); use sgpr")
     if cfg.kind == "sgpr" and not 1 <= cfg.n_inducing <= n:
         raise ValueError(f"gp.n_inducing: must be in [1, {n}], got {cfg.n_inducing}")
+    if cfg.mean not in MEANS:
+        raise ValueError(f"gp.mean: must be one of {list(MEANS)}, got {cfg.mean!r}")
     if cfg.inducing_init not in ("kmeans", "farthest"):
         raise ValueError(f"gp.inducing_init: must be 'kmeans' or 'farthest', got {cfg.inducing_init!r}")
 
@@ -256,6 +284,10 @@ def fit(
     sc = make_scaler(np.asarray(X), np.asarray(Y))
     Xs = (jnp.asarray(X) - sc.x_mean) / sc.x_std
     Ys = (jnp.asarray(Y) - sc.y_mean) / sc.y_std
+    mean = None
+    if cfg.mean == "linear":  # the GP models the residual of the linear law
+        mean = linear_mean(Xs, Ys)
+        Ys = Ys - (Xs @ mean[:, :-1].T + mean[:, -1])
     d, o = Xs.shape[1], Ys.shape[1]
     if cfg.kind == "sgpr":
         z_init = kmeans if cfg.inducing_init == "kmeans" else farthest_points
@@ -293,7 +325,7 @@ def fit(
         )
     n_hyper = cfg.hyper_subset if subset and cfg.refine_steps == 0 else n
     report = FitReport(objective=-hist, seconds=secs, n_train=n, n_hyper=n_hyper)
-    return GPModel(config=cfg, scaler=sc, predictor=pred), report
+    return GPModel(config=cfg, scaler=sc, predictor=pred, mean=mean), report
 
 
 @partial(jax.jit, static_argnums=0)
@@ -308,6 +340,7 @@ def predict_point(model: GPModel, x: Array) -> tuple[Array, Array, Array]:
     sc = model.scaler
     xs = (x - sc.x_mean) / sc.x_std
     m, v, vn = jax.vmap(lambda p: M.predict_one(model.config.kernel, p, xs))(model.predictor)
+    m = m + mean_at(model.mean, xs)
     return m * sc.y_std + sc.y_mean, v * sc.y_std**2, vn * sc.y_std**2
 
 
