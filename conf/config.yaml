@@ -13,6 +13,7 @@ seed: 0
 tau_max: 0.2        # torque bound |tau_i| <= tau_max (N m), the set U
 figures: true
 cache_dir: runs/cache   # data sets and the JAX compilation cache, shared by runs and sweeps
+cache: use              # use | refresh: rebuild this run's data set and GP fits (one run, not a sweep)
 
 hydra:
   run:

@@ -344,6 +344,7 @@ class RunParams:
     experiment: ExperimentParams
     figures: bool
     cache_dir: Path
+    refresh_cache: bool = False
 
 
 def parse(cfg: Mapping[str, Any]) -> RunParams:
@@ -376,4 +377,12 @@ def parse(cfg: Mapping[str, Any]) -> RunParams:
         experiment=exp,
         figures=_coerce("figures", bool, cfg.get("figures", True)),
         cache_dir=Path(_coerce("cache_dir", str, cfg.get("cache_dir", "runs/cache"))),
+        refresh_cache=parse_cache_mode(cfg.get("cache", "use")),
     )
+
+
+def parse_cache_mode(v: Any) -> bool:
+    """``cache``: ``use`` (reuse cached data sets and fits) or ``refresh`` (rebuild this run's)."""
+    if v not in ("use", "refresh"):
+        raise ConfigError(f"cache: must be 'use' or 'refresh', got {v!r}")
+    return v == "refresh"

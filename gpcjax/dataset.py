@@ -20,6 +20,7 @@ import dataclasses
 import hashlib
 import io
 import json
+import shutil
 import threading
 import time
 from collections.abc import Sequence
@@ -75,6 +76,11 @@ class DatasetSpec:
     def sim_params(self) -> sim.SimParams:
         sp = self.scenario
         return sim.SimParams(dt=sp.dt, n_steps=sp.n_steps, preview=self.mpc.horizon, tau_max=self.mpc.tau_max)
+
+    @property
+    def n_envs(self) -> int:
+        """Environments of the data set: the selection, else every (robot, obstacle) pair."""
+        return len(self.envs) if self.envs is not None else len(scenarios.env_pairs(len(self.scenario.trajectories)))
 
     def make_envs(self) -> scenarios.Envs:
         sp = self.scenario if self.modified_seed is None else scenarios.modified(self.scenario, self.modified_seed)
@@ -279,8 +285,13 @@ def generate(
     progress: bool = True,
     stop_after: int | None = None,
     watchdog: Watchdog = Watchdog(),
+    refresh: bool = False,
 ) -> Dataset:
     """Generate (or load) the MPC data set of ``spec`` under ``cache_root/<spec.key>/``.
+
+    ``refresh``: delete the cached entry (data set and chunks) and generate it anew. A cached
+    data set that cannot be read or fails :func:`validate` is regenerated too (its finished
+    chunks are reused).
 
     ``stop_after`` (chunks) ends early after writing that many new chunks (for resume tests);
     it then returns ``None``. A resumed run reuses every finished chunk whose step range fits,
@@ -296,10 +307,22 @@ def generate(
     out = Path(cache_root) / spec.key
     final_path = out / "dataset.npz"
     with file_lock(Path(cache_root) / f".{spec.key}.lock"):  # parallel sweep jobs: one generates
-        if final_path.exists() and (out / "manifest.json").exists():
+        if refresh and out.exists():
             if progress:
-                _log(f"reusing {out}")
-            return load(out)
+                _log(f"refreshing {out}: deleting the cached data set and its chunks")
+            shutil.rmtree(out)
+        if final_path.exists() and (out / "manifest.json").exists():
+            try:
+                ds = load(out)
+                validate(ds, spec.n_envs, spec.scenario.n_steps, spec.mpc.horizon)
+            except Exception as e:  # numpy / zipfile raise several types for a damaged file
+                if progress:
+                    _log(f"cached data set at {out} unusable ({type(e).__name__}: {e}); regenerating")
+                final_path.unlink()
+            else:
+                if progress:
+                    _log(f"reusing {out}")
+                return ds
         envs = spec.make_envs()
         return _generate(spec, envs, out, chunk_steps, progress, stop_after, watchdog)
 

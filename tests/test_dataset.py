@@ -217,3 +217,24 @@ def test_a_code_change_misses_the_cache(tmp_path, monkeypatch):
     fingerprint.code.cache_clear()
     assert fingerprint.code(("gpcjax_fp_probe",)) != before
     fingerprint.code.cache_clear()
+
+
+def test_damaged_cache_entry_is_regenerated_and_refresh_rebuilds(tiny, tmp_path, capsys):
+    root, ds = tiny
+    import shutil
+
+    shutil.copytree(root / TINY.key, tmp_path / TINY.key)
+    final = tmp_path / TINY.key / "dataset.npz"
+    final.write_bytes(final.read_bytes()[:1000])  # a truncated file, as a crash or a full disk leaves
+    again = DS.generate(TINY, tmp_path, chunk_steps=10)
+    assert "unusable" in capsys.readouterr().out
+    np.testing.assert_array_equal(again.tau, ds.tau)
+    created = json.loads((tmp_path / TINY.key / "manifest.json").read_text())["created"]
+    DS.generate(TINY, tmp_path, chunk_steps=10)
+    assert "reusing" in capsys.readouterr().out
+    fresh = DS.generate(TINY, tmp_path, chunk_steps=10, refresh=True)
+    out = capsys.readouterr().out
+    assert "refreshing" in out and "reusing" not in out
+    np.testing.assert_array_equal(fresh.tau, ds.tau)  # rebuilt, and deterministic
+    man = json.loads((tmp_path / TINY.key / "manifest.json").read_text())
+    assert man["chunks_resumed"] == 0 and man["created"] >= created

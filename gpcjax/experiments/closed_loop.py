@@ -54,19 +54,32 @@ def gp_accuracy(model: gpfit.GPModel, X: np.ndarray, Y: np.ndarray) -> dict[str,
     return {"test_nrmse": float(nrmse.mean()), "test_coverage_2sigma": float(cover)}
 
 
+def cache_key(material: dict) -> str:
+    """The GP cache key of ``material`` plus the code fingerprint (a code change misses)."""
+    material = {**material, "code": fingerprint.code(fingerprint.GP_MODULES)}
+    return hashlib.sha256(json.dumps(material, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
 def cached_model(
-    cache_dir: Path, material: dict, input_dim: int, build: Callable[[], tuple[gpfit.GPModel, dict]], log=print
+    cache_dir: Path,
+    material: dict,
+    input_dim: int,
+    build: Callable[[], tuple[gpfit.GPModel, dict]],
+    log=print,
+    refresh: bool = False,
 ) -> tuple[gpfit.GPModel, dict]:
     """A GP cached as an orbax checkpoint under ``cache_dir/gp/<key>``, ``key`` hashing
-    ``material`` (everything that determines the model); ``build()`` makes it on a miss.
+    ``material`` (everything that determines the model) and the code (:func:`cache_key`);
+    ``build()`` makes it on a miss, on a damaged entry, or always with ``refresh``.
     Returns the model and its ``gp`` metrics with ``reused`` set. A file lock makes parallel
     sweep jobs that need the same model build it once."""
-    material = {**material, "code": fingerprint.code(fingerprint.GP_MODULES)}  # a code change misses
-    blob = json.dumps(material, sort_keys=True, default=str)
-    key = hashlib.sha256(blob.encode()).hexdigest()[:16]
+    key = cache_key(material)
+    material = {**material, "code": fingerprint.code(fingerprint.GP_MODULES)}
     path = Path(cache_dir) / "gp" / key
     with file_lock(Path(cache_dir) / "gp" / f".{key}.lock"):
-        if (path / checkpoint.CONFIG_NAME).exists():
+        if refresh and path.exists():
+            log(f"GP: refreshing the model cached at {path}")
+        elif (path / checkpoint.CONFIG_NAME).exists():
             try:
                 model, saved = checkpoint.restore(path, expect_input_dim=input_dim, expect={"cache_key": key})
                 log(f"GP: reusing the model cached at {path}")
@@ -92,6 +105,23 @@ def fit_metrics(cfg: gpfit.FitConfig, rep: gpfit.FitReport) -> dict[str, Any]:
     return m
 
 
+def fit_material(dataset_key: str, rows: Any, cfg: gpfit.FitConfig, feat: features.FeatureSpec) -> dict:
+    """Everything that determines a first fit: data set, rows, fit config, features."""
+    return {"dataset": dataset_key, "rows": np.asarray(rows).tolist(), "fit": asdict(cfg), "features": feat._asdict()}
+
+
+def dagger_material(rp, dataset_key: str, rows: Any, cfg, feat, gp_params: GPCParams) -> dict:
+    """Everything that determines a DAgger-trained model: the first fit's material, the rounds
+    and refit steps, and the labelling MPC with its robot and cost."""
+    return {
+        **fit_material(dataset_key, rows, cfg, feat),
+        "dagger": [gp_params.dagger_rounds, gp_params.dagger_steps],
+        "mpc": rp.mpc._asdict(),
+        "robot": rp.robot._asdict(),
+        "cost": rp.cost._asdict(),
+    }
+
+
 def fit_gp(
     cache_dir: Path,
     dataset_key: str,
@@ -101,6 +131,7 @@ def fit_gp(
     feat: features.FeatureSpec,
     rows: Any,
     log=print,
+    refresh: bool = False,
 ) -> tuple[gpfit.GPModel, dict]:
     """Fit (or reuse) the GP on ``X, Y`` = the data set's ``rows`` with features ``feat``; cached
     by (data set, rows, fit config, features) so experiments and sweep jobs that train the same
@@ -110,13 +141,8 @@ def fit_gp(
         model, rep = gpfit.fit(X, Y, cfg)
         return model, fit_metrics(cfg, rep)
 
-    material = {
-        "dataset": dataset_key,
-        "rows": np.asarray(rows).tolist(),
-        "fit": asdict(cfg),
-        "features": feat._asdict(),
-    }
-    return cached_model(cache_dir, material, X.shape[1], build, log)
+    material = fit_material(dataset_key, rows, cfg, feat)
+    return cached_model(cache_dir, material, X.shape[1], build, log, refresh)
 
 
 def train_gpc(
@@ -134,7 +160,8 @@ def train_gpc(
     rounds of DAgger on those environments (:func:`aggregate`), each refit starting from the
     previous hyperparameters. The first fit and the final model are cached."""
     Xtr, Ytr = dataset.training_arrays(ds, feat, train)
-    model, gp_metrics = fit_gp(rp.cache_dir, dataset_key, Xtr, Ytr, fit_cfg, feat, train, log)
+    refresh = rp.refresh_cache
+    model, gp_metrics = fit_gp(rp.cache_dir, dataset_key, Xtr, Ytr, fit_cfg, feat, train, log, refresh)
     R = gp_params.dagger_rounds
     if R == 0:
         return model, {**gp_metrics, "dagger_rounds": 0}
@@ -160,17 +187,8 @@ def train_gpc(
             seconds += time.perf_counter() - t0
         return model, {**fit_metrics(refit_cfg, rep), "seconds": seconds, "dagger_rounds": R, **out}
 
-    material = {
-        "dataset": dataset_key,
-        "rows": np.asarray(train).tolist(),
-        "fit": asdict(fit_cfg),
-        "features": feat._asdict(),
-        "dagger": [R, gp_params.dagger_steps],
-        "mpc": rp.mpc._asdict(),  # the labels' MPC
-        "robot": rp.robot._asdict(),
-        "cost": rp.cost._asdict(),
-    }
-    return cached_model(rp.cache_dir, material, Xtr.shape[1], build, log)
+    material = dagger_material(rp, dataset_key, train, fit_cfg, feat, gp_params)
+    return cached_model(rp.cache_dir, material, Xtr.shape[1], build, log, refresh)
 
 
 def make_controller(rp, model: gpfit.GPModel, feat: features.FeatureSpec, gp_params=None) -> controller.Controller:

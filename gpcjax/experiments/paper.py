@@ -197,7 +197,7 @@ def s1(rp: RunParams, run_dir: Path) -> dict:
     cfg = small_fit(rp.gp, h)
     log(f"s1: {names[e]}, GP ({cfg.kind}) on steps 0-{h - 1}, tested on {h}-{T - 1}")
     model, gm = closed_loop.fit_gp(
-        rp.cache_dir, dataset_spec(rp).key, X[:h], Y[:h], cfg, feat, {"row": r, "steps": [0, h]}, log
+        rp.cache_dir, dataset_spec(rp).key, X[:h], Y[:h], cfg, feat, {"row": r, "steps": [0, h]}, log, rp.refresh_cache
     )
     mu, sd, acc = open_loop(model, X[h:], Y[h:])
     acc_tr = closed_loop.gp_accuracy(model, X[:h], Y[:h])
@@ -270,10 +270,12 @@ def s2(rp: RunParams, run_dir: Path) -> dict:
     Xtr, Ytr = dataset.training_arrays(ds, feat, [r])
     spec_m = dataclasses.replace(dataset_spec(rp), envs=(e,), modified_seed=rp.seed + 1)
     log(f"s2: {names[e]}; MPC data in its modified copy ({spec_m.key})")
-    ds_m = dataset.generate(spec_m, rp.cache_dir / "datasets", chunk_steps=rp.chunk_steps, watchdog=rp.watchdog)
+    ds_m = dataset.generate(
+        spec_m, rp.cache_dir / "datasets", chunk_steps=rp.chunk_steps, watchdog=rp.watchdog, refresh=rp.refresh_cache
+    )
     Xte, Yte = dataset.training_arrays(ds_m, feat)
     cfg = small_fit(rp.gp, len(Xtr))
-    model, gm = closed_loop.fit_gp(rp.cache_dir, dataset_spec(rp).key, Xtr, Ytr, cfg, feat, [r], log)
+    model, gm = closed_loop.fit_gp(rp.cache_dir, dataset_spec(rp).key, Xtr, Ytr, cfg, feat, [r], log, rp.refresh_cache)
     mu, sd, acc = open_loop(model, Xte, Yte)
     env_m = spec_m.make_envs()
     runs = closed_loop.closed_loops(rp, model, ds.cost[r], env_m, feat, rp.gpc)
@@ -318,7 +320,9 @@ def s5(rp: RunParams, run_dir: Path) -> dict:
     Xte, Yte = dataset.training_arrays(ds, feat, test)
     cfg = small_fit(rp.gp, len(Xtr))
     log(f"s5: GP ({cfg.kind}) on {len(train)} environments, tested on {len(test)}")
-    model, gm = closed_loop.fit_gp(rp.cache_dir, dataset_spec(rp).key, Xtr, Ytr, cfg, feat, train, log)
+    model, gm = closed_loop.fit_gp(
+        rp.cache_dir, dataset_spec(rp).key, Xtr, Ytr, cfg, feat, train, log, rp.refresh_cache
+    )
     mu, sd, acc = open_loop(model, Xte, Yte)
     envs = build_envs(rp)
     test_envs = pick(rp, envs, ds.env_id[test])
