@@ -30,9 +30,9 @@ SEEDS = (0, 1, 2)
 
 # row name -> overrides (beyond seed); the first row is the paper's purely off-policy GPC
 ROWS: dict[str, list[str]] = {
-    "paper_offpolicy": ["gpc.dagger_rounds=0"],
-    "baseline": [],
-    "encounter": ["gp.features.encounter=true"],
+    "paper_offpolicy": ["gpc.dagger_rounds=0", "gp.features.encounter=false"],
+    "baseline": ["gp.features.encounter=false"],  # the defaults before the encounter features
+    "encounter": ["gp.features.encounter=true"],  # the default since
     "encounter_linear": ["gp.features.encounter=true", "gp.mean=linear"],
     "encounter_learnZ": ["gp.features.encounter=true", "gp.learn_inducing=true"],
     "encounter_m1024": ["gp.features.encounter=true", "gp.n_inducing=1024"],

@@ -53,7 +53,7 @@ class FeatureSpec(NamedTuple):
     preview: tuple[int, ...] = (0, 5, 10)
     frame: str = "body"
     obstacle_scale: float | None = 1.0
-    encounter: bool = False
+    encounter: bool = True
     dt: float = 0.1
 
     @property
@@ -67,9 +67,10 @@ class FeatureSpec(NamedTuple):
 
     @classmethod
     def from_dict(cls, d: dict) -> FeatureSpec:
-        """From :meth:`_asdict` output read back from JSON (lists → tuples; fields added since
-        default)."""
+        """From :meth:`_asdict` output read back from JSON (lists → tuples; a spec saved before
+        the encounter features existed had none)."""
         d = dict(d)
+        d.setdefault("encounter", False)
         d["preview"] = tuple(int(k) for k in d["preview"])
         return cls(**d)
 

@@ -48,8 +48,8 @@ def test_body_features_are_invariant_to_rigid_motions_world_features_are_not():
 
 def test_proximity_weight_fades_far_obstacles_and_keeps_near_ones():
     x, ref, obs = scene()
-    raw = features.FeatureSpec(obstacle_scale=None)
-    w1 = features.FeatureSpec(obstacle_scale=1.0)
+    raw = features.FeatureSpec(obstacle_scale=None, encounter=False)
+    w1 = features.FeatureSpec(obstacle_scale=1.0, encounter=False)
     near = obs.copy()
     near[:2] = x[:2]  # on the robot: weight exp(0) = 1
     np.testing.assert_allclose(features.features(w1, x, ref, near), features.features(raw, x, ref, near), atol=1e-15)
@@ -84,7 +84,7 @@ def test_encounter_features_by_hand():
     obs = np.array([2.0, 1.0, -1.0, 0.0])
     spec = features.FeatureSpec(preview=(0, 10), obstacle_scale=1.0, encounter=True, dt=0.1)
     f = np.asarray(features.features(spec, jnp.asarray(x), jnp.asarray(ref), jnp.asarray(obs)))
-    assert f.shape == (spec.dim,) == (features.FeatureSpec(preview=(0, 10)).dim + 8,)
+    assert f.shape == (spec.dim,) == (features.FeatureSpec(preview=(0, 10), encounter=False).dim + 8,)
     vs_ref, vs_robot = f[-8:-4].reshape(2, 2), f[-4:].reshape(2, 2)
     w0 = np.exp(-5.0)  # now: the obstacle 5 m^2 away from both the reference point and the robot
     np.testing.assert_allclose(vs_ref, [[2 * w0, w0], [0.0, np.exp(-1.0)]], atol=1e-14)
@@ -93,3 +93,10 @@ def test_encounter_features_by_hand():
     f = np.asarray(features.features(spec, jnp.asarray(x), jnp.asarray(ref), jnp.asarray(obs)))
     np.testing.assert_allclose(f[-2:], np.array([0.5, 1.0]) * np.exp(-1.25), atol=1e-14)
     np.testing.assert_allclose(f[-6:-4], [0.0, np.exp(-1.0)], atol=1e-14)  # the reference point did not move
+
+
+def test_a_spec_saved_before_the_encounter_features_restores_without_them():
+    old = {"preview": [0, 5, 10], "frame": "body", "obstacle_scale": 1.0}  # a checkpoint's JSON of then
+    spec = features.FeatureSpec.from_dict(old)
+    assert spec == features.FeatureSpec(encounter=False) and spec.dim == 24
+    assert features.FeatureSpec.from_dict(features.FeatureSpec()._asdict()) == features.FeatureSpec()

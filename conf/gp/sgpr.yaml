@@ -16,5 +16,5 @@ features:
   preview: [0, 5, 10]     # reference points ahead (steps) in the GP's input
   frame: body             # body (relative to the robot) | world (the paper's raw frame)
   obstacle_scale: 1.0     # metres: weight obstacle features by exp(-(d/scale)^2); null = raw
-  encounter: false        # + the obstacle predicted (eq:pred) at each preview time, relative to the
+  encounter: true         # + the obstacle predicted (eq:pred) at each preview time, relative to the
                           #   reference point and to the robot coasting (4 per preview offset)
