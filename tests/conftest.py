@@ -45,3 +45,14 @@ def smoke_run(tmp_path_factory, smoke_cache):
     run_dir = tmp_path_factory.mktemp("smoke")
     run_from_config(composed("experiment=smoke", f"cache_dir={smoke_cache}"), run_dir)
     return run_dir
+
+
+SMOKE_FIXTURES = {"smoke_run", "smoke_cache", "experiment_runs"}
+
+
+def pytest_collection_modifyitems(config, items):
+    """Under pytest-xdist (``--dist loadgroup``) every test that uses the session's smoke run
+    goes to one worker, so the smoke pipeline runs once; the other tests spread over the rest."""
+    for item in items:
+        if SMOKE_FIXTURES & set(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.xdist_group("smoke"))
