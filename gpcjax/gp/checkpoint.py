@@ -67,7 +67,12 @@ def save(model: GPModel, path: Path, metadata: dict | None = None) -> Path:
     (tmp / CONFIG_NAME).write_text(json.dumps(cfg, indent=2, sort_keys=True, default=str))
     if path.exists():
         shutil.rmtree(path)
-    os.replace(tmp, path)
+    try:
+        os.replace(tmp, path)
+    except OSError:  # another writer (a job on another node, no working lock) put one there first
+        if not (path / CONFIG_NAME).exists():
+            raise
+        shutil.rmtree(tmp, ignore_errors=True)
     return path
 
 
