@@ -37,6 +37,14 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--iters", type=int, default=8)
     ap.add_argument("--r-du", type=float, default=0.0)
     ap.add_argument("--steps", type=int, default=None, help="closed-loop steps (default: the whole run)")
+    ap.add_argument(
+        "--encounter",
+        type=float,
+        default=None,
+        metavar="S",
+        help="start each closed loop on its reference S seconds before the obstacle meets it "
+        "(scenarios.time_shift); with --steps, a window through the encounter",
+    )
     args = ap.parse_args(argv)
 
     sp = scenarios.ScenarioParams()
@@ -47,6 +55,9 @@ def main(argv: list[str] | None = None) -> None:
     envs_all = scenarios.make_envs(sp, robot)
     rows = np.unique(np.linspace(0, envs_all.n_envs - 1, args.envs).round().astype(int))
     envs = scenarios.take(envs_all, rows)
+    if args.encounter is not None:
+        start = np.maximum(0, np.round((np.asarray(envs.t_meet) - args.encounter) / sp.dt)).astype(int)
+        envs = scenarios.time_shift(envs, start, sp.dt, robot)
     names = scenarios.env_names(sp)
 
     t0 = time.perf_counter()
@@ -75,14 +86,18 @@ def main(argv: list[str] | None = None) -> None:
         )
         print(lines_env[-1], flush=True)
     ratios = np.asarray(ratios)
-    tag = f"h{mp.horizon}_i{mp.iters}_rdu{mp.r_du:g}"
+    tag = f"h{mp.horizon}_i{mp.iters}_rdu{mp.r_du:g}" + ("_encounter" if args.encounter is not None else "")
     lines = [
         f"# Expert check: our MPC vs SLSQP in closed loop ({tag})",
         "",
         f"`python benchmarks/expert.py --envs {args.envs} --horizon {mp.horizon} --iters {mp.iters} "
-        f"--r-du {mp.r_du:g}{f' --steps {T}' if args.steps else ''}` on this 2-core CPU. Our MPC: {mp.solver}, "
+        f"--r-du {mp.r_du:g}{f' --steps {T}' if args.steps else ''}"
+        f"{f' --encounter {args.encounter:g}' if args.encounter is not None else ''}` on this 2-core CPU. "
+        f"Our MPC: {mp.solver}, "
         f"{mp.iters} iterations, batched over the environments; SLSQP: scipy, exact JAX gradients, ftol 1e-12, "
-        f"stepped per environment. {T} steps each.",
+        f"stepped per environment. {T} steps each"
+        + (f", from {args.encounter:g} s before the meeting (on the reference)." if args.encounter is not None else ".")
+        + " Both closed loops see the same environments.",
         "",
         "| environment | ours: total cost | SLSQP: total cost | ours / SLSQP | ours: min dist (m) | "
         "SLSQP: min dist (m) | SLSQP ms/step (median) |",

@@ -255,7 +255,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--queries", type=int, default=2000, help="neighbour queries per class")
     ap.add_argument("--out", type=Path, default=RESULTS / "imitation.md")
     args = ap.parse_args(argv)
-    lines = ["# Imitation diagnosis (`benchmarks/imitation.py`)", "", __doc__.split("\n\n")[1], ""]
+    intro = "\n\n".join(__doc__.split("\n\n")[1:4])  # usage and what is measured
+    lines = ["# Imitation diagnosis (`benchmarks/imitation.py`)", "", intro, "", "Machine: this 2-core CPU.", ""]
     for r in args.runs:
         part, _ = diagnose(r, args.near, args.queries)
         lines += part
