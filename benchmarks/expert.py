@@ -79,7 +79,7 @@ def main(argv: list[str] | None = None) -> None:
         ratios.append(ratio)
         s_coll += int(d.min() < sp.collision_radius)
         s_min = min(s_min, float(d.min()))
-        name = names[int(envs.env_id[i])]
+        name = names[int(envs.env_id[i])].replace("|", "\\|")  # a table cell
         lines_env.append(
             f"| {name} | {ours['total_cost'][i]:.5g} | {s_cost:.5g} | {ratio:.4f} | "
             f"{ours['min_obstacle_distance'][i]:.3f} | {d.min():.3f} | {np.median(ms):.1f} |"

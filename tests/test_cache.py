@@ -25,7 +25,7 @@ def test_every_ingredient_changes_the_key():
         "data set": CL.dagger_material(rp, "ds2", [0, 1, 2], CFG, FEAT, gp),
         "rows": CL.dagger_material(rp, "ds1", [0, 1, 3], CFG, FEAT, gp),
         "fit": CL.dagger_material(rp, "ds1", [0, 1, 2], replace(CFG, n_inducing=256), FEAT, gp),
-        "features": CL.dagger_material(rp, "ds1", [0, 1, 2], CFG, FEAT._replace(encounter=True), gp),
+        "features": CL.dagger_material(rp, "ds1", [0, 1, 2], CFG, FEAT._replace(encounter=not FEAT.encounter), gp),
         "mean": CL.dagger_material(rp, "ds1", [0, 1, 2], replace(CFG, mean="linear"), FEAT, gp),
         "DAgger rounds": CL.dagger_material(rp, "ds1", [0, 1, 2], CFG, FEAT, replace(gp, dagger_rounds=2)),
         "DAgger steps": CL.dagger_material(rp, "ds1", [0, 1, 2], CFG, FEAT, replace(gp, dagger_steps=20)),
