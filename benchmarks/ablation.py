@@ -39,6 +39,11 @@ ROWS: dict[str, list[str]] = {
     "encounter_h20": ["gp.features.encounter=true", "mpc.horizon=20", "mpc.r_du=0.5"],
 }
 
+# provenance of finished rows whose runs predate a column (their cells stay empty, never filled in)
+NOTES = {
+    "baseline": "run at commit c9cabff, before the look-ahead supervisor and the MPC-cost metric existed",
+}
+
 COLUMNS = [  # (header, metrics section, key)
     ("env: GPC/MPC median", "closed_loop", "cost_ratio_median"),
     ("env: p90", "closed_loop", "cost_ratio_p90"),
@@ -109,7 +114,8 @@ def collect() -> list[str]:
             vals = [v for v in (value(m, sec, key) for m in ms) if v is not None]
             cells.append(f"{np.median(vals):.3g} [{min(vals):.3g}–{max(vals):.3g}]" if vals else "—")
         lines.append("| " + " | ".join(cells) + " |")
-    return lines
+    notes = [f"- `{name}`: {text}" for name, text in NOTES.items() if (RUNS / name).exists()]
+    return lines + (["", "Notes:", "", *notes] if notes else [])
 
 
 def main(argv: list[str] | None = None) -> None:
