@@ -149,7 +149,12 @@ def from_model(
 
 def kernel_vector(c: Controller, f: Array) -> Array:
     """``k(x)`` (o, m) at one raw feature vector ``f`` (d,)."""
-    a = (f - c.x_mean) / c.x_std * c.inv_ls  # (o, d)
+    return _kernel_vector(c, (f - c.x_mean) / c.x_std)
+
+
+def _kernel_vector(c: Controller, xs: Array) -> Array:
+    """``k(x)`` (o, m) at one standardised input ``xs`` (d,)."""
+    a = xs * c.inv_ls  # (o, d)
     r2 = jnp.maximum(c.zz + jnp.sum(a**2, axis=-1)[:, None] - 2.0 * jnp.einsum("omd,od->om", c.Zs, a), 0.0)
     prof = kernels.profile(c.kernel)
     return jax.vmap(lambda v, al, r: prof(kernels.KernelParams(None, v, al), r))(c.prior, c.alpha, r2)
@@ -168,8 +173,8 @@ def _quad(c: Controller, k: Array) -> Array:
 def predict(c: Controller, f: Array, with_variance: bool = True) -> tuple[Array, Array | None]:
     """Mean torque (o,) before clipping and, if asked, the predictive variance with noise (o,),
     in N·m and (N·m)², at one raw feature vector ``f`` (d,)."""
-    k = kernel_vector(c, f)
     xs = (f - c.x_mean) / c.x_std
+    k = _kernel_vector(c, xs)
     mean = (jnp.sum(k * c.w, axis=-1) + c.lin[:, :-1] @ xs + c.lin[:, -1]) * c.y_std + c.y_mean
     if not with_variance:
         return mean, None

@@ -116,8 +116,11 @@ def _both(p, mpc_pol: Policy, mp: mpc.MPCParams, state, obs, with_variance: bool
 
 
 @cache
-def supervisor_policy(mp: mpc.MPCParams) -> Policy:
-    """The switching supervisor over the MPC and the GPC; info: ``use_gpc``, ``c_g``, ``var``, ``tau_mpc``."""
+def supervisor_policy(mp: mpc.MPCParams, lookahead: int = 0) -> Policy:
+    """The switching supervisor over the MPC and the GPC; info: ``use_gpc``, ``c_g``, ``var``,
+    ``tau_mpc``. ``lookahead > 0``: the rule applies to the largest of ``C_g`` and the running
+    costs of the GPC's predicted rollout over that many steps (:func:`predicted_costs`; info
+    adds ``c_ahead``); 0 is the paper's rule on ``C_g`` alone."""
     mpc_pol = mpc.mpc_policy(mp)
 
     def init(p: SupervisorParams, obs):
@@ -125,11 +128,15 @@ def supervisor_policy(mp: mpc.MPCParams) -> Policy:
 
     def apply(p: SupervisorParams, state, obs):
         c_g = running_cost(p.mpc[1], obs.x, obs.ref[0], obs.obstacle[:2])  # eq:cg
+        extra = {}
+        c_rule = c_g
+        if lookahead > 0:
+            c_rule = extra["c_ahead"] = jnp.maximum(c_g, jnp.max(predicted_costs(p, mp, obs, lookahead)))
         tau_g, var, tau_m, state_g, state_m = _both(p, mpc_pol, mp, state, obs)
-        use_gpc = (c_g < p.mu_m - p.alpha * p.sigma_m) & (jnp.sqrt(jnp.max(var)) <= p.std_gate)
+        use_gpc = (c_rule < p.mu_m - p.alpha * p.sigma_m) & (jnp.sqrt(jnp.max(var)) <= p.std_gate)
         tau = jnp.where(use_gpc, tau_g, tau_m)
         new = jax.tree.map(lambda a, b: jnp.where(use_gpc, a, b), state_g, state_m)
-        return tau, new, {"use_gpc": use_gpc, "c_g": c_g, "var": var, "tau_mpc": tau_m}
+        return tau, new, {"use_gpc": use_gpc, "c_g": c_g, "var": var, "tau_mpc": tau_m, **extra}
 
     return Policy(init=init, apply=apply)
 
@@ -155,27 +162,14 @@ def predicted_costs(p: SupervisorParams, mp: mpc.MPCParams, obs: Observation, st
     return jax.lax.scan(body, obs.x, jnp.arange(steps))[1]
 
 
-@cache
 def lookahead_supervisor_policy(mp: mpc.MPCParams, steps: int) -> Policy:
     """The switching rule over the GPC's predicted future: the GPC is in control while the running
     cost now (``eq:cg``) and at every one of the next ``steps`` predicted states
-    (:func:`predicted_costs`) stays below ``μ_m − α σ_m`` (and the variance gate holds); info as
-    :func:`supervisor_policy` plus ``c_ahead``, the largest predicted cost."""
-    mpc_pol = mpc.mpc_policy(mp)
-
-    def init(p: SupervisorParams, obs):
-        return mpc_pol.init(p.mpc, obs)
-
-    def apply(p: SupervisorParams, state, obs):
-        c_g = running_cost(p.mpc[1], obs.x, obs.ref[0], obs.obstacle[:2])
-        c_ahead = jnp.maximum(c_g, jnp.max(predicted_costs(p, mp, obs, steps)))
-        tau_g, var, tau_m, state_g, state_m = _both(p, mpc_pol, mp, state, obs)
-        use_gpc = (c_ahead < p.mu_m - p.alpha * p.sigma_m) & (jnp.sqrt(jnp.max(var)) <= p.std_gate)
-        tau = jnp.where(use_gpc, tau_g, tau_m)
-        new = jax.tree.map(lambda a, b: jnp.where(use_gpc, a, b), state_g, state_m)
-        return tau, new, {"use_gpc": use_gpc, "c_g": c_g, "c_ahead": c_ahead, "var": var, "tau_mpc": tau_m}
-
-    return Policy(init=init, apply=apply)
+    (:func:`predicted_costs`) stays below ``μ_m − α σ_m`` (and the variance gate holds);
+    :func:`supervisor_policy` with ``lookahead=steps``."""
+    if steps < 1:
+        raise ValueError(f"gpc.lookahead: the look-ahead supervisor needs >= 1 step, got {steps}")
+    return supervisor_policy(mp, steps)
 
 
 @cache

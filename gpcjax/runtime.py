@@ -83,13 +83,14 @@ class NumpyController:
 
     def predict(self, f: np.ndarray, with_variance: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
         """Mean (o,) and, if asked, predictive variance with noise (o,) at features ``f`` (d,)."""
-        a = (f - self.x_mean) / self.x_std * self.inv_ls  # (o, d)
+        xs = (f - self.x_mean) / self.x_std
+        a = xs * self.inv_ls  # (o, d)
         o, m = self.zz.shape
         dots = np.matmul(self.Zs, a[:, :, None])[..., 0]  # one BLAS call per output (einsum: 2.5x slower)
         r2 = np.maximum(self.zz + np.sum(a * a, axis=1)[:, None] - 2.0 * dots, 0.0)
         k = _profile(self.kernel, r2, self.prior, self.alpha)
         lin = getattr(self, "lin", None)  # files written before the linear mean have none: zero mean
-        prior_mean = 0.0 if lin is None else lin[:, :-1] @ ((f - self.x_mean) / self.x_std) + lin[:, -1]
+        prior_mean = 0.0 if lin is None else lin[:, :-1] @ xs + lin[:, -1]
         mean = (np.sum(k * self.w, axis=1) + prior_mean) * self.y_std + self.y_mean
         if not with_variance:
             return mean, None
