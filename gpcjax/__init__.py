@@ -45,6 +45,13 @@ except ImportError:  # a robot computer with numpy only: gpcjax.runtime still wo
     __all__ = []
 else:
     jax.config.update("jax_enable_x64", True)
+    # A single-device computation runs in the calling thread instead of being handed to a
+    # worker thread and waited for. A GPC decision is ~20 µs of work; the hand-off and the
+    # wake-up of an idle core cost several times that (measured: jitted decide 148 µs async,
+    # 18 µs inline; benchmarks/gpc.py). Multi-device computations (the sharded data set) are
+    # not affected. GPCJAX_CPU_ASYNC=1 restores JAX's default.
+    if os.environ.get("GPCJAX_CPU_ASYNC", "0") != "1":
+        jax.config.update("jax_cpu_enable_async_dispatch", False)
 
     from gpcjax import dynamics  # noqa: E402
 

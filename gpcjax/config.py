@@ -249,6 +249,8 @@ def parse_gp(section: Mapping[str, Any] | None):
             "max_exact": positive,
             "hyper_subset": lambda v: None if v is None or v > 0 else "must be > 0 or null",
             "refine_steps": nonnegative,
+            "focus_share": lambda v: None if 0 <= v <= 1 else "must be in [0, 1]",
+            "focus_radius": positive,
         },
     )
     return cfg, feat

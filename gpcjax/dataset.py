@@ -159,6 +159,20 @@ def training_arrays(
     return X, Y
 
 
+def near_obstacle(x: np.ndarray, obstacle: np.ndarray, radius: float) -> np.ndarray:
+    """(n,) booleans, flattened like :func:`training_arrays`' rows: the robot's position in the
+    states ``x`` (..., 10) lies within ``radius`` metres of the obstacle's in ``obstacle`` (..., 4)."""
+    d = np.linalg.norm(np.asarray(x)[..., :2] - np.asarray(obstacle)[..., :2], axis=-1)
+    return d.reshape(-1) < radius
+
+
+def focus_rows(ds: Dataset, radius: float, envs: Sequence[int] | None = None, steps: slice | None = None) -> np.ndarray:
+    """:func:`near_obstacle` for the rows :func:`training_arrays` returns for ``envs``, ``steps``."""
+    rows = np.arange(ds.n_envs) if envs is None else np.asarray(envs)
+    sl = steps or slice(None)
+    return near_obstacle(ds.x[rows, sl], ds.obstacle[rows, sl], radius)
+
+
 # --------------------------------------------------------------------------- sharding
 
 

@@ -211,3 +211,31 @@ def test_linear_mean_is_the_least_squares_law_and_the_gp_fits_its_residual(tmp_p
     np.testing.assert_array_equal(np.asarray(F.predict(back, far)[0]), np.asarray(F.predict(model, far)[0]))
     with pytest.raises(ValueError, match="gp.mean"):
         F.fit(X, Y, F.FitConfig(kind="exact", mean="quadratic"), progress=False)
+
+
+def test_focus_share_places_inducing_inputs_among_the_marked_rows():
+    rng = np.random.default_rng(0)
+    # two well-separated clouds: "focus" rows around x0 = +10, the others around x0 = -10
+    X = np.concatenate([rng.normal(size=(300, 3)) + [10, 0, 0], rng.normal(size=(700, 3)) - [10, 0, 0]])
+    focus = np.arange(1000) < 300
+    Xs = jnp.asarray(X)
+    for init in ("kmeans", "farthest"):
+        for share, expect in ((0.5, 20), (0.25, 10), (1.0, 40)):
+            cfg = F.FitConfig(n_inducing=40, inducing_init=init, focus_share=share)
+            Z = np.asarray(F.inducing_inputs(cfg, Xs, focus))
+            assert Z.shape == (40, 3)
+            assert int((Z[:, 0] > 0).sum()) == expect, (init, share)
+    # no share: the unfocused allocation, bit for bit (old fits stay reproducible)
+    base = F.FitConfig(n_inducing=40)
+    np.testing.assert_array_equal(F.inducing_inputs(base, Xs, focus), F.inducing_inputs(base, Xs))
+    # fewer marked rows than the share asks for: all of them are used, the rest elsewhere
+    few = np.arange(1000) < 5
+    Z = np.asarray(F.inducing_inputs(F.FitConfig(n_inducing=40, inducing_init="farthest", focus_share=0.5), Xs, few))
+    picked = (np.abs(Z[:, None, :] - X[None, :, :]).max(-1) == 0).any(0)  # farthest: rows of X
+    assert picked[:5].all() and picked.sum() == 40
+    with pytest.raises(ValueError, match="focus"):
+        F.inducing_inputs(F.FitConfig(n_inducing=40, focus_share=0.5), Xs)
+    with pytest.raises(ValueError, match=r"\(1000,\)"):
+        F.inducing_inputs(F.FitConfig(n_inducing=40, focus_share=0.5), Xs, focus[:10])
+    with pytest.raises(ValueError, match="gp.focus_share"):
+        F.fit(X, X[:, :1], F.FitConfig(n_inducing=40, focus_share=1.5), progress=False)

@@ -11,6 +11,8 @@ lr: 0.05
 seed: 0
 max_exact: 5000
 hyper_subset: 6000        # ML-II on a seeded subset; the posterior conditions on every point
+focus_share: 0.0          # share of the inducing inputs placed among the states with the obstacle
+focus_radius: 1.5         #   within focus_radius m (the encounter states); 0: all over every state
 refine_steps: 0           # then this many Adam steps of ML-II on every point (~1.2 s each at m=512)
 features:
   preview: [0, 5, 10]     # reference points ahead (steps) in the GP's input

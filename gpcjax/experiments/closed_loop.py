@@ -132,13 +132,15 @@ def fit_gp(
     rows: Any,
     log=print,
     refresh: bool = False,
+    focus: np.ndarray | None = None,
 ) -> tuple[gpfit.GPModel, dict]:
     """Fit (or reuse) the GP on ``X, Y`` = the data set's ``rows`` with features ``feat``; cached
     by (data set, rows, fit config, features) so experiments and sweep jobs that train the same
-    GP fit it once. ``seconds`` in the metrics is the time of the fit that made it."""
+    GP fit it once. ``seconds`` in the metrics is the time of the fit that made it. ``focus``:
+    the rows near the obstacle (:func:`gpcjax.dataset.focus_rows`, for ``cfg.focus_share``)."""
 
     def build():
-        model, rep = gpfit.fit(X, Y, cfg)
+        model, rep = gpfit.fit(X, Y, cfg, focus=focus)
         return model, fit_metrics(cfg, rep)
 
     material = fit_material(dataset_key, rows, cfg, feat)
@@ -160,30 +162,31 @@ def train_gpc(
     rounds of DAgger on those environments (:func:`aggregate`), each refit starting from the
     previous hyperparameters. The first fit and the final model are cached."""
     Xtr, Ytr = dataset.training_arrays(ds, feat, train)
+    Ftr = dataset.focus_rows(ds, fit_cfg.focus_radius, train)
     refresh = rp.refresh_cache
-    model, gp_metrics = fit_gp(rp.cache_dir, dataset_key, Xtr, Ytr, fit_cfg, feat, train, log, refresh)
+    model, gp_metrics = fit_gp(rp.cache_dir, dataset_key, Xtr, Ytr, fit_cfg, feat, train, log, refresh, Ftr)
     R = gp_params.dagger_rounds
     if R == 0:
         return model, {**gp_metrics, "dagger_rounds": 0}
 
     def build():
         nonlocal model
-        X, Y = Xtr, Ytr
+        X, Y, F = Xtr, Ytr, Ftr
         out: dict[str, Any] = {}
         seconds = gp_metrics["seconds"]
         refit_cfg = replace(fit_cfg, steps=gp_params.dagger_steps)
         train_envs = scenarios.take(envs_all, train)
         for r in range(1, R + 1):
             t0 = time.perf_counter()
-            Xa, Ya, summ = aggregate(rp, model, train_envs, feat)
-            X, Y = np.concatenate([X, Xa]), np.concatenate([Y, Ya])
+            Xa, Ya, summ, Fa = aggregate(rp, model, train_envs, feat, fit_cfg.focus_radius)
+            X, Y, F = np.concatenate([X, Xa]), np.concatenate([Y, Ya]), np.concatenate([F, Fa])
             out[f"dagger_{r}_train_collisions"] = int(summ["collision"].sum())
             out[f"dagger_{r}_train_cost"] = float(summ["total_cost"].sum())
             log(
                 f"DAgger round {r}/{R}: GPC on {len(train)} training envs ({out[f'dagger_{r}_train_collisions']} "
                 f"collisions), {len(Xa)} states labelled by the MPC; refitting on {len(X)} points"
             )
-            model, rep = gpfit.fit(X, Y, refit_cfg, init=model.predictor.raw)
+            model, rep = gpfit.fit(X, Y, refit_cfg, init=model.predictor.raw, focus=F)
             seconds += time.perf_counter() - t0
         return model, {**fit_metrics(refit_cfg, rep), "seconds": seconds, "dagger_rounds": R, **out}
 
@@ -284,11 +287,12 @@ def timing_runs(
 
 
 def aggregate(
-    rp, model: gpfit.GPModel, envs: scenarios.Envs, feat: features.FeatureSpec
-) -> tuple[np.ndarray, np.ndarray, dict]:
+    rp, model: gpfit.GPModel, envs: scenarios.Envs, feat: features.FeatureSpec, focus_radius: float = 1.5
+) -> tuple[np.ndarray, np.ndarray, dict, np.ndarray]:
     """One DAgger round's data: the GPC in closed loop on ``envs`` with the MPC deciding in its
     shadow; returns features of the visited states (n, d), the MPC's torques there (n, 2)
-    (rows with a non-finite value dropped) and the rollouts' summary (collisions, cost)."""
+    (rows with a non-finite value dropped), the rollouts' summary (collisions, cost) and which
+    rows have the obstacle within ``focus_radius`` m (n,)."""
     params = gpc.ShadowParams(gp=make_controller(rp, model, feat), mpc=(rp.robot, rp.cost))
     spm = sim_params(rp, feat)
     policy = gpc.shadow_policy(rp.mpc)
@@ -299,8 +303,9 @@ def aggregate(
     X = np.asarray(features.batch(feat, rec.x[:, :T], rec.obs_ref, rec.obstacle[:, :T]))
     Y = np.asarray(rec.info["tau_mpc"]).reshape(-1, 2)
     ok = np.isfinite(X).all(1) & np.isfinite(Y).all(1)
+    near = dataset.near_obstacle(rec.x[:, :T], rec.obstacle[:, :T], focus_radius)
     summ = {k: np.asarray(v) for k, v in sim.summarize(rec, rp.scenario.collision_radius).items()}
-    return X[ok], Y[ok], summ
+    return X[ok], Y[ok], summ, near[ok]
 
 
 def row(envs: scenarios.Envs, i: int) -> scenarios.Envs:

@@ -197,7 +197,16 @@ def s1(rp: RunParams, run_dir: Path) -> dict:
     cfg = small_fit(rp.gp, h)
     log(f"s1: {names[e]}, GP ({cfg.kind}) on steps 0-{h - 1}, tested on {h}-{T - 1}")
     model, gm = closed_loop.fit_gp(
-        rp.cache_dir, dataset_spec(rp).key, X[:h], Y[:h], cfg, feat, {"row": r, "steps": [0, h]}, log, rp.refresh_cache
+        rp.cache_dir,
+        dataset_spec(rp).key,
+        X[:h],
+        Y[:h],
+        cfg,
+        feat,
+        {"row": r, "steps": [0, h]},
+        log,
+        rp.refresh_cache,
+        dataset.focus_rows(ds, cfg.focus_radius, [r], slice(0, h)),
     )
     mu, sd, acc = open_loop(model, X[h:], Y[h:])
     acc_tr = closed_loop.gp_accuracy(model, X[:h], Y[:h])
@@ -275,7 +284,18 @@ def s2(rp: RunParams, run_dir: Path) -> dict:
     )
     Xte, Yte = dataset.training_arrays(ds_m, feat)
     cfg = small_fit(rp.gp, len(Xtr))
-    model, gm = closed_loop.fit_gp(rp.cache_dir, dataset_spec(rp).key, Xtr, Ytr, cfg, feat, [r], log, rp.refresh_cache)
+    model, gm = closed_loop.fit_gp(
+        rp.cache_dir,
+        dataset_spec(rp).key,
+        Xtr,
+        Ytr,
+        cfg,
+        feat,
+        [r],
+        log,
+        rp.refresh_cache,
+        dataset.focus_rows(ds, cfg.focus_radius, [r]),
+    )
     mu, sd, acc = open_loop(model, Xte, Yte)
     env_m = spec_m.make_envs()
     runs = closed_loop.closed_loops(rp, model, ds.cost[r], env_m, feat, rp.gpc)
@@ -321,7 +341,16 @@ def s5(rp: RunParams, run_dir: Path) -> dict:
     cfg = small_fit(rp.gp, len(Xtr))
     log(f"s5: GP ({cfg.kind}) on {len(train)} environments, tested on {len(test)}")
     model, gm = closed_loop.fit_gp(
-        rp.cache_dir, dataset_spec(rp).key, Xtr, Ytr, cfg, feat, train, log, rp.refresh_cache
+        rp.cache_dir,
+        dataset_spec(rp).key,
+        Xtr,
+        Ytr,
+        cfg,
+        feat,
+        train,
+        log,
+        rp.refresh_cache,
+        dataset.focus_rows(ds, cfg.focus_radius, train),
     )
     mu, sd, acc = open_loop(model, Xte, Yte)
     envs = build_envs(rp)

@@ -49,6 +49,12 @@ class FitConfig:
             the residuals (a plug-in estimate: the coefficients are not marginalised, so their
             uncertainty is not in the predictive variance). Far from the data the prediction
             reverts to the linear law instead of to zero torque.
+        focus_share: the share of the m inducing inputs placed (by ``inducing_init``) among the
+            *focus* rows that the caller marks (``fit(..., focus=mask)``), the rest among the
+            others; 0 (default): all m over every row. The experiments mark the states with the
+            obstacle within ``focus_radius`` metres of the robot: the encounter states, 30 % of
+            the data but where the torque changes fastest (``benchmarks/imitation.py``).
+        focus_radius: metres; read by the callers that build the focus mask, not by :func:`fit`.
     """
 
     kind: str = "sgpr"
@@ -64,6 +70,8 @@ class FitConfig:
     hyper_subset: int | None = 6000
     refine_steps: int = 0
     mean: str = "zero"
+    focus_share: float = 0.0
+    focus_radius: float = 1.5
 
 
 # the fit configuration is static metadata of a GPModel pytree (hashable, no leaves)
@@ -202,6 +210,33 @@ def _validate(cfg: FitConfig, n: int) -> None:
         raise ValueError(f"gp.mean: must be one of {list(MEANS)}, got {cfg.mean!r}")
     if cfg.inducing_init not in ("kmeans", "farthest"):
         raise ValueError(f"gp.inducing_init: must be 'kmeans' or 'farthest', got {cfg.inducing_init!r}")
+    if not 0.0 <= cfg.focus_share <= 1.0:
+        raise ValueError(f"gp.focus_share: must be in [0, 1], got {cfg.focus_share}")
+    if not cfg.focus_radius > 0:
+        raise ValueError(f"gp.focus_radius: must be > 0, got {cfg.focus_radius}")
+
+
+def inducing_inputs(cfg: FitConfig, Xs: Array, focus: np.ndarray | None = None) -> Array:
+    """The m initial inducing inputs (m, d) among the standardised rows ``Xs`` (n, d):
+    ``round(focus_share m)`` of them among the rows where ``focus`` (n,) is true (at most as many
+    as there are), the rest among the others; all over every row when ``focus_share`` is 0."""
+    pick = jax.jit(kmeans if cfg.inducing_init == "kmeans" else farthest_points, static_argnums=(1, 2))
+    m = cfg.n_inducing
+    if cfg.focus_share == 0.0:
+        return pick(Xs, m, cfg.seed)
+    if focus is None:
+        raise ValueError("gp.focus_share > 0 needs the focus rows: fit(X, Y, cfg, focus=mask)")
+    focus = np.asarray(focus, bool)
+    if focus.shape != (Xs.shape[0],):
+        raise ValueError(f"fit: focus mask of shape {focus.shape}, expected ({Xs.shape[0]},)")
+    n_f = int(focus.sum())
+    m_f = min(max(int(round(cfg.focus_share * m)), m - (Xs.shape[0] - n_f)), n_f)  # rows enough on each side
+    parts = []
+    if m_f > 0:
+        parts.append(pick(Xs[np.flatnonzero(focus)], m_f, cfg.seed))
+    if m - m_f > 0:
+        parts.append(pick(Xs[np.flatnonzero(~focus)], m - m_f, cfg.seed))
+    return jnp.concatenate(parts)
 
 
 def _optimise(cfg: FitConfig, params, X, y, steps: int, progress: bool, label: str = ""):
@@ -271,8 +306,12 @@ def fit(
     cfg: FitConfig = FitConfig(),
     progress: bool = True,
     init: M.RawParams | None = None,
+    focus: np.ndarray | None = None,
 ) -> tuple[GPModel, FitReport]:
     """Fit an independent GP per output column of ``Y`` (n, o) on inputs ``X`` (n, d).
+
+    ``focus``: (n,) booleans marking the rows that get ``cfg.focus_share`` of the inducing inputs
+    (:func:`inducing_inputs`); needed only when that share is above 0.
 
     ``init``: hyperparameters to start ML-II from (``RawParams`` stacked over the o outputs,
     e.g. ``previous_model.predictor.raw`` — their standardised units change slightly with the
@@ -290,8 +329,7 @@ def fit(
         Ys = Ys - (Xs @ mean[:, :-1].T + mean[:, -1])
     d, o = Xs.shape[1], Ys.shape[1]
     if cfg.kind == "sgpr":
-        z_init = kmeans if cfg.inducing_init == "kmeans" else farthest_points
-        Z = jax.jit(z_init, static_argnums=(1, 2))(Xs, cfg.n_inducing, cfg.seed)
+        Z = inducing_inputs(cfg, Xs, focus)
     else:
         Z = jnp.zeros((0, d))
     n = Xs.shape[0]
