@@ -6,9 +6,11 @@ environment, one decision per control step, called from Python and waited on; co
 first ``--steps`` states of a held-out environment's MPC closed loop (default data set, env
 split seed 0), so the GPC rows differ only in how the decision is computed:
 
-* JAX controller (:mod:`gpcjax.controller`, SGPR m = 512, d = 24, both torques): mean only;
-  mean + variance by each path (exact float64, float32, low rank r); as a policy through
-  ``gpcjax.gpc.gpc_policy`` (what ``experiment=timing`` times) and as a bare jitted decide;
+* JAX controller (:mod:`gpcjax.controller`, SGPR m = 512, both torques): mean only; mean +
+  variance by each path (exact float64, float32, low rank r), each compiled for the controller
+  (:func:`gpcjax.controller.compile_decide`, what ``experiment=timing`` and the default run time);
+  against it the same decision jitted with the controller as an argument, and as a policy
+  through ``gpcjax.gpc.gpc_policy``;
 * the numpy-only runtime (:mod:`gpcjax.runtime`): mean only and mean + exact variance;
 * our batched JAX MPC at its default (Gauss–Newton, 8 iterations) and at 3 iterations, and the
   paper's SLSQP MPC, stepped along their own closed loops (``gpcjax.experiments.timing``).
@@ -32,7 +34,7 @@ from gpcjax import controller, dataset, gpc, mpc, scenarios, sim
 from gpcjax.cost import CostParams
 from gpcjax.dynamics import DDMRParams
 from gpcjax.experiments.closed_loop import split_rows
-from gpcjax.experiments.timing import time_policy, time_slsqp
+from gpcjax.experiments.timing import time_decider, time_policy, time_slsqp
 from gpcjax.features import FeatureSpec
 from gpcjax.gp import checkpoint
 from gpcjax.gp import fit as gpfit
@@ -46,20 +48,24 @@ def us_stats(us: np.ndarray) -> tuple[float, float, float, float]:
     return float(np.median(us)), float(us.mean()), float(us.std()), float(np.percentile(us, 99))
 
 
-def time_calls(decide, obs, repeat: int = 3) -> tuple[np.ndarray, float]:
-    """Per-call µs of ``decide(x, ref, obstacle)`` over the observations (``repeat`` passes),
-    each call waited on, and the first call's seconds (compile, for a jitted one)."""
-    steps = list(zip(*[list(a) for a in obs]))  # per-step arrays, made before any timing
-    t0 = time.perf_counter()
-    jax.block_until_ready(decide(*steps[0]))
-    first = time.perf_counter() - t0
-    out = []
+def time_calls(deciders: list, repeat: int = 3) -> list[tuple[np.ndarray, float]]:
+    """Per-call µs of each ``(decide, obs)`` in ``deciders`` (``decide(x, ref, obstacle)`` over the
+    per-step observation arrays ``obs``), every call waited on, and each first call's seconds
+    (compile, for a jitted one). The passes are interleaved: pass 1 of every decider, then pass
+    2, ..., so that the drift of a shared machine falls on all of them alike."""
+    steps = [list(zip(*[list(a) for a in obs])) for _, obs in deciders]  # made before any timing
+    firsts, out = [], [[] for _ in deciders]
+    for (decide, _), st in zip(deciders, steps):
+        t0 = time.perf_counter()
+        jax.block_until_ready(decide(*st[0]))
+        firsts.append(time.perf_counter() - t0)
     for _ in range(repeat):
-        for args in steps:
-            t1 = time.perf_counter()
-            jax.block_until_ready(decide(*args))
-            out.append(1e6 * (time.perf_counter() - t1))
-    return np.asarray(out), first
+        for i, ((decide, _), st) in enumerate(zip(deciders, steps)):
+            for args in st:
+                t1 = time.perf_counter()
+                jax.block_until_ready(decide(*args))
+                out[i].append(1e6 * (time.perf_counter() - t1))
+    return [(np.asarray(o), f) for o, f in zip(out, firsts)]
 
 
 def main() -> None:
@@ -67,6 +73,7 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=300, help="decisions timed per controller (x3 passes for the GPC)")
     ap.add_argument("--slsqp-steps", type=int, default=40)
     ap.add_argument("--rank", type=int, default=32)
+    ap.add_argument("--out", default="gpc.md", help="file name under benchmarks/results/")
     args = ap.parse_args()
     robot, cp = DDMRParams(), CostParams()
     mp = mpc.MPCParams()
@@ -97,32 +104,51 @@ def main() -> None:
     obs = tuple([jax.device_put(row) for row in a] for a in obs_np)  # JAX arrays, one per step
     rows: list[tuple[str, np.ndarray, float | None]] = []
 
-    def bare(c, with_variance):
+    def as_argument(c, with_variance):  # the controller a pytree argument of every call
         f = jax.jit(lambda c, x, ref, o: controller.decide(c, x, ref, o, with_variance))
         return lambda x, ref, o: f(c, x, ref, o)
 
-    us, first = time_calls(bare(ctrl, False), obs)
-    rows.append(("GPC JAX, mean only (jitted decide)", us, first))
+    def compiled(c, with_variance):  # compile time reported apart
+        t0 = time.perf_counter()
+        f = controller.compile_decide(c, with_variance, obs_np[1].shape[1])
+        return f, time.perf_counter() - t0
+
+    single: list[tuple[str, object, tuple, float | None]] = []  # label, decide, observations, compile s
+    f, comp = compiled(ctrl, False)
+    single.append(("GPC JAX, mean only (compile_decide)", f, obs, comp))
     for k, c in paths.items():
-        us, first = time_calls(bare(c, True), obs)
-        rows.append((f"GPC JAX, mean + variance {k} (jitted decide)", us, first))
+        f, comp = compiled(c, True)
+        single.append((f"GPC JAX, mean + variance {k} (compile_decide)", f, obs, comp))
+    single.append(
+        ("GPC JAX, mean only (jitted decide, controller as an argument)", as_argument(ctrl, False), obs, None)
+    )
     npc = {}
     for k in ("exact", f"lowrank r={args.rank}"):
         f = CACHE / "benchmarks" / f"gpc_{k.split()[0]}.npz"
         controller.export_npz(paths[k], f)
         npc[k] = NumpyController.load(f)
-    us, _ = time_calls(lambda x, ref, o: npc["exact"].decide(x, ref, o, False), obs_np)
-    rows.append(("GPC numpy runtime, mean only", us, None))
+    single.append(
+        ("GPC numpy runtime, mean only", lambda x, ref, o: npc["exact"].decide(x, ref, o, False), obs_np, None)
+    )
     for k, c in npc.items():
-        us, _ = time_calls(lambda x, ref, o, c=c: c.decide(x, ref, o), obs_np)
-        rows.append((f"GPC numpy runtime, mean + variance {k}", us, None))
+        single.append(
+            (f"GPC numpy runtime, mean + variance {k}", lambda x, ref, o, c=c: c.decide(x, ref, o), obs_np, None)
+        )
+    timed = time_calls([(f, o) for _, f, o, _ in single])
+    for (label, _, _, comp), (us, first) in zip(single, timed):
+        rows.append((label, us, first if comp is None and label.startswith("GPC JAX") else comp))
 
     env = jax.tree.map(lambda a: a[r], spec.make_envs())  # data-set rows are the environments in order
     spm = sim.SimParams(dt=spec.scenario.dt, n_steps=n, preview=mp.horizon, tau_max=mp.tau_max)
+    for label, c, with_var in (
+        ("mean only", ctrl, False),
+        (f"mean + variance lowrank r={args.rank}", paths[f"lowrank r={args.rank}"], True),
+    ):
+        f, comp = compiled(c, with_var)
+        ms, _ = time_decider(f, env, robot, spm, n)
+        rows.append((f"GPC compile_decide ({label}), its closed loop (as `experiment=timing`)", 1000 * ms, comp))
     ms, first = time_policy(gpc.gpc_policy(False), ctrl, env, robot, spm, n)
-    rows.append(("GPC policy (gpc_policy, mean only), closed loop", 1000 * ms, first))
-    ms, first = time_policy(gpc.gpc_policy(True), ctrl, env, robot, spm, n)
-    rows.append(("GPC policy (gpc_policy, mean + exact variance), closed loop", 1000 * ms, first))
+    rows.append(("GPC policy (gpc_policy, mean only: the controller an argument), closed loop", 1000 * ms, first))
     for iters in (mp.iters, 3):
         m_i = mp._replace(iters=iters)
         ms, first = time_policy(mpc.mpc_policy(m_i), (robot, cp), env, robot, spm, n)
@@ -135,13 +161,16 @@ def main() -> None:
     slsqp_mean = mean_of["MPC scipy SLSQP (the paper's), closed loop"]
     lines = [
         f"# GPC decision latency ({time.strftime('%Y-%m-%d %H:%M')}, {jax.devices()[0].platform}, "
-        f"{jax.device_count()} device(s), one run)",
+        f"{jax.device_count()} device(s), single-device dispatch "
+        f"{'async' if jax.config.read('jax_cpu_enable_async_dispatch') else 'inline'}, one run)",
         "",
         f"Controller: SGPR m = {ctrl.n_support}, d = {ctrl.input_dim}, {ctrl.kernel}, 2 torques, fitted on the "
         f"{len(train)} training environments of data set `{spec.key}`. Observations: the first {n} steps of "
-        f"held-out environment {int(ds.env_id[r])}; GPC rows: 3 passes, every call waited on. µs per decision.",
+        f"held-out environment {int(ds.env_id[r])}; single-call GPC rows: 3 passes interleaved across the rows, "
+        "every call waited on. µs per decision.",
         "",
-        "| controller | median µs | mean µs | std µs | p99 µs | first call s | mean × below our MPC | × below SLSQP |",
+        "| controller | median µs | mean µs | std µs | p99 µs | compile or first call s | mean × below our MPC "
+        "| × below SLSQP |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for label, us, first in rows:
@@ -163,7 +192,7 @@ def main() -> None:
     text = "\n".join(lines) + "\n"
     print(text)
     OUT.mkdir(exist_ok=True)
-    (OUT / "gpc.md").write_text(text)
+    (OUT / args.out).write_text(text)
 
 
 if __name__ == "__main__":

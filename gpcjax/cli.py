@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import signal
 import sys
 from pathlib import Path
 
@@ -36,12 +37,33 @@ def enable_compilation_cache(path: Path) -> None:
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 
+def terminate_as_interrupt() -> None:
+    """SIGTERM (a scheduler's cancel or time limit) unwinds like Ctrl-C: every write is atomic and
+    every lock is released, so the run resumes where it stopped. A handler someone else installed
+    (e.g. submitit's) is left alone."""
+    if signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
+
+        def handler(signum, frame):
+            raise KeyboardInterrupt(f"signal {signum}")
+
+        signal.signal(signal.SIGTERM, handler)
+
+
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="config")
 def main(cfg: DictConfig) -> float | None:
     plain = OmegaConf.to_container(cfg, resolve=True)
     run_dir = Path(hydra.core.hydra_config.HydraConfig.get().runtime.output_dir)
+    terminate_as_interrupt()
     try:
         metrics = run_from_config(plain, run_dir)
+    except KeyboardInterrupt:
+        print(
+            "interrupted: finished data-set chunks and GP fits are kept in the cache; "
+            "run the same command again to resume",
+            file=sys.stderr,
+            flush=True,
+        )
+        sys.exit(130)
     except ConfigError as e:
         print(f"config error: {e}", file=sys.stderr)
         sys.exit(2)

@@ -19,7 +19,8 @@ A :class:`Controller` holds everything a decision needs, precomputed once from a
   cannot be run with the wrong features, and a restored checkpoint is a working controller.
 
 :func:`decide` is the policy step (features → mean → clipped torque, and the variance only when
-asked for); :func:`export_npz` writes the same arrays for the numpy-only runtime
+asked for); :func:`compile_decide` compiles it for one controller, the call a control loop
+makes; :func:`export_npz` writes the same arrays for the numpy-only runtime
 (:mod:`gpcjax.runtime`).
 """
 
@@ -187,6 +188,23 @@ def decide(c: Controller, x: Array, ref_rows: Array, obstacle: Array, with_varia
     the reference rows from now on ``ref_rows`` (P+1, 8) and the obstacle state (4,)."""
     mean, var = predict(c, features.features(c.spec, x, ref_rows, obstacle), with_variance)
     return jnp.clip(mean, -c.tau_max, c.tau_max), var
+
+
+def compile_decide(c: Controller, with_variance: bool = True, ref_rows: int | None = None):
+    """:func:`decide` of this one controller compiled ahead of time, for a control loop:
+    ``f(x (10,), ref_rows (R, 8), obstacle (4,)) -> (tau (2,), variance (2,) or None)``.
+
+    The controller's arrays are constants of the compiled program, so a call passes three arrays
+    and nothing else: no pytree of the controller flattened per call (measured on this 2-core
+    CPU: ~20 µs of a 45 µs decision when the controller is an argument; ``benchmarks/gpc.py``).
+    ``ref_rows``: rows R of the reference the caller passes (default: the features' preview + 1).
+    """
+    R = c.spec.max_preview + 1 if ref_rows is None else int(ref_rows)
+    if R < c.spec.max_preview + 1:
+        raise ValueError(f"compile_decide: ref_rows={R} < the features' preview + 1 = {c.spec.max_preview + 1}")
+    f64 = jnp.zeros(()).dtype
+    shapes = [jax.ShapeDtypeStruct(s, f64) for s in ((10,), (R, 8), (4,))]
+    return jax.jit(lambda x, ref, ob: decide(c, x, ref, ob, with_variance)).lower(*shapes).compile()
 
 
 @jax.jit

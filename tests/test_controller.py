@@ -58,6 +58,30 @@ def test_exact_path_equals_the_gp_prediction(fitted):
     assert none is None and np.allclose(tau_m, np.clip(mu[0], -TAU, TAU), atol=1e-9)
 
 
+@pytest.mark.parametrize("variance", ["exact", "lowrank"])
+def test_compiled_decision_equals_decide(fitted, variance):
+    c = controller.from_model(fitted, FEAT, TAU, variance, rank=8)
+    x, ref, ob = observations(5, 2)
+    long_ref = np.concatenate([ref, ref[:, -1:].repeat(3, axis=1)], axis=1)  # the MPC's longer preview
+    with_var = controller.compile_decide(c, True)
+    mean_only = controller.compile_decide(c, False, ref_rows=long_ref.shape[1])
+    for i in range(5):
+        tau, var = controller.decide(c, jnp.asarray(x[i]), jnp.asarray(ref[i]), jnp.asarray(ob[i]))
+        t1, v1 = with_var(jnp.asarray(x[i]), jnp.asarray(ref[i]), jnp.asarray(ob[i]))
+        t2, none = mean_only(jnp.asarray(x[i]), jnp.asarray(long_ref[i]), jnp.asarray(ob[i]))
+        np.testing.assert_allclose(t1, tau, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(v1, var, rtol=1e-12)
+        np.testing.assert_allclose(t2, tau, rtol=0, atol=1e-12)
+        assert none is None
+    with pytest.raises(ValueError, match="ref_rows=2"):
+        controller.compile_decide(c, False, ref_rows=2)
+
+
+def test_single_device_computations_run_inline():
+    # set by importing gpcjax (a decision is ~5x faster than with async dispatch here)
+    assert jax.config.read("jax_cpu_enable_async_dispatch") is False
+
+
 def test_approximate_variance_paths(fitted):
     exact = controller.from_model(fitted, FEAT, TAU)
     x, ref, ob = observations(200, 2)

@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from gpcjax import controller, dataset, devices, features, fingerprint, gpc, mpc, scenarios, sim
-from gpcjax.experiments.timing import time_policy
+from gpcjax.experiments.timing import time_decider, time_policy
 from gpcjax.gp import checkpoint
 from gpcjax.gp import fit as gpfit
 from gpcjax.runio import file_lock
@@ -277,8 +277,11 @@ def timing_runs(
     ctrl = make_controller(rp, model, feat, gp_params)
     mpol = mpc.mpc_policy(rp.mpc)
     t_m = [time_policy(mpol, (rp.robot, rp.cost), e, rp.robot, spm, n)[0] for e in envs]
-    t_g = [time_policy(gpc.gpc_policy(False), ctrl, e, rp.robot, spm, n)[0] for e in envs]
-    t_v = [time_policy(gpc.gpc_policy(True), ctrl, e, rp.robot, spm, n)[0] for e in envs]
+    # the GPC as deployed: one compiled decision per step, the controller's arrays baked in
+    dec_g = controller.compile_decide(ctrl, False, spm.preview + 1)
+    dec_v = controller.compile_decide(ctrl, True, spm.preview + 1)
+    t_g = [time_decider(dec_g, e, rp.robot, spm, n)[0] for e in envs]
+    t_v = [time_decider(dec_v, e, rp.robot, spm, n)[0] for e in envs]
     out = [np.concatenate(t_m), np.concatenate(t_g), np.concatenate(t_v)]
     if sup_params is not None and gp_params is not None and gp_params.lookahead > 0:
         pol = gpc.lookahead_check_policy(rp.mpc, gp_params.lookahead)

@@ -41,6 +41,29 @@ def time_policy(
     return out, compile_s
 
 
+def time_decider(
+    decide, env: scenarios.Envs, robot: dynamics.DDMRParams, sp: sim.SimParams, n: int
+) -> tuple[np.ndarray, float]:
+    """Decision wall times (ms, (n,)) of a compiled GPC decision ``decide(x, ref_rows, obstacle)
+    -> (tau, var)`` (:func:`gpcjax.controller.compile_decide`) along its own closed loop over the
+    first ``n`` steps of ONE environment, and its first call's seconds (it is compiled already)."""
+    observe = jax.jit(lambda x, t: sim.observe(env, x, t, sp.preview))
+    advance = jax.jit(lambda x, tau: sim.advance(robot, sp, x, tau)[0])
+    x = env.x0
+    obs = observe(x, 0)
+    t0 = time.perf_counter()
+    jax.block_until_ready(decide(obs.x, obs.ref, obs.obstacle))
+    first_s = time.perf_counter() - t0
+    out = np.empty(n)
+    for t in range(n):
+        obs = jax.block_until_ready(observe(x, t))
+        t1 = time.perf_counter()
+        tau, _ = jax.block_until_ready(decide(obs.x, obs.ref, obs.obstacle))
+        out[t] = 1000 * (time.perf_counter() - t1)
+        x = advance(x, tau)
+    return out, first_s
+
+
 def time_slsqp(
     mp: mpc.MPCParams, robot: dynamics.DDMRParams, cost, env: scenarios.Envs, sp: sim.SimParams, n: int
 ) -> np.ndarray:

@@ -1,0 +1,75 @@
+"""``python -m gpcjax`` interrupted during the data set (SIGINT) and during the GP fit (SIGTERM),
+then run again, ends with the metrics of an uninterrupted run (the session's smoke run)."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+# sections whose numbers must not depend on interruptions (timing and wall times do)
+COMPARED = ("dataset", "gp", "closed_loop", "gp_trajectory", "closed_loop_trajectory")
+VOLATILE = ("seconds", "reused")
+
+
+def run_until(cmd, env, marker: str | None, sig: int, log: Path) -> int:
+    """Run ``cmd``; once a line of its output contains ``marker``, send ``sig``. Returns the exit code."""
+    with log.open("w") as out:
+        p = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        sent = False
+        t0 = time.monotonic()
+        for line in p.stdout:
+            out.write(line)
+            if marker is not None and not sent and marker in line:
+                p.send_signal(sig)
+                sent = True
+            if time.monotonic() - t0 > 600:
+                p.kill()
+                break
+        rc = p.wait(timeout=120)
+    assert marker is None or sent, f"never saw {marker!r}; see {log}"
+    return rc
+
+
+def comparable(m: dict) -> dict:
+    return {s: {k: v for k, v in m[s].items() if not any(w in k for w in VOLATILE)} for s in COMPARED if s in m}
+
+
+@pytest.mark.slow
+def test_interrupted_runs_resume_to_the_uninterrupted_metrics(tmp_path, smoke_run, smoke_cache):
+    cache = tmp_path / "cache"
+    cache.mkdir()
+    # compiled code may be shared (it is keyed by the program); data sets and fits may not
+    (cache / "jax").symlink_to(smoke_cache / "jax", target_is_directory=True)
+    env = {**os.environ, "GPCJAX_CPU_DEVICES": "1", "PYTHONUNBUFFERED": "1"}
+    cmd = [
+        sys.executable,
+        "-m",
+        "gpcjax",
+        "experiment=smoke",
+        f"cache_dir={cache}",
+        f"hydra.run.dir={tmp_path / 'run'}",
+    ]
+    # 1: Ctrl-C once the first data-set chunk is written (its progress line)
+    rc = run_until(cmd, env, "] steps ", signal.SIGINT, tmp_path / "1.log")
+    log1 = (tmp_path / "1.log").read_text()
+    assert rc == 130 and "interrupted" in log1, log1[-2000:]
+    # 2: resumes the data set, then a scheduler's SIGTERM during the GP stage
+    rc = run_until(cmd, env, "GP: sgpr", signal.SIGTERM, tmp_path / "2.log")
+    log2 = (tmp_path / "2.log").read_text()
+    assert rc == 130 and "interrupted" in log2 and "resumed 1 chunks" in log2, log2[-2000:]
+    assert not (tmp_path / "run" / "metrics.json").exists() or "closed_loop" not in json.loads(
+        (tmp_path / "run" / "metrics.json").read_text()
+    )
+    # 3: to the end
+    rc = run_until(cmd, env, None, 0, tmp_path / "3.log")
+    log3 = (tmp_path / "3.log").read_text()
+    assert rc == 0, log3[-3000:]
+    resumed = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    reference = json.loads((smoke_run / "metrics.json").read_text())
+    assert comparable(resumed) == comparable(reference)
+    assert set(comparable(resumed)) >= {"dataset", "gp", "closed_loop"}
