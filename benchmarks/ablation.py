@@ -37,6 +37,7 @@ ROWS: dict[str, list[str]] = {
     "encounter_learnZ": ["gp.features.encounter=true", "gp.learn_inducing=true"],
     "encounter_m1024": ["gp.features.encounter=true", "gp.n_inducing=1024"],
     "encounter_focus": ["gp.features.encounter=true", "gp.focus_share=0.5"],
+    "encounter_dagger5": ["gp.features.encounter=true", "gpc.dagger_rounds=5"],
     "encounter_h20": ["gp.features.encounter=true", "mpc.horizon=20", "mpc.r_du=0.5"],
 }
 
