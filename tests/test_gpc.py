@@ -154,3 +154,33 @@ def test_lookahead_supervisor_limits_and_hands_over_no_later_than_the_paper_rule
         first_p = np.argmin(u_p) if not u_p.all() else T
         assert first_l <= first_p
     assert not np.asarray(look.info["use_gpc"]).all()  # the threshold bites somewhere
+
+
+@pytest.mark.slow
+def test_gpc_imitates_the_mpc_in_sample_through_the_encounter():
+    """Regression guard for the imitation itself: an exact GP of the MPC's decisions in six
+    smoke-sized environments (each through its obstacle encounter, 60 steps), driving those same
+    environments alone, stays within a few per cent of the MPC's closed-loop cost in most of
+    them and collides in none. A broken label alignment, feature or torque convention breaks it.
+    (Measured: ratios 1.0007-1.02 in four environments, 1.13 and 1.74 in the other two.)"""
+    sp = scenarios.ScenarioParams(
+        trajectories=("lemniscate_1", "ellipse_1", "sine_1"),
+        pad=20,
+        run_steps=60,
+        clear_start=1.5,
+        meet_window=(0.5, 0.9),
+    )
+    envs = scenarios.make_envs(sp)
+    robot, cp, mp = DDMRParams(), CostParams(), mpc.MPCParams()
+    feat = features.FeatureSpec(dt=sp.dt)
+    spm = sim.SimParams(dt=sp.dt, n_steps=60, preview=mp.horizon, tau_max=mp.tau_max)
+    rec_m = sim.rollout(mpc.mpc_policy(mp), (robot, cp), envs, robot, cp, spm)
+    X = np.asarray(features.batch(feat, rec_m.x[:, :60], rec_m.obs_ref, rec_m.obstacle[:, :60]))
+    Y = np.asarray(rec_m.tau).reshape(-1, 2)
+    model, _ = gpfit.fit(X, Y, gpfit.FitConfig(kind="exact", steps=50, hyper_subset=None), progress=False)
+    rec_g = sim.rollout(gpc.gpc_policy(False), controller.from_model(model, feat, mp.tau_max), envs, robot, cp, spm)
+    sm, sg = sim.summarize(rec_m, sp.collision_radius), sim.summarize(rec_g, sp.collision_radius)
+    assert not np.asarray(sm["collision"]).any()
+    ratio = np.asarray(sg["total_cost"]) / np.asarray(sm["total_cost"])
+    assert not np.asarray(sg["collision"]).any(), ratio
+    assert np.median(ratio) <= 1.05 and (ratio <= 1.05).sum() >= 4, ratio

@@ -12,8 +12,8 @@ from pathlib import Path
 import pytest
 
 # sections whose numbers must not depend on interruptions (timing and wall times do)
-COMPARED = ("dataset", "gp", "closed_loop", "gp_trajectory", "closed_loop_trajectory")
-VOLATILE = ("seconds", "reused")
+COMPARED = ("dataset", "gp", "closed_loop")
+VOLATILE = ("seconds", "reused", "_ms")
 
 
 def run_until(cmd, env, marker: str | None, sig: int, log: Path) -> int:
@@ -72,4 +72,4 @@ def test_interrupted_runs_resume_to_the_uninterrupted_metrics(tmp_path, smoke_ru
     resumed = json.loads((tmp_path / "run" / "metrics.json").read_text())
     reference = json.loads((smoke_run / "metrics.json").read_text())
     assert comparable(resumed) == comparable(reference)
-    assert set(comparable(resumed)) >= {"dataset", "gp", "closed_loop"}
+    assert set(comparable(resumed)) == set(COMPARED)

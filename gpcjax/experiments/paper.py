@@ -29,7 +29,7 @@ from typing import Any
 import jax.numpy as jnp
 import numpy as np
 
-from gpcjax import dataset, plots, scenarios
+from gpcjax import controller, dataset, mpc, plots, scenarios
 from gpcjax.config import RunParams
 from gpcjax.experiments import closed_loop, report, timing
 from gpcjax.experiments.pipeline import SHOWCASE, build_envs, dataset_spec, dataset_stage, log
@@ -443,6 +443,39 @@ def table3(rp: RunParams, run_dir: Path) -> dict:
     return {"table3": out, "gp": gm}
 
 
+def timing_paths(rp: RunParams, model, rows: list, spm, n: int, run_dir: Path) -> dict[str, float]:
+    """Per-step ms (mean, median, std) of every way to compute a GPC decision, each along its own
+    closed loop in the environments ``rows``: the compiled JAX decision with each variance path
+    (``gpc_var_<path>_step_ms_*``), the numpy-only runtime mean only and with exact variance
+    (``numpy_step_ms_*``, ``numpy_var_exact_step_ms_*``), and our MPC at 3 iterations
+    (``mpc_iters3_step_ms_*``) beside its default."""
+    from gpcjax.runtime import NumpyController
+
+    out: dict[str, float] = {}
+
+    def put(name, ms):
+        out.update({f"{name}_step_ms_mean": float(ms.mean()), f"{name}_step_ms_median": float(np.median(ms))})
+        out[f"{name}_step_ms_std"] = float(ms.std())
+
+    ctrls = {
+        v: controller.from_model(model, rp.features, rp.tau_max, v, rp.gpc.variance_rank)
+        for v in controller.VARIANCE_PATHS
+    }
+    for v, c in ctrls.items():
+        dec = controller.compile_decide(c, True, spm.preview + 1)
+        put(f"gpc_var_{v}", np.concatenate([timing.time_decider(dec, e, rp.robot, spm, n)[0] for e in rows]))
+    npc = NumpyController.load(controller.export_npz(ctrls["exact"], run_dir / "gpc_controller.npz"))
+    for name, var in (("numpy", False), ("numpy_var_exact", True)):
+        dec = lambda x, r, o, var=var: npc.decide(x, r, o, var)  # noqa: E731
+        put(name, np.concatenate([timing.time_decider(dec, e, rp.robot, spm, n, as_numpy=True)[0] for e in rows]))
+    pol = mpc.mpc_policy(rp.mpc._replace(iters=3))
+    put(
+        "mpc_iters3",
+        np.concatenate([timing.time_policy(pol, (rp.robot, rp.cost), e, rp.robot, spm, n)[0] for e in rows]),
+    )
+    return out
+
+
 def timing_exp(rp: RunParams, run_dir: Path) -> dict:
     """Per-step compute of MPC (ours and SLSQP) and GPC, one environment at a time (Tables I–II)."""
     ds, _ = dataset_stage(rp, run_dir, figures=False)
@@ -478,6 +511,7 @@ def timing_exp(rp: RunParams, run_dir: Path) -> dict:
     }
     samples = {"MPC (JAX Gauss-Newton)": t_m, "GPC": t_g}
     spm = closed_loop.sim_params(rp, rp.features)
+    out.update(timing_paths(rp, model, rows, spm, n, run_dir))
     k_s = min(rp.experiment.slsqp_envs, k)
     if k_s:
         log(f"timing: the SLSQP MPC (the paper's solver), {n} steps in each of {k_s} environments")
@@ -530,6 +564,20 @@ def timing_exp(rp: RunParams, run_dir: Path) -> dict:
                 ["GPC", tg["mean"], tg["std"], tg["median"], tg["p99"]],
             ]
             + ([["MPC (SLSQP)", ts["mean"], ts["std"], ts["median"], ts["p99"]]] if k_s else []),
+        ),
+        "## Every way to decide (ms per step, each along its own closed loop)",
+        "",
+        *report.table(
+            ["decision", "mean", "std", "median"],
+            [
+                [label, out[f"{key}_step_ms_mean"], out[f"{key}_step_ms_std"], out[f"{key}_step_ms_median"]]
+                for label, key in (
+                    ("MPC (JAX), 3 iterations", "mpc_iters3"),
+                    *((f"GPC JAX, mean + variance {v}", f"gpc_var_{v}") for v in controller.VARIANCE_PATHS),
+                    ("GPC numpy runtime, mean only", "numpy"),
+                    ("GPC numpy runtime, mean + exact variance", "numpy_var_exact"),
+                )
+            ],
         ),
         "## Per scenario (s), Table I analogue",
         "",

@@ -42,23 +42,29 @@ def time_policy(
 
 
 def time_decider(
-    decide, env: scenarios.Envs, robot: dynamics.DDMRParams, sp: sim.SimParams, n: int
+    decide, env: scenarios.Envs, robot: dynamics.DDMRParams, sp: sim.SimParams, n: int, as_numpy: bool = False
 ) -> tuple[np.ndarray, float]:
     """Decision wall times (ms, (n,)) of a compiled GPC decision ``decide(x, ref_rows, obstacle)
     -> (tau, var)`` (:func:`gpcjax.controller.compile_decide`) along its own closed loop over the
-    first ``n`` steps of ONE environment, and its first call's seconds (it is compiled already)."""
+    first ``n`` steps of ONE environment, and its first call's seconds (it is compiled already).
+    ``as_numpy``: the observation arrives as numpy arrays (:class:`gpcjax.runtime.NumpyController`)."""
     observe = jax.jit(lambda x, t: sim.observe(env, x, t, sp.preview))
     advance = jax.jit(lambda x, tau: sim.advance(robot, sp, x, tau)[0])
+
+    def arrays(obs):
+        a = (obs.x, obs.ref, obs.obstacle)
+        return tuple(np.asarray(v) for v in a) if as_numpy else a
+
     x = env.x0
     obs = observe(x, 0)
     t0 = time.perf_counter()
-    jax.block_until_ready(decide(obs.x, obs.ref, obs.obstacle))
+    jax.block_until_ready(decide(*arrays(obs)))
     first_s = time.perf_counter() - t0
     out = np.empty(n)
     for t in range(n):
-        obs = jax.block_until_ready(observe(x, t))
+        obs = arrays(jax.block_until_ready(observe(x, t)))
         t1 = time.perf_counter()
-        tau, _ = jax.block_until_ready(decide(obs.x, obs.ref, obs.obstacle))
+        tau, _ = jax.block_until_ready(decide(*obs))
         out[t] = 1000 * (time.perf_counter() - t1)
         x = advance(x, tau)
     return out, first_s
