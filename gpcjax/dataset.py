@@ -23,6 +23,7 @@ import json
 import shutil
 import threading
 import time
+import uuid
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -34,6 +35,9 @@ import numpy as np
 from gpcjax import devices, dynamics, features, fingerprint, mpc, scenarios, sim
 from gpcjax.cost import CostParams
 from gpcjax.runio import atomic_write_bytes, file_lock, write_json
+
+# tells a data set this process generated from one it reused (``made_by`` in the manifest)
+PROCESS_TOKEN = uuid.uuid4().hex
 
 FORMAT_VERSION = 1
 
@@ -470,6 +474,7 @@ def _generate(spec, envs, out, chunk_steps, progress, stop_after, watchdog=Watch
         "chunks_resumed": resumed,
         "chunk_steps": chunk_steps,
         "devices": [str(d) for d in jax.devices()],
+        "made_by": PROCESS_TOKEN,
     }
     write_json(out / "manifest.json", manifest)
     for p in chunk_dir.glob("chunk_*.npz"):
@@ -512,6 +517,11 @@ def load(path: Path) -> Dataset:
         if missing:
             raise ValueError(f"{path / 'dataset.npz'} lacks fields {missing}; regenerate it")
         return Dataset(**{f: z[f] for f in Dataset._fields})
+
+
+def made_by_this_process(path: Path) -> bool:
+    """Whether this process generated the data set in ``path`` (not one it found or waited for)."""
+    return manifest(path).get("made_by") == PROCESS_TOKEN
 
 
 def manifest(path: Path) -> dict:

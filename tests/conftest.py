@@ -47,12 +47,63 @@ def smoke_run(tmp_path_factory, smoke_cache):
     return run_dir
 
 
-SMOKE_FIXTURES = {"smoke_run", "smoke_cache", "experiment_runs"}
+def smoke_command(cache, *overrides, multirun: bool = False) -> list[str]:
+    """``python -m gpcjax [-m] experiment=smoke`` on ``cache`` without figures or the second split."""
+    import sys
+
+    return [
+        sys.executable, "-m", "gpcjax", *(["-m"] if multirun else []), "experiment=smoke", "figures=false",
+        "gpc.second_split=null", f"cache_dir={cache}", *overrides,
+    ]  # fmt: skip
+
+
+# metrics.json sections whose numbers must not depend on how a run got its artefacts (built,
+# reused, resumed after an interrupt); keys with these fragments measure time or provenance
+COMPARED = ("dataset", "gp", "closed_loop")
+VOLATILE = ("seconds", "reused", "_ms")
+
+
+def comparable(m: dict) -> dict:
+    return {s: {k: v for k, v in m[s].items() if not any(w in k for w in VOLATILE)} for s in COMPARED if s in m}
+
+
+@pytest.fixture(scope="session")
+def sweep_cache(tmp_path_factory):
+    """The cache of the multirun tests and the resume test (filled by :func:`joblib_sweep`)."""
+    return tmp_path_factory.mktemp("sweep_cache")
+
+
+@pytest.fixture(scope="session")
+def joblib_sweep(tmp_path_factory, sweep_cache):
+    """A real multirun of two smoke jobs (``gpc.alpha=0,1``) through the default joblib launcher
+    on an empty cache: the first job builds the data set and the GP fit, the other waits on
+    their locks and reuses them. Returns ``(sweep dir, completed process)``."""
+    import os
+    import subprocess
+
+    sweep_dir = tmp_path_factory.mktemp("joblib_sweep")
+    env = {**os.environ, "GPCJAX_CPU_DEVICES": "1"}
+    cmd = smoke_command(
+        sweep_cache, "hydra/launcher=parallel", "gpc.alpha=0,1", f"hydra.sweep.dir={sweep_dir}", multirun=True
+    )
+    res = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=900)
+    return sweep_dir, res
+
+
+# tests that share a session fixture run on one xdist worker, so the fixture is built once
+GROUPS = {
+    "smoke": {"smoke_run", "smoke_cache", "experiment_runs"},
+    "sweep": {"sweep_cache", "joblib_sweep"},
+}
 
 
 def pytest_collection_modifyitems(config, items):
-    """Under pytest-xdist (``--dist loadgroup``) every test that uses the session's smoke run
-    goes to one worker, so the smoke pipeline runs once; the other tests spread over the rest."""
+    """Under pytest-xdist (``--dist loadgroup``) the tests of one group (:data:`GROUPS`: those
+    that use the session's smoke run; those that use the sweep cache) go to one worker; the
+    other tests spread over the rest."""
     for item in items:
-        if SMOKE_FIXTURES & set(getattr(item, "fixturenames", ())):
-            item.add_marker(pytest.mark.xdist_group("smoke"))
+        names = set(getattr(item, "fixturenames", ()))
+        for group, fixtures in GROUPS.items():
+            if fixtures & names:
+                item.add_marker(pytest.mark.xdist_group(group))
+                break

@@ -1,19 +1,16 @@
 """``python -m gpcjax`` interrupted during the data set (SIGINT) and during the GP fit (SIGTERM),
-then run again, ends with the metrics of an uninterrupted run (the session's smoke run)."""
+then run again, ends with the metrics of an uninterrupted run (the joblib sweep's α = 0 job,
+the same settings, built from an empty cache)."""
 
 import json
 import os
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
-
-# sections whose numbers must not depend on interruptions (timing and wall times do)
-COMPARED = ("dataset", "gp", "closed_loop")
-VOLATILE = ("seconds", "reused", "_ms")
+from conftest import COMPARED, comparable, smoke_command
 
 
 def run_until(cmd, env, marker: str | None, sig: int, log: Path) -> int:
@@ -35,25 +32,15 @@ def run_until(cmd, env, marker: str | None, sig: int, log: Path) -> int:
     return rc
 
 
-def comparable(m: dict) -> dict:
-    return {s: {k: v for k, v in m[s].items() if not any(w in k for w in VOLATILE)} for s in COMPARED if s in m}
-
-
 @pytest.mark.slow
-def test_interrupted_runs_resume_to_the_uninterrupted_metrics(tmp_path, smoke_run, smoke_cache):
+def test_interrupted_runs_resume_to_the_uninterrupted_metrics(tmp_path, sweep_cache, joblib_sweep):
     cache = tmp_path / "cache"
     cache.mkdir()
     # compiled code may be shared (it is keyed by the program); data sets and fits may not
-    (cache / "jax").symlink_to(smoke_cache / "jax", target_is_directory=True)
+    (sweep_cache / "jax").mkdir(exist_ok=True)
+    (cache / "jax").symlink_to(sweep_cache / "jax", target_is_directory=True)
     env = {**os.environ, "GPCJAX_CPU_DEVICES": "1", "PYTHONUNBUFFERED": "1"}
-    cmd = [
-        sys.executable,
-        "-m",
-        "gpcjax",
-        "experiment=smoke",
-        f"cache_dir={cache}",
-        f"hydra.run.dir={tmp_path / 'run'}",
-    ]
+    cmd = smoke_command(cache, "gpc.alpha=0", f"hydra.run.dir={tmp_path / 'run'}")
     # 1: Ctrl-C once the first data-set chunk is written (its progress line)
     rc = run_until(cmd, env, "] steps ", signal.SIGINT, tmp_path / "1.log")
     log1 = (tmp_path / "1.log").read_text()
@@ -62,14 +49,15 @@ def test_interrupted_runs_resume_to_the_uninterrupted_metrics(tmp_path, smoke_ru
     rc = run_until(cmd, env, "GP: sgpr", signal.SIGTERM, tmp_path / "2.log")
     log2 = (tmp_path / "2.log").read_text()
     assert rc == 130 and "interrupted" in log2 and "resumed 1 chunks" in log2, log2[-2000:]
-    assert not (tmp_path / "run" / "metrics.json").exists() or "closed_loop" not in json.loads(
-        (tmp_path / "run" / "metrics.json").read_text()
-    )
+    metrics = tmp_path / "run" / "metrics.json"
+    assert not metrics.exists() or "closed_loop" not in json.loads(metrics.read_text())
     # 3: to the end
     rc = run_until(cmd, env, None, 0, tmp_path / "3.log")
-    log3 = (tmp_path / "3.log").read_text()
-    assert rc == 0, log3[-3000:]
-    resumed = json.loads((tmp_path / "run" / "metrics.json").read_text())
-    reference = json.loads((smoke_run / "metrics.json").read_text())
+    assert rc == 0, (tmp_path / "3.log").read_text()[-3000:]
+    resumed = json.loads(metrics.read_text())
+    sweep_dir, res = joblib_sweep
+    assert res.returncode == 0, res.stderr[-3000:]
+    (job,) = [p for p in sweep_dir.glob("*/metrics.json") if "gpc.alpha=0" in p.parent.name]
+    reference = json.loads(job.read_text())
     assert comparable(resumed) == comparable(reference)
     assert set(comparable(resumed)) == set(COMPARED)

@@ -1,54 +1,61 @@
-"""A real Hydra multirun (joblib launcher, two parallel jobs) and its summary table."""
+"""Real Hydra multiruns (joblib and submitit launchers, two jobs each) and their summary tables."""
 
 import csv
 import json
 import os
 import subprocess
-import sys
 
 import pytest
+from conftest import comparable, smoke_command
 
 from gpcjax import sweep
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("launcher", ["parallel", "local"])
-def test_multirun_and_summary(tmp_path, smoke_cache, smoke_run, launcher):
-    """Two smoke jobs through the joblib launcher (the default) and as real submitit jobs
-    (``hydra/launcher=local``: hydra-submitit-launcher's local executor)."""
-    # the smoke run filled the cache: both jobs reuse its data set and its GP fit
-    sweep_dir = tmp_path / "sweep"
-    env = {**os.environ, "GPCJAX_CPU_DEVICES": "1"}
-    cmd = [
-        sys.executable,
-        "-m",
-        "gpcjax",
-        "-m",
-        f"hydra/launcher={launcher}",
-        "experiment=smoke",
-        "gpc.alpha=0,1",
-        "gpc.second_split=null",
-        "figures=false",
-        f"cache_dir={smoke_cache}",
-        f"hydra.sweep.dir={sweep_dir}",
-    ]
-    res = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
-    assert res.returncode == 0, res.stderr[-3000:]
-    if launcher == "local":  # submitit jobs: their own logs and pickled results
-        logs = "".join(p.read_text() for p in (sweep_dir / ".submitit").glob("*/*_log.out"))
-        assert len(list((sweep_dir / ".submitit").glob("*/*_result.pkl"))) == 2
-    else:
-        logs = res.stdout
-    assert "reusing" in logs  # the data set was not regenerated
+def check_sweep(sweep_dir, logs: str) -> list[dict]:
+    """The summary of a two-job ``gpc.alpha=0,1`` smoke sweep agrees with its jobs' metrics."""
+    assert "reusing" in logs  # a data set / GP fit built once, reused by the other job
     csv_path, md_path = sweep.write(sweep_dir, sweep.KEY_METRICS)
     rows = list(csv.DictReader(csv_path.open()))
     assert sorted(r["gpc.alpha"] for r in rows) == ["0", "1"]
     assert all(r["status"] == "ok" for r in rows)
+    metrics = []
     for r in rows:
         m = json.loads((sweep_dir / r["job"] / "metrics.json").read_text())
         assert float(r["closed_loop.cost_ratio_median"]) == pytest.approx(m["closed_loop"]["cost_ratio_median"])
-        assert m["gp"]["reused"] is True
+        metrics.append(m)
     assert "closed_loop.supervised_gpc_share" in md_path.read_text()
+    return metrics
+
+
+@pytest.mark.slow
+def test_joblib_multirun_shares_one_build_and_summarises(joblib_sweep):
+    """Two parallel jobs through the default joblib launcher on an empty cache."""
+    sweep_dir, res = joblib_sweep
+    assert res.returncode == 0, res.stderr[-3000:]
+    ms = check_sweep(sweep_dir, res.stdout + res.stderr)
+    # one data set and one GP fit for both jobs: exactly one job built each, the other reused it
+    assert sorted(m["dataset"]["reused"] for m in ms) == [False, True]
+    assert sorted(m["gp"]["reused"] for m in ms) == [False, True]
+
+
+@pytest.mark.slow
+def test_submitit_multirun_reuses_the_cache(tmp_path, sweep_cache, joblib_sweep):
+    """The same sweep as real submitit jobs (``hydra/launcher=local``: hydra-submitit-launcher's
+    local executor), on the cache the joblib sweep filled: nothing is rebuilt."""
+    sweep_dir = tmp_path / "sweep"
+    env = {**os.environ, "GPCJAX_CPU_DEVICES": "1"}
+    cmd = smoke_command(
+        sweep_cache, "hydra/launcher=local", "gpc.alpha=0,1", f"hydra.sweep.dir={sweep_dir}", multirun=True
+    )
+    res = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr[-3000:]
+    logs = "".join(p.read_text() for p in (sweep_dir / ".submitit").glob("*/*_log.out"))
+    assert len(list((sweep_dir / ".submitit").glob("*/*_result.pkl"))) == 2
+    ms = check_sweep(sweep_dir, logs)
+    assert all(m["gp"]["reused"] and m["dataset"]["reused"] for m in ms)
+    # the same numbers as the joblib jobs that built them (job k of each sweep has the same α)
+    for m, j in zip(ms, sorted(joblib_sweep[0].glob("*/metrics.json"))):
+        assert comparable(m) == comparable(json.loads(j.read_text()))
 
 
 def test_summary_marks_a_failed_job(tmp_path):

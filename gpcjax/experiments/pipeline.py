@@ -83,10 +83,11 @@ def dataset_stage(rp: RunParams, run_dir: Path, figures: bool | None = None) -> 
     spec = dataset_spec(rp)
     log(f"MPC data set {spec.key}: {rp.mpc.solver}, horizon {rp.mpc.horizon}, {rp.scenario.n_steps} steps")
     folder = rp.cache_dir / "datasets" / spec.key
-    reused = (folder / "dataset.npz").exists()
     ds = dataset.generate(
         spec, rp.cache_dir / "datasets", chunk_steps=rp.chunk_steps, watchdog=rp.watchdog, refresh=rp.refresh_cache
     )
+    # reused also when another job built it while this one waited on its lock
+    reused = not dataset.made_by_this_process(folder)
     man = dataset.manifest(folder)
     # seconds: the wall time of the run that generated it (this one unless reused)
     metrics = dataset.summary_metrics(ds, man.get("wall_seconds_this_run"))
