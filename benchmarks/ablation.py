@@ -44,6 +44,12 @@ ROWS: dict[str, list[str]] = {
 # provenance of finished rows whose runs predate a column (their cells stay empty, never filled in)
 NOTES = {
     "baseline": "run at commit c9cabff, before the look-ahead supervisor and the MPC-cost metric existed",
+    "encounter_focus": "run at commit 59c0a64; seed 2 stopped unfinished: the trajectory split was already far "
+    "worse than `encounter` on seeds 0 and 1",
+    "encounter_dagger5": "run at commit 5db78d9; seed 2 stopped unfinished: seeds 0 and 1 were not "
+    "better than `encounter` (more collisions on both splits)",
+    "encounter_m1024": "stopped before any seed finished: the first fit alone took 1744 s (4 jobs on 2 cores), "
+    "over the default run's 15-minute budget",
 }
 
 COLUMNS = [  # (header, metrics section, key)

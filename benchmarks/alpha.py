@@ -1,10 +1,13 @@
 """The supervisor's α trade-off from a full-size sweep over ``gpc.alpha`` (and seeds).
 
-Usage::
+Usage (the sweeps may sit side by side under one folder; a job with ``gpc.split=trajectory``
+counts for the trajectory split)::
 
-    python -m gpcjax -m gpc.alpha=-0.5,-0.25,0,0.25,0.5,1 seed=0,1,2 figures=false \\
-        hydra.sweep.dir=runs/alpha_sweep
-    python benchmarks/alpha.py runs/alpha_sweep
+    python -m gpcjax -m gpc.alpha=-1,-0.5,-0.25,0,0.25,0.5,1,2 seed=0,1,2 gpc.second_split=null \\
+        figures=false hydra.sweep.dir=runs/alpha/env
+    python -m gpcjax -m gpc.alpha=-1,-0.5,0 seed=0,1 gpc.split=trajectory gpc.second_split=null \\
+        figures=false hydra.sweep.dir=runs/alpha/trajectory
+    python benchmarks/alpha.py runs/alpha
 
 Writes ``benchmarks/results/alpha.md`` (median [min–max] over the seeds per α and split; the
 sweep's wall time and how many data sets and GP fits were built or reused) and
@@ -61,12 +64,20 @@ def main(argv: list[str] | None = None) -> None:
     ov, _, rows = sweep.collect(args.sweep_dir)
     if "gpc.alpha" not in ov:
         raise SystemExit(f"{args.sweep_dir}: no gpc.alpha override in its jobs (overrides: {ov})")
+    for r in rows:  # a job whose own split is by trajectory reports it as its first split
+        if r.get("gpc.split") == "trajectory":
+            for k in [k for k in r if k.startswith("closed_loop.")]:
+                r["closed_loop_trajectory." + k[len("closed_loop.") :]] = r.pop(k)
+    ov = [c for c in ov if c != "gpc.split"]
+    common = {f"{c}={rows[0].get(c)}" for c in ov if c != "seed" and len({r.get(c) for r in rows}) == 1}
+    ov = [c for c in ov if c == "seed" or len({r.get(c) for r in rows}) > 1]  # constant overrides: not columns
     wanted = [m for sec, _ in SPLITS for m in metrics_for(sec)]
     agg = sorted(sweep.over_seeds(rows, ov, wanted), key=lambda a: float(a["gpc.alpha"]))
     alphas = np.array([float(a["gpc.alpha"]) for a in agg])
 
-    fig, axes = plt.subplots(2, len(SPLITS), figsize=(11, 7), sharex=True)
-    for j, (sec, title) in enumerate(SPLITS):
+    splits = [(sec, t) for sec, t in SPLITS if any(f"{sec}.supervised_gpc_share" in a for a in agg)]
+    fig, axes = plt.subplots(2, len(splits), figsize=(5.5 * len(splits), 7), sharex=True, squeeze=False)
+    for j, (sec, title) in enumerate(splits):
         for r, label in RULES:
             share, ratio, coll = (
                 [a.get(f"{sec}.{r}_{k}") for a in agg] for k in ("gpc_share", "cost_ratio_median", "collisions")
@@ -99,6 +110,8 @@ def main(argv: list[str] | None = None) -> None:
         + (f", wall {args.wall:.0f} s" if args.wall else "")
         + f"; data set reused by {counts['dataset_reused']} jobs; GP fits built {counts['gp_fits_built']}, "
         f"reused {counts['gp_fits_reused']} (both splits counted).",
+        "",
+        f"Overrides common to every job: {', '.join(sorted(common)) or 'none'}. Cells: median [min–max] over seeds.",
         "",
         *sweep.seeds_table(rows, ov, wanted),
         "",
