@@ -1,15 +1,7 @@
 import os
-import tempfile
 
 # the tests run on one CPU device (the sharding test starts its own two-device process)
 os.environ.setdefault("GPCJAX_CPU_DEVICES", "1")
-# one persistent JAX compilation cache for the whole session: the pytest-xdist workers and the
-# subprocesses the tests start inherit it, so a program compiled by one is loaded by the others
-# (the smoke CLI runs use their cache_dir's own). Set here, before JAX is imported; removed at exit.
-if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
-    os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="gpcjax-test-jit-")
-    os.environ["GPCJAX_TEST_OWNS_JIT_CACHE"] = str(os.getpid())
-os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
 
 import jax  # noqa: E402
 import pytest  # noqa: E402
@@ -39,17 +31,10 @@ def composed(*overrides):
     return OmegaConf.to_container(cfg, resolve=True)
 
 
-def new_cache(tmp_path_factory, name: str):
-    """An empty data-set / GP cache whose compiled code is the session's (see the top)."""
-    cache = tmp_path_factory.mktemp(name)
-    (cache / "jax").symlink_to(os.environ["JAX_COMPILATION_CACHE_DIR"], target_is_directory=True)
-    return cache
-
-
 @pytest.fixture(scope="session")
 def smoke_cache(tmp_path_factory):
     """A data-set / GP / compilation cache shared by every smoke-sized run of the session."""
-    return new_cache(tmp_path_factory, "cache")
+    return tmp_path_factory.mktemp("cache")
 
 
 @pytest.fixture(scope="session")
@@ -85,7 +70,7 @@ def comparable(m: dict) -> dict:
 @pytest.fixture(scope="session")
 def sweep_cache(tmp_path_factory):
     """The cache of the multirun tests and the resume test (filled by :func:`joblib_sweep`)."""
-    return new_cache(tmp_path_factory, "sweep_cache")
+    return tmp_path_factory.mktemp("sweep_cache")
 
 
 @pytest.fixture(scope="session")
@@ -122,11 +107,3 @@ def pytest_collection_modifyitems(config, items):
             if fixtures & names:
                 item.add_marker(pytest.mark.xdist_group(group))
                 break
-
-
-def pytest_unconfigure(config):
-    """The process that made the session's compilation cache removes it."""
-    if os.environ.get("GPCJAX_TEST_OWNS_JIT_CACHE") == str(os.getpid()):
-        import shutil
-
-        shutil.rmtree(os.environ["JAX_COMPILATION_CACHE_DIR"], ignore_errors=True)

@@ -33,11 +33,12 @@ def run_until(cmd, env, marker: str | None, sig: int, log: Path) -> int:
 
 
 @pytest.mark.slow
-def test_interrupted_runs_resume_to_the_uninterrupted_metrics(tmp_path, joblib_sweep):
+def test_interrupted_runs_resume_to_the_uninterrupted_metrics(tmp_path, sweep_cache, joblib_sweep):
     cache = tmp_path / "cache"
     cache.mkdir()
     # compiled code may be shared (it is keyed by the program); data sets and fits may not
-    (cache / "jax").symlink_to(os.environ["JAX_COMPILATION_CACHE_DIR"], target_is_directory=True)
+    (sweep_cache / "jax").mkdir(exist_ok=True)
+    (cache / "jax").symlink_to(sweep_cache / "jax", target_is_directory=True)
     env = {**os.environ, "GPCJAX_CPU_DEVICES": "1", "PYTHONUNBUFFERED": "1"}
     cmd = smoke_command(cache, "gpc.alpha=0", f"hydra.run.dir={tmp_path / 'run'}")
     # 1: Ctrl-C once the first data-set chunk is written (its progress line)
