@@ -50,6 +50,11 @@ def test_gauss_newton_solver_lowers_without_lapack_calls():
     data = mpc.OCPData(
         x0=jnp.zeros((K, 10)), ref=jnp.zeros((K, 31, 8)), obstacle=jnp.ones((K, 4)), u_prev=jnp.zeros((K, 2))
     )
-    hlo = mpc.solve_batch.lower(mp, dynamics.DDMRParams(), CostParams(), data, jnp.zeros((K, 30, 2))).compile()
-    calls = set(re.findall(r'custom_call_target="([^"]+)"', hlo.as_text()))
+    # the lowered module (independent of any compilation cache) names every custom call
+    text = mpc.solve_batch.lower(mp, dynamics.DDMRParams(), CostParams(), data, jnp.zeros((K, 30, 2))).as_text()
+    calls = set(re.findall(r"custom_call @(\w+)", text))
+    assert "stablehlo.while" in text  # the solver's loop is there: the search below is not vacuous
     assert not {c for c in calls if "lapack" in c}, calls
+    # the same search finds LAPACK where it is used (jnp.linalg.cholesky)
+    control = jax.jit(jnp.linalg.cholesky).lower(jnp.eye(3)).as_text()
+    assert any("lapack" in c for c in re.findall(r"custom_call @(\w+)", control))
