@@ -390,7 +390,7 @@ def evaluate(
 
     out = {"gp": gp_metrics, "closed_loop": cl, "model": model, "test": test, "train": train}
     out.update(rec_gpc=rec_g, rec_sup=rec_s, ratio=ratio)
-    if not with_timing:
+    if not with_timing or gp_params.timing_envs == 0:  # gpc.timing_envs=0: no timing section
         return out
     # per-step compute, one environment at a time, as a user would run each controller
     k = min(gp_params.timing_envs, len(test))
