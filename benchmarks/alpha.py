@@ -46,7 +46,7 @@ def metrics_for(sec: str) -> list[str]:
 def build_counts(sweep_dir: Path) -> dict[str, int]:
     """Data sets and GP fits built vs reused over the jobs (from their logs and metrics)."""
     c = {"jobs": 0, "dataset_reused": 0, "gp_fits_reused": 0, "gp_fits_built": 0}
-    for m in sweep_dir.glob("*/metrics.json"):
+    for m in sweep_dir.glob("**/metrics.json"):
         d = json.loads(m.read_text())
         c["jobs"] += 1
         c["dataset_reused"] += int(bool(d.get("dataset", {}).get("reused", False)))

@@ -143,7 +143,8 @@ def gpc_stage(rp: RunParams, ds: dataset.Dataset, envs: scenarios.Envs, run_dir:
     controller.save(res["model"], ctrl, run_dir / "gp_checkpoint", extra)  # controller.restore() runs it
     controller.export_npz(ctrl, run_dir / "gpc_controller.npz")  # for gpcjax.runtime (numpy only)
     for k in ("gp", "closed_loop", "timing"):
-        update_metrics(run_dir, k, res[k])
+        if k in res:  # no timing with gpc.timing_envs=0
+            update_metrics(run_dir, k, res[k])
     if rp.figures:
         figs = run_dir / "figures"
         names = scenarios.env_names(rp.scenario)
@@ -172,12 +173,13 @@ def gpc_stage(rp: RunParams, ds: dataset.Dataset, envs: scenarios.Envs, run_dir:
             figs / "gpc_torques_heldout.png",
             f"held-out env {e}: {names[e]} (GPC in closed loop)",
         )
-        plots.histogram(
-            {"MPC": res["t_mpc"], "GPC": res["t_gpc"]},
-            "per-step compute (ms)",
-            figs / "timing_hist.png",
-            "per-step compute, one environment at a time",
-        )
+        if "t_mpc" in res:
+            plots.histogram(
+                {"MPC": res["t_mpc"], "GPC": res["t_gpc"]},
+                "per-step compute (ms)",
+                figs / "timing_hist.png",
+                "per-step compute, one environment at a time",
+            )
     return res
 
 
@@ -188,7 +190,7 @@ def run(rp: RunParams, run_dir: Path) -> dict:
     out = {"scenario": scenario_stage(rp, envs, run_dir)}
     ds, out["dataset"] = dataset_stage(rp, run_dir)
     res = gpc_stage(rp, ds, envs, run_dir)
-    out.update({k: res[k] for k in ("gp", "closed_loop", "timing")})
+    out.update({k: res[k] for k in ("gp", "closed_loop", "timing") if k in res})
     second = rp.gpc.second_split
     if second is not None and second != rp.gpc.split:
         from gpcjax.experiments import closed_loop
@@ -205,7 +207,8 @@ def run(rp: RunParams, run_dir: Path) -> dict:
     for n in SHOWCASE:
         lines += report.figure(f"mpc_{n.replace('|', '_vs_')}")
     for sec in ("gp", "closed_loop", "timing"):
-        lines += [f"## {sec}", "", *report.kv(out[sec])]
+        if sec in out:
+            lines += [f"## {sec}", "", *report.kv(out[sec])]
     if second is not None and f"closed_loop_{second}" in out:
         lines += [f"## The {second} split", ""]
         lines += report.table(
@@ -238,7 +241,8 @@ def run(rp: RunParams, run_dir: Path) -> dict:
             ],
         )
     for name in ("gpc_vs_mpc_heldout", "gpc_torques_heldout", "timing_hist"):
-        lines += report.figure(name)
+        if (run_dir / "figures" / f"{name}.png").exists():
+            lines += report.figure(name)
     write_text(run_dir / "report.md", "\n".join(lines))
     log(f"done in {time.perf_counter() - t0:.1f} s -> {run_dir}")
     return out
