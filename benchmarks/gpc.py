@@ -113,14 +113,14 @@ def main() -> None:
         f = controller.compile_decide(c, with_variance, obs_np[1].shape[1])
         return f, time.perf_counter() - t0
 
-    single: list[tuple[str, object, tuple, float | None]] = []  # label, decide, observations, compile s
+    single: list[tuple[str, object, tuple, float | str | None]] = []  # label, decide, observations, compile s
     f, comp = compiled(ctrl, False)
     single.append(("GPC JAX, mean only (compile_decide)", f, obs, comp))
     for k, c in paths.items():
         f, comp = compiled(c, True)
         single.append((f"GPC JAX, mean + variance {k} (compile_decide)", f, obs, comp))
     single.append(
-        ("GPC JAX, mean only (jitted decide, controller as an argument)", as_argument(ctrl, False), obs, None)
+        ("GPC JAX, mean only (jitted decide, controller as an argument)", as_argument(ctrl, False), obs, "first")
     )
     npc = {}
     for k in ("exact", f"lowrank r={args.rank}"):
@@ -136,7 +136,7 @@ def main() -> None:
         )
     timed = time_calls([(f, o) for _, f, o, _ in single])
     for (label, _, _, comp), (us, first) in zip(single, timed):
-        rows.append((label, us, first if comp is None and label.startswith("GPC JAX") else comp))
+        rows.append((label, us, first if comp == "first" else comp))  # compile s; a plain jit: its first call
 
     env = jax.tree.map(lambda a: a[r], spec.make_envs())  # data-set rows are the environments in order
     spm = sim.SimParams(dt=spec.scenario.dt, n_steps=n, preview=mp.horizon, tau_max=mp.tau_max)

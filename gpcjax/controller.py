@@ -202,8 +202,7 @@ def compile_decide(c: Controller, with_variance: bool = True, ref_rows: int | No
     R = c.spec.max_preview + 1 if ref_rows is None else int(ref_rows)
     if R < c.spec.max_preview + 1:
         raise ValueError(f"compile_decide: ref_rows={R} < the features' preview + 1 = {c.spec.max_preview + 1}")
-    f64 = jnp.zeros(()).dtype
-    shapes = [jax.ShapeDtypeStruct(s, f64) for s in ((10,), (R, 8), (4,))]
+    shapes = [jax.ShapeDtypeStruct(s, c.x_mean.dtype) for s in ((10,), (R, 8), (4,))]
     return jax.jit(lambda x, ref, ob: decide(c, x, ref, ob, with_variance)).lower(*shapes).compile()
 
 

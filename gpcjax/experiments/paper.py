@@ -59,6 +59,23 @@ def small_fit(cfg: gpfit.FitConfig, n: int) -> gpfit.FitConfig:
     return cfg
 
 
+def fit_rows(rp: RunParams, ds: dataset.Dataset, X, Y, cfg: gpfit.FitConfig, rows, steps=None, key_rows=None):
+    """The cached GP fit (:func:`closed_loop.fit_gp`) on ``X, Y`` = the data set's ``rows`` (and
+    ``steps``) with the run's features; ``key_rows`` names them in the cache key (default ``rows``)."""
+    return closed_loop.fit_gp(
+        rp.cache_dir,
+        dataset_spec(rp).key,
+        X,
+        Y,
+        cfg,
+        rp.features,
+        rows if key_rows is None else key_rows,
+        log,
+        rp.refresh_cache,
+        dataset.focus_rows(ds, cfg.focus_radius, rows, steps),
+    )
+
+
 def open_loop(model: gpfit.GPModel, X: np.ndarray, Y: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict]:
     """GP mean (n, 2) and predictive std with noise (n, 2) at the MPC's states ``X``, with the
     NRMSE / ±2σ coverage against the MPC's torques ``Y`` and the mean and max std."""
@@ -196,18 +213,7 @@ def s1(rp: RunParams, run_dir: Path) -> dict:
     X, Y = dataset.training_arrays(ds, feat, [r])
     cfg = small_fit(rp.gp, h)
     log(f"s1: {names[e]}, GP ({cfg.kind}) on steps 0-{h - 1}, tested on {h}-{T - 1}")
-    model, gm = closed_loop.fit_gp(
-        rp.cache_dir,
-        dataset_spec(rp).key,
-        X[:h],
-        Y[:h],
-        cfg,
-        feat,
-        {"row": r, "steps": [0, h]},
-        log,
-        rp.refresh_cache,
-        dataset.focus_rows(ds, cfg.focus_radius, [r], slice(0, h)),
-    )
+    model, gm = fit_rows(rp, ds, X[:h], Y[:h], cfg, [r], slice(0, h), key_rows={"row": r, "steps": [0, h]})
     mu, sd, acc = open_loop(model, X[h:], Y[h:])
     acc_tr = closed_loop.gp_accuracy(model, X[:h], Y[:h])
     # the GPC in closed loop over the second half, from the MPC's state at step h
@@ -284,18 +290,7 @@ def s2(rp: RunParams, run_dir: Path) -> dict:
     )
     Xte, Yte = dataset.training_arrays(ds_m, feat)
     cfg = small_fit(rp.gp, len(Xtr))
-    model, gm = closed_loop.fit_gp(
-        rp.cache_dir,
-        dataset_spec(rp).key,
-        Xtr,
-        Ytr,
-        cfg,
-        feat,
-        [r],
-        log,
-        rp.refresh_cache,
-        dataset.focus_rows(ds, cfg.focus_radius, [r]),
-    )
+    model, gm = fit_rows(rp, ds, Xtr, Ytr, cfg, [r])
     mu, sd, acc = open_loop(model, Xte, Yte)
     env_m = spec_m.make_envs()
     runs = closed_loop.closed_loops(rp, model, ds.cost[r], env_m, feat, rp.gpc)
@@ -340,18 +335,7 @@ def s5(rp: RunParams, run_dir: Path) -> dict:
     Xte, Yte = dataset.training_arrays(ds, feat, test)
     cfg = small_fit(rp.gp, len(Xtr))
     log(f"s5: GP ({cfg.kind}) on {len(train)} environments, tested on {len(test)}")
-    model, gm = closed_loop.fit_gp(
-        rp.cache_dir,
-        dataset_spec(rp).key,
-        Xtr,
-        Ytr,
-        cfg,
-        feat,
-        train,
-        log,
-        rp.refresh_cache,
-        dataset.focus_rows(ds, cfg.focus_radius, train),
-    )
+    model, gm = fit_rows(rp, ds, Xtr, Ytr, cfg, train)
     mu, sd, acc = open_loop(model, Xte, Yte)
     envs = build_envs(rp)
     test_envs = pick(rp, envs, ds.env_id[test])
