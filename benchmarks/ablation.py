@@ -38,7 +38,9 @@ ROWS: dict[str, list[str]] = {
     "encounter_m1024": ["gp.features.encounter=true", "gp.n_inducing=1024"],
     "encounter_focus": ["gp.features.encounter=true", "gp.focus_share=0.5"],
     "encounter_dagger5": ["gp.features.encounter=true", "gpc.dagger_rounds=5"],
-    "encounter_h20": ["gp.features.encounter=true", "mpc.horizon=20", "mpc.r_du=0.5"],
+    # the expert's horizon: 2 s of look-ahead (the obstacle seen earlier, a gentler evasion), the
+    # GP's preview stretched to match (the same three offsets over the longer horizon)
+    "encounter_h20": ["gp.features.encounter=true", "mpc.horizon=20", "gp.features.preview=[0,10,20]"],
 }
 
 # provenance of finished rows whose runs predate a column (their cells stay empty, never filled in)
@@ -99,6 +101,19 @@ def value(m: dict, sec: str | None, key: str | None):
     return d.get(key)
 
 
+def previous_rows() -> dict[str, str]:
+    """Table lines of the committed ``ablation.md`` by row name: a row whose runs are not in this
+    checkout (``runs/`` is not committed) keeps its measured line instead of vanishing."""
+    if not OUT.exists():
+        return {}
+    rows = {}
+    for line in OUT.read_text().splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if line.startswith("| ") and cells and cells[0] in ROWS:
+            rows[cells[0]] = line
+    return rows
+
+
 def collect() -> list[str]:
     lines = [
         "# Imitation ablation (`benchmarks/ablation.py`)",
@@ -111,18 +126,21 @@ def collect() -> list[str]:
         "| row | overrides | seeds | " + " | ".join(c[0] for c in COLUMNS) + " |",
         "|" + "---|" * (3 + len(COLUMNS)),
     ]
+    earlier = previous_rows()
     for name, ov in ROWS.items():
         jobs = sorted((RUNS / name).glob("*/metrics.json"))
         ms = [json.loads(p.read_text()) for p in jobs]
         ms = [m for m in ms if "closed_loop" in m]
         if not ms:
+            if name in earlier:  # measured in an earlier checkout whose runs are not here
+                lines.append(earlier[name])
             continue
         cells = [name, " ".join(f"`{o}`" for o in ov) or "(defaults)", str(len(ms))]
         for _, sec, key in COLUMNS:
             vals = [v for v in (value(m, sec, key) for m in ms) if v is not None]
             cells.append(f"{np.median(vals):.3g} [{min(vals):.3g}–{max(vals):.3g}]" if vals else "—")
         lines.append("| " + " | ".join(cells) + " |")
-    notes = [f"- `{name}`: {text}" for name, text in NOTES.items() if (RUNS / name).exists()]
+    notes = [f"- `{name}`: {text}" for name, text in NOTES.items()]
     return lines + (["", "Notes:", "", *notes] if notes else [])
 
 
