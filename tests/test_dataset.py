@@ -80,7 +80,7 @@ def test_different_settings_get_a_different_key():
     assert TINY.key != DS.DatasetSpec(**{**TINY.__dict__, "modified_seed": 1}).key
 
 
-# Horizon 30 and 9 environments in blocks of 5: padded to 10, so 5 (odd) per device on two
+# Horizon 20 and 9 environments in blocks of 5: padded to 10, so 5 (odd) per device on two
 # devices and two blocks on one. Before the fix of issue 12
 # this configuration deadlocked on two devices (jaxlib's batched LAPACK Cholesky blocked both
 # pool threads); the 6-environment, horizon-10 data set never reached that code path.
@@ -88,7 +88,7 @@ SHARDED = DS.DatasetSpec(
     robot=D.DDMRParams(),
     scenario=S.ScenarioParams(run_steps=12),
     cost=CostParams(),
-    mpc=mpc.MPCParams(horizon=30),
+    mpc=mpc.MPCParams(horizon=20),
     envs=tuple(range(0, 90, 10)),
     block=5,
 )

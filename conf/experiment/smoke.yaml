@@ -14,6 +14,8 @@ scenario:
   clear_start: 1.5
   meet_window: [0.5, 0.9]
   trajectories: [lemniscate_1, ellipse_1, sine_1]
+mpc:
+  chunk_steps: 30    # two equal chunks of the 60 steps: one compiled chunk, not a 50 and a 10
 gp:
   n_inducing: 32
   steps: 20
