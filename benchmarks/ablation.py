@@ -41,6 +41,9 @@ ROWS: dict[str, list[str]] = {
     # the expert's horizon: 2 s of look-ahead (the obstacle seen earlier, a gentler evasion), the
     # GP's preview stretched to match (the same three offsets over the longer horizon)
     "encounter_h20": ["gp.features.encounter=true", "mpc.horizon=20", "gp.features.preview=[0,10,20]"],
+    # the supervisor's threshold from a share stated in advance (issue 9's target share 0.9), not
+    # from α read off held-out runs: the 0.9-quantile of the MPC's training running costs
+    "encounter_share90": ["gp.features.encounter=true", "gpc.switch_quantile=0.9"],
 }
 
 # provenance of finished rows whose runs predate a column (their cells stay empty, never filled in)
@@ -60,8 +63,11 @@ COLUMNS = [  # (header, metrics section, key)
     ("env: GPC collisions", "closed_loop", "gpc_collisions"),
     ("traj: GPC/MPC median", "closed_loop_trajectory", "cost_ratio_median"),
     ("traj: GPC collisions", "closed_loop_trajectory", "gpc_collisions"),
+    ("env: sup. α", "closed_loop", "supervisor_alpha"),
     ("env: sup. share", "closed_loop", "supervised_gpc_share"),
     ("env: sup. median", "closed_loop", "supervised_cost_ratio_median"),
+    ("traj: sup. share", "closed_loop_trajectory", "supervised_gpc_share"),
+    ("traj: sup. median", "closed_loop_trajectory", "supervised_cost_ratio_median"),
     ("sup. collisions (env+traj)", None, "supervised_collisions"),
     ("env: look-ahead share", "closed_loop", "lookahead_gpc_share"),
     ("env: look-ahead median", "closed_loop", "lookahead_cost_ratio_median"),
@@ -101,16 +107,22 @@ def value(m: dict, sec: str | None, key: str | None):
     return d.get(key)
 
 
-def previous_rows() -> dict[str, str]:
-    """Table lines of the committed ``ablation.md`` by row name: a row whose runs are not in this
-    checkout (``runs/`` is not committed) keeps its measured line instead of vanishing."""
+def previous_rows() -> dict[str, list[str]]:
+    """Cells of the committed ``ablation.md`` by row name, in today's :data:`COLUMNS` ("—" where
+    the old table had no such column): a row whose runs are not in this checkout (``runs/`` is
+    not committed) keeps its measured cells instead of vanishing."""
     if not OUT.exists():
         return {}
-    rows = {}
+    header, rows = None, {}
     for line in OUT.read_text().splitlines():
+        if not line.startswith("| "):
+            continue
         cells = [c.strip() for c in line.strip().strip("|").split("|")]
-        if line.startswith("| ") and cells and cells[0] in ROWS:
-            rows[cells[0]] = line
+        if cells[0] == "row":
+            header = cells
+        elif header is not None and cells[0] in ROWS:
+            old = dict(zip(header, cells, strict=True))
+            rows[cells[0]] = [old.get(h, "—") for h in ("row", "overrides", "seeds", *(c[0] for c in COLUMNS))]
     return rows
 
 
@@ -121,7 +133,8 @@ def collect() -> list[str]:
         "Every row: `python -m gpcjax -m seed=0,1,2 figures=false <overrides>` on this 2-core CPU; each cell is the",
         "median [min–max] over the seeds that finished (n in the seeds column). Env split: 18 held-out environments;",
         "trajectory split: the environments of 2 held-out reference curves. Supervisors: the paper's rule",
-        "(`eq:switch_condition`, α = 0) and the look-ahead rule (`gpc.lookahead` steps).",
+        "(`eq:switch_condition`, α = 0 unless the row sets `gpc.switch_quantile`: the α column) and the look-ahead",
+        "rule (`gpc.lookahead` steps).",
         "",
         "| row | overrides | seeds | " + " | ".join(c[0] for c in COLUMNS) + " |",
         "|" + "---|" * (3 + len(COLUMNS)),
@@ -133,7 +146,7 @@ def collect() -> list[str]:
         ms = [m for m in ms if "closed_loop" in m]
         if not ms:
             if name in earlier:  # measured in an earlier checkout whose runs are not here
-                lines.append(earlier[name])
+                lines.append("| " + " | ".join(earlier[name]) + " |")
             continue
         cells = [name, " ".join(f"`{o}`" for o in ov) or "(defaults)", str(len(ms))]
         for _, sec, key in COLUMNS:

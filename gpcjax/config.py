@@ -272,6 +272,7 @@ def parse_gpc(section: Mapping[str, Any] | None):
             "timing_envs": nonnegative,
             "timing_steps": positive,
             "std_gate": lambda v: None if v is None or v > 0 else "must be > 0 or null",
+            "switch_quantile": lambda v: None if v is None or 0 < v < 1 else "must be in (0, 1) or null",
             "dagger_rounds": nonnegative,
             "dagger_steps": positive,
             "second_split": lambda v: None if v in (None, "env", "trajectory") else "must be env, trajectory or null",

@@ -28,6 +28,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from gpcjax import controller, dynamics, mpc
 from gpcjax.controller import Controller
@@ -48,10 +49,13 @@ class GPCParams:
     (:func:`shadow_policy`), the labelled states join the data and the GP is refitted from the
     previous hyperparameters with ``dagger_steps`` ML-II steps. ``lookahead``: steps of the
     look-ahead supervisor (:func:`lookahead_supervisor_policy`), evaluated beside the paper's
-    rule (0: not evaluated).
+    rule (0: not evaluated). ``switch_quantile``: if set, α is not taken from ``alpha`` but
+    derived from the training data (:func:`switch_alpha`): the threshold ``μ_m − α σ_m`` becomes
+    the ``switch_quantile``-quantile of the MPC's running costs there.
     """
 
     alpha: float = 0.0
+    switch_quantile: float | None = None
     std_gate: float | None = None
     lookahead: int = 10
     variance: str = "exact"
@@ -63,6 +67,22 @@ class GPCParams:
     test_fraction: float = 0.2
     timing_envs: int = 3
     timing_steps: int = 100
+
+
+def switch_alpha(gp_params: GPCParams, train_costs) -> float:
+    """α of ``eq:switch_condition`` for these parameters and the MPC's training running costs
+    ``train_costs`` (any shape): ``gp_params.alpha``, or, with ``gp_params.switch_quantile`` = q,
+    the α whose threshold ``μ_m − α σ_m`` is the q-quantile of ``train_costs`` — the rule would
+    hand the GPC a share q of the states the MPC itself visited in training. A share is a
+    setting a user can state before seeing any held-out result; α's scale depends on the cost
+    distribution (σ_m grows with the encounter's collision term)."""
+    q = gp_params.switch_quantile
+    if q is None:
+        return float(gp_params.alpha)
+    if not 0 < q < 1:
+        raise ValueError(f"gpc.switch_quantile: must be in (0, 1), got {q}")
+    c = np.asarray(train_costs, dtype=float).ravel()
+    return float((c.mean() - np.quantile(c, q)) / c.std())
 
 
 def _decide(c: Controller, obs: Observation, with_variance: bool = True):

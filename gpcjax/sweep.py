@@ -131,6 +131,7 @@ KEY_METRICS = [
     "closed_loop.cost_ratio_median",
     "closed_loop.cost_ratio_p90",
     "closed_loop.gpc_collisions",
+    "closed_loop.supervisor_alpha",
     "closed_loop.supervised_gpc_share",
     "closed_loop.supervised_cost_ratio_median",
     "closed_loop.supervised_collisions",

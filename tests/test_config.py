@@ -33,6 +33,7 @@ def test_defaults_match_dataclass_defaults():
         ("gpc.second_split=random", "gpc.second_split: must be env, trajectory or null"),
         ("gp.features.obstacle_scale=-1", "gp.features.obstacle_scale: must be > 0 or null"),
         ("gp.refine_steps=-2", "gp.refine_steps: must be >= 0"),
+        ("gpc.switch_quantile=1.5", r"gpc.switch_quantile: must be in \(0, 1\) or null"),
     ],
 )
 def test_bad_values_give_one_clear_error(override, match):

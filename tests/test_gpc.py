@@ -81,6 +81,21 @@ def test_supervisor_reduces_to_mpc_or_gpc_and_follows_its_rule(setup):
     np.testing.assert_allclose(tau[use], gp_tau[use], atol=1e-12)
 
 
+def test_switch_quantile_hands_that_share_of_the_training_states_to_the_gpc():
+    # heavy-tailed like the running costs (a few large collision terms): α is far from 0
+    costs = np.random.default_rng(3).lognormal(0.0, 1.5, size=(40, 250))
+    for q in (0.5, 0.9, 0.97):
+        a = gpc.switch_alpha(gpc.GPCParams(alpha=7.0, switch_quantile=q), costs)
+        threshold = costs.mean() - a * costs.std()  # eq:switch_condition with the derived α
+        assert np.mean(costs < threshold) == pytest.approx(q, abs=1.5 / costs.size)
+    assert gpc.switch_alpha(gpc.GPCParams(alpha=-0.5), costs) == -0.5  # no quantile: α as given
+    # the median of a right-skewed sample lies below its mean: α > 0; the 0.97-quantile above: α < 0
+    assert gpc.switch_alpha(gpc.GPCParams(switch_quantile=0.5), costs) > 0
+    assert gpc.switch_alpha(gpc.GPCParams(switch_quantile=0.97), costs) < 0
+    with pytest.raises(ValueError, match="switch_quantile"):
+        gpc.switch_alpha(gpc.GPCParams(switch_quantile=1.0), costs)
+
+
 def test_shadow_policy_drives_like_the_gpc_and_labels_with_the_mpc(setup):
     envs, robot, cp, spm, rec_m, model = setup
     rec_g = sim.rollout(gpc.gpc_policy(), ctrl(model), envs, robot, cp, spm)

@@ -237,7 +237,7 @@ def closed_loops(
         mpc=(rp.robot, rp.cost),
         mu_m=jnp.asarray(c.mean()),
         sigma_m=jnp.asarray(c.std()),
-        alpha=jnp.asarray(gp_params.alpha),
+        alpha=jnp.asarray(gpc.switch_alpha(gp_params, c)),
         std_gate=jnp.asarray(np.inf if gp_params.std_gate is None else gp_params.std_gate),
     )
     rec_s = sim.rollout(gpc.supervisor_policy(rp.mpc), sup_p, envs, rp.robot, rp.cost, spm)
@@ -360,6 +360,7 @@ def evaluate(
         "cost_ratio_p90": float(np.percentile(ratio, 90)),
         "gpc_collisions": int(s_g["collision"].sum()),
         "mpc_collisions": int(ds.collision[test].sum()),
+        "supervisor_alpha": float(runs["sup_params"].alpha),
         "supervised_gpc_share": share,
         "supervised_total_cost": float(s_s["total_cost"].sum()),
         "supervised_cost_ratio_median": float(np.median(s_s["total_cost"] / mpc_cost)),
@@ -384,7 +385,7 @@ def evaluate(
     log(
         f"closed loop on {len(test)} held-out envs: GPC/MPC cost ratio median {cl['cost_ratio_median']:.3f}, "
         f"p90 {cl['cost_ratio_p90']:.3f}, "
-        f"GPC collisions {cl['gpc_collisions']}; supervisor: GPC share {share:.2f}, "
+        f"GPC collisions {cl['gpc_collisions']}; supervisor (α = {cl['supervisor_alpha']:.3g}): GPC share {share:.2f}, "
         f"ratio median {cl['supervised_cost_ratio_median']:.3f}, collisions {cl['supervised_collisions']}"
     )
 
