@@ -3,10 +3,11 @@
 A :class:`Controller` holds everything a decision needs, precomputed once from a fitted
 :class:`~gpcjax.gp.fit.GPModel`:
 
-* the input standardisation and, per output ``o``, the support points pre-scaled by the ARD
-  length scales ``Z̃ = Z/ℓ`` (o, m, d) with their squared norms ``|z̃|²`` (o, m), so the kernel
-  vector of one query is one batched matrix–vector product:
-  ``r² = |x̃|² + |z̃|² − 2 Z̃ x̃``, ``k = κ(r²)`` (the profile of ``gpcjax.gp.kernels``);
+* the input standardisation and, per output ``o``, the support points divided by the squared
+  ARD length scales ``Z/ℓ²``, stacked over the outputs into one (o·m, d) matrix, with the
+  squared norms ``|Z/ℓ|²`` (o, m), so the kernel vectors of both torques at one standardised
+  query ``x`` are one matrix–vector product: ``r² = |Z/ℓ|² + (1/ℓ²)·x² − 2 (Z/ℓ²) x``,
+  ``k = κ(r²)`` (the profile of ``gpcjax.gp.kernels``);
 * the weights ``w`` (mean ``μ = kᵀw``, the predictor of ``gpcjax.gp.model``) and the
   variance term ``kᵀ W k`` in one of three forms (``variance``):
 
@@ -44,7 +45,7 @@ from gpcjax.runio import atomic_write_bytes
 Array = jax.Array
 
 VARIANCE_PATHS = ("exact", "float32", "lowrank")
-NPZ_FORMAT = "gpcjax-controller-npz-v1"
+NPZ_FORMAT = "gpcjax-controller-npz-v2"  # v2: ``Zl`` (o·m, d) and ``inv_ls2`` replace v1's ``Zs``
 
 
 @dataclasses.dataclass(frozen=True)
@@ -53,8 +54,9 @@ class Controller:
 
     Attributes:
         x_mean, x_std: (d,) input standardisation. y_mean, y_std: (o,) output standardisation.
-        inv_ls: (o, d) inverse ARD length scales 1/ℓ. Zs: (o, m, d) support points / ℓ.
-        zz: (o, m) their squared norms. w: (o, m) mean weights.
+        inv_ls: (o, d) inverse ARD length scales 1/ℓ; inv_ls2: (o, d) their squares.
+        Zl: (o·m, d) the support points / ℓ², output-major. zz: (o, m) the squared norms of
+        the support points / ℓ. w: (o, m) mean weights.
         prior: (o,) kernel variance σ_f². noise: (o,) noise variance σ². alpha: (o,) RQ shape.
         Wv: the variance term: (o, m, m) ``W`` (``exact``: float64, ``float32``: float32) or
             (o, m, r) ``V`` with ``W ≈ V Vᵀ`` (``lowrank``).
@@ -69,7 +71,8 @@ class Controller:
     y_mean: Array
     y_std: Array
     inv_ls: Array
-    Zs: Array
+    inv_ls2: Array
+    Zl: Array
     zz: Array
     w: Array
     prior: Array
@@ -88,7 +91,7 @@ class Controller:
 
     @property
     def n_support(self) -> int:
-        return int(self.Zs.shape[1])
+        return int(self.zz.shape[1])
 
 
 _META = ["spec", "tau_max", "kernel", "variance"]
@@ -114,7 +117,8 @@ def from_model(
     p = model.predictor
     kp, noise = jax.vmap(M.constrain)(p.raw)
     inv_ls = 1.0 / np.asarray(kp.lengthscale)  # (o, d)
-    Zs = np.asarray(p.support) * inv_ls[:, None, :]
+    Zs = np.asarray(p.support) * inv_ls[:, None, :]  # (o, m, d)
+    Zl = (Zs * inv_ls[:, None, :]).reshape(-1, Zs.shape[-1])
     W = np.asarray(p.W)
     if variance == "exact":
         Wv = jnp.asarray(W)
@@ -133,7 +137,8 @@ def from_model(
         y_mean=jnp.asarray(sc.y_mean),
         y_std=jnp.asarray(sc.y_std),
         inv_ls=jnp.asarray(inv_ls),
-        Zs=jnp.asarray(Zs),
+        inv_ls2=jnp.asarray(inv_ls**2),
+        Zl=jnp.asarray(Zl),
         zz=jnp.asarray(np.sum(Zs**2, axis=-1)),
         w=jnp.asarray(p.w),
         prior=jnp.asarray(kp.variance),
@@ -155,8 +160,8 @@ def kernel_vector(c: Controller, f: Array) -> Array:
 
 def _kernel_vector(c: Controller, xs: Array) -> Array:
     """``k(x)`` (o, m) at one standardised input ``xs`` (d,)."""
-    a = xs * c.inv_ls  # (o, d)
-    r2 = jnp.maximum(c.zz + jnp.sum(a**2, axis=-1)[:, None] - 2.0 * jnp.einsum("omd,od->om", c.Zs, a), 0.0)
+    o, m = c.zz.shape
+    r2 = jnp.maximum(c.zz + (c.inv_ls2 @ xs**2)[:, None] - 2.0 * (c.Zl @ xs).reshape(o, m), 0.0)
     prof = kernels.profile(c.kernel)
     return jax.vmap(lambda v, al, r: prof(kernels.KernelParams(None, v, al), r))(c.prior, c.alpha, r2)
 

@@ -35,20 +35,26 @@ def features(
         robot = xp.stack([x[0], x[1], xp.cos(th), xp.sin(th), x[5], x[6], x[7]])
         refs = xp.column_stack([rows[:, :2], xp.cos(rows[:, 2]), xp.sin(rows[:, 2]), rows[:, 3:5]])
         obs = w * obstacle
-        Rt = xp.eye(2)
+
+        def body(v):  # the world frame is the frame
+            return v
+
     else:
         c, s = xp.cos(th), xp.sin(th)
-        Rt = xp.stack([xp.stack([c, s]), xp.stack([-s, c])])  # world -> body
+
+        def body(v):  # world -> body: R(θ)ᵀ v on the last axis (elementwise: no 2 × 2 matmul to dispatch)
+            return xp.stack([c * v[..., 0] + s * v[..., 1], c * v[..., 1] - s * v[..., 0]], axis=-1)
+
         robot = xp.stack([c * pd[0] + s * pd[1], x[7]])
         dth = rows[:, 2] - th
-        refs = xp.column_stack([(rows[:, :2] - p) @ Rt.T, xp.cos(dth), xp.sin(dth), rows[:, 3:5] @ Rt.T])
-        obs = w * xp.concatenate([Rt @ (po - p), Rt @ vo])
+        refs = xp.column_stack([body(rows[:, :2] - p), xp.cos(dth), xp.sin(dth), body(rows[:, 3:5])])
+        obs = w * body(xp.stack([po - p, vo])).ravel()
     parts = [robot, refs.ravel(), obs]
     if encounter:
         tau = dt * xp.asarray(preview, dtype=x.dtype)[:, None]  # (P, 1) preview times
         po_k = po + tau * vo  # the obstacle at constant velocity (eq:pred), (P, 2)
         for rel in (po_k - rows[:, :2], po_k - (p + tau * pd)):  # vs the reference, vs the robot coasting
-            rel = rel @ Rt.T
+            rel = body(rel)
             if obstacle_scale is not None:
                 rel = rel * xp.exp(-xp.sum(rel**2, axis=1, keepdims=True) / obstacle_scale**2)
             parts.append(rel.ravel())

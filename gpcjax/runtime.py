@@ -24,7 +24,7 @@ import numpy as np
 
 from gpcjax import featuremath
 
-NPZ_FORMAT = "gpcjax-controller-npz-v1"
+NPZ_FORMAT = "gpcjax-controller-npz-v2"
 
 
 def _profile(kernel: str, r2: np.ndarray, variance: np.ndarray, alpha: np.ndarray) -> np.ndarray:
@@ -65,7 +65,10 @@ class NumpyController:
 
     def __init__(self, arrays: dict[str, np.ndarray], meta: dict):
         if meta.get("format") != NPZ_FORMAT:
-            raise ValueError(f"controller file format {meta.get('format')!r}, expected {NPZ_FORMAT!r}")
+            raise ValueError(
+                f"controller file format {meta.get('format')!r}, expected {NPZ_FORMAT!r}: export it again "
+                "(gpcjax.controller.export_npz of the controller restored from its checkpoint)"
+            )
         self.meta = meta
         self.spec = meta["features"]
         self.tau_max = float(meta["tau_max"])
@@ -84,10 +87,9 @@ class NumpyController:
     def predict(self, f: np.ndarray, with_variance: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
         """Mean (o,) and, if asked, predictive variance with noise (o,) at features ``f`` (d,)."""
         xs = (f - self.x_mean) / self.x_std
-        a = xs * self.inv_ls  # (o, d)
         o, m = self.zz.shape
-        dots = np.matmul(self.Zs, a[:, :, None])[..., 0]  # one BLAS call per output (einsum: 2.5x slower)
-        r2 = np.maximum(self.zz + np.sum(a * a, axis=1)[:, None] - 2.0 * dots, 0.0)
+        dots = (self.Zl @ xs).reshape(o, m)  # both outputs in one BLAS matrix-vector product
+        r2 = np.maximum(self.zz + (self.inv_ls2 @ (xs * xs))[:, None] - 2.0 * dots, 0.0)
         k = _profile(self.kernel, r2, self.prior, self.alpha)
         lin = getattr(self, "lin", None)  # files written before the linear mean have none: zero mean
         prior_mean = 0.0 if lin is None else lin[:, :-1] @ xs + lin[:, -1]
