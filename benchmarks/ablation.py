@@ -41,6 +41,9 @@ ROWS: dict[str, list[str]] = {
     # the expert's horizon: 2 s of look-ahead (the obstacle seen earlier, a gentler evasion), the
     # GP's preview stretched to match (the same three offsets over the longer horizon)
     "encounter_h20": ["gp.features.encounter=true", "mpc.horizon=20", "gp.features.preview=[0,10,20]"],
+    # a rougher kernel: Matérn-5/2 sample paths are twice differentiable, not infinitely, so the
+    # mean can follow the MPC's short evasive torque pulses more closely than the RBF's
+    "encounter_matern52": ["gp.features.encounter=true", "gp.kernel=matern52"],
     # the supervisor's threshold from a share stated in advance (issue 9's target share 0.9), not
     # from α read off held-out runs: the 0.9-quantile of the MPC's training running costs
     "encounter_share90": ["gp.features.encounter=true", "gpc.switch_quantile=0.9"],
