@@ -12,7 +12,7 @@ split seed 0), so the GPC rows differ only in how the decision is computed:
   against it the same decision jitted with the controller as an argument, and as a policy
   through ``gpcjax.gpc.gpc_policy``;
 * the numpy-only runtime (:mod:`gpcjax.runtime`): mean only and mean + exact variance;
-* our batched JAX MPC at its default (Gauss–Newton, 8 iterations) and at 3 iterations, and the
+* our batched JAX MPC at its default (Gauss–Newton, 8 iterations) at 3 and at 20 iterations, and the
   paper's SLSQP MPC, stepped along their own closed loops (``gpcjax.experiments.timing``).
 
 The variance error of the approximate paths (predictive std against exact, N·m) is measured on
@@ -149,7 +149,7 @@ def main() -> None:
         rows.append((f"GPC compile_decide ({label}), its closed loop (as `experiment=timing`)", 1000 * ms, comp))
     ms, first = time_policy(gpc.gpc_policy(False), ctrl, env, robot, spm, n)
     rows.append(("GPC policy (gpc_policy, mean only: the controller an argument), closed loop", 1000 * ms, first))
-    for iters in (mp.iters, 3):
+    for iters in (mp.iters, 3, 20):  # the default, fewer, and the budget that matches SLSQP in closed loop
         m_i = mp._replace(iters=iters)
         ms, first = time_policy(mpc.mpc_policy(m_i), (robot, cp), env, robot, spm, n)
         rows.append((f"MPC JAX Gauss-Newton, {iters} iterations, closed loop", 1000 * ms, first))
