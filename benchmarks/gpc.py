@@ -12,7 +12,7 @@ split seed 0), so the GPC rows differ only in how the decision is computed:
   against it the same decision jitted with the controller as an argument, and as a policy
   through ``gpcjax.gpc.gpc_policy``;
 * the numpy-only runtime (:mod:`gpcjax.runtime`): mean only and mean + exact variance;
-* our batched JAX MPC at its default (Gauss–Newton, 8 iterations) at 3 and at 20 iterations, and the
+* our batched JAX MPC at its default (Gauss–Newton, 8 iterations), at 3 and at 20 iterations, and the
   paper's SLSQP MPC, stepped along their own closed loops (``gpcjax.experiments.timing``).
 
 The variance error of the approximate paths (predictive std against exact, N·m) is measured on
