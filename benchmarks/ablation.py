@@ -41,12 +41,14 @@ ROWS: dict[str, list[str]] = {
     # the expert's horizon: 2 s of look-ahead (the obstacle seen earlier, a gentler evasion), the
     # GP's preview stretched to match (the same three offsets over the longer horizon)
     "encounter_h20": ["gp.features.encounter=true", "mpc.horizon=20", "gp.features.preview=[0,10,20]"],
-    # a rougher kernel: Matérn-5/2 sample paths are twice differentiable, not infinitely, so the
-    # mean can follow the MPC's short evasive torque pulses more closely than the RBF's
-    "encounter_matern52": ["gp.features.encounter=true", "gp.kernel=matern52"],
-    # the supervisor's threshold from a share stated in advance (issue 9's target share 0.9), not
-    # from α read off held-out runs: the 0.9-quantile of the MPC's training running costs
-    "encounter_share90": ["gp.features.encounter=true", "gpc.switch_quantile=0.9"],
+    # rougher kernels: Matérn sample paths are once (ν = 3/2) or twice (ν = 5/2) differentiable, not
+    # infinitely, so the mean can follow the MPC's short evasive torque pulses more closely than the
+    # RBF's (in sample, exact GP, the six smoke environments: worst ratio 1.74 RBF, 1.07 Matérn-5/2,
+    # 1.02 Matérn-3/2); with the supervisor's threshold from a share stated in advance (issue 9's
+    # target share 0.9), not from α read off held-out runs: the 0.9-quantile of the MPC's
+    # training running costs (the GPC alone does not depend on it)
+    "encounter_matern52_q90": ["gp.features.encounter=true", "gp.kernel=matern52", "gpc.switch_quantile=0.9"],
+    "encounter_matern32_q90": ["gp.features.encounter=true", "gp.kernel=matern32", "gpc.switch_quantile=0.9"],
 }
 
 # provenance of finished rows whose runs predate a column (their cells stay empty, never filled in)
@@ -81,7 +83,7 @@ COLUMNS = [  # (header, metrics section, key)
 ]
 
 
-def run_row(name: str) -> None:
+def run_row(name: str, seeds: tuple[int, ...] = SEEDS) -> None:
     out = RUNS / name
 
     def finished(seed: int) -> bool:  # a job writes closed_loop_trajectory last
@@ -89,7 +91,7 @@ def run_row(name: str) -> None:
             "closed_loop_trajectory" in json.loads(p.read_text()) for p in out.glob(f"*seed={seed}*/metrics.json")
         )
 
-    todo = [s for s in SEEDS if not finished(s)]
+    todo = [s for s in seeds if not finished(s)]
     if not todo:
         print(f"{name}: all seeds done", flush=True)
         return
@@ -164,12 +166,13 @@ def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rows", default="", help=f"comma list of {list(ROWS)}")
     ap.add_argument("--collect", action="store_true", help="only collect finished runs")
+    ap.add_argument("--seeds", default=",".join(map(str, SEEDS)), help="comma list (default: 0,1,2)")
     args = ap.parse_args(argv)
     if not args.collect:
         for name in filter(None, args.rows.split(",")):
             if name not in ROWS:
                 raise SystemExit(f"unknown row {name!r}; rows: {list(ROWS)}")
-            run_row(name)
+            run_row(name, tuple(int(v) for v in args.seeds.split(",")))
     lines = collect()
     OUT.parent.mkdir(parents=True, exist_ok=True)
     tmp = OUT.with_suffix(".tmp")
