@@ -58,6 +58,9 @@ NOTES = {
     "worse than `encounter` on seeds 0 and 1",
     "encounter_dagger5": "run at commit 5db78d9; seed 2 stopped unfinished: seeds 0 and 1 were not "
     "better than `encounter` (more collisions on both splits)",
+    "encounter_h20": "run at commit 4ae7bc6; seed 2 stopped unfinished: seeds 0 and 1 were worse than `encounter` "
+    "on both splits by the ratio (whose denominator, the horizon-20 MPC, is a much better expert: mean total cost "
+    "253 vs 466, tracking RMSE 0.200 vs 0.287 m; 0 MPC collisions in 90 environments, closest 0.58 m)",
     "encounter_m1024": "stopped before any seed finished: the first fit alone took 1744 s (4 jobs on 2 cores), "
     "over the default run's 15-minute budget",
 }
