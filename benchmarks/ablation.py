@@ -49,6 +49,9 @@ ROWS: dict[str, list[str]] = {
     # training running costs (the GPC alone does not depend on it)
     "encounter_matern52_q90": ["gp.features.encounter=true", "gp.kernel=matern52", "gpc.switch_quantile=0.9"],
     "encounter_matern32_q90": ["gp.features.encounter=true", "gp.kernel=matern32", "gpc.switch_quantile=0.9"],
+    # the expert itself: 20 Gauss-Newton iterations per step match SLSQP in closed loop (median 1.0006
+    # over 8 encounters, `benchmarks/results/expert_h10_i8-20_rdu0_encounter.md`; 8 iterations: 1.017)
+    "encounter_iters20_q90": ["gp.features.encounter=true", "mpc.iters=20", "gpc.switch_quantile=0.9"],
 }
 
 # provenance of finished rows whose runs predate a column (their cells stay empty, never filled in)
