@@ -9,6 +9,7 @@ import pytest
 from gpcjax import controller, features, gpc, mpc, scenarios, sim
 from gpcjax.cost import CostParams
 from gpcjax.dynamics import DDMRParams
+from gpcjax.experiments.insample import in_sample
 from gpcjax.gp import fit as gpfit
 
 FEAT = features.FeatureSpec(obstacle_scale=1.0)
@@ -177,25 +178,10 @@ def test_gpc_imitates_the_mpc_in_sample_through_the_encounter():
     smoke-sized environments (each through its obstacle encounter, 60 steps), driving those same
     environments alone, stays within a few per cent of the MPC's closed-loop cost in most of
     them and collides in none. A broken label alignment, feature or torque convention breaks it.
-    (Measured: ratios 1.0007-1.02 in four environments, 1.13 and 1.74 in the other two.)"""
-    sp = scenarios.ScenarioParams(
-        trajectories=("lemniscate_1", "ellipse_1", "sine_1"),
-        pad=20,
-        run_steps=60,
-        clear_start=1.5,
-        meet_window=(0.5, 0.9),
-    )
-    envs = scenarios.make_envs(sp)
-    robot, cp, mp = DDMRParams(), CostParams(), mpc.MPCParams()
-    feat = features.FeatureSpec(dt=sp.dt)
-    spm = sim.SimParams(dt=sp.dt, n_steps=60, preview=mp.horizon, tau_max=mp.tau_max)
-    rec_m = sim.rollout(mpc.mpc_policy(mp), (robot, cp), envs, robot, cp, spm)
-    X = np.asarray(features.batch(feat, rec_m.x[:, :60], rec_m.obs_ref, rec_m.obstacle[:, :60]))
-    Y = np.asarray(rec_m.tau).reshape(-1, 2)
-    model, _ = gpfit.fit(X, Y, gpfit.FitConfig(kind="exact", steps=50, hyper_subset=None), progress=False)
-    rec_g = sim.rollout(gpc.gpc_policy(False), controller.from_model(model, feat, mp.tau_max), envs, robot, cp, spm)
-    sm, sg = sim.summarize(rec_m, sp.collision_radius), sim.summarize(rec_g, sp.collision_radius)
-    assert not np.asarray(sm["collision"]).any()
-    ratio = np.asarray(sg["total_cost"]) / np.asarray(sm["total_cost"])
-    assert not np.asarray(sg["collision"]).any(), ratio
+    (Measured: ratios 1.0007-1.02 in four environments, 1.13 and 1.74 in the other two; with a
+    Matérn kernel every one of the six stays within 1.07: ``benchmarks/insample.py``.)"""
+    r = in_sample("rbf")
+    assert not r["mpc_collision"].any()
+    ratio = r["ratio"]
+    assert not r["gpc_collision"].any(), ratio
     assert np.median(ratio) <= 1.05 and (ratio <= 1.05).sum() >= 4, ratio
