@@ -34,7 +34,8 @@ def main(argv: list[str] | None = None) -> None:
         f"{2 * len(SCENARIO.trajectories)} of trajectories {', '.join(SCENARIO.trajectories)} (robot and obstacle "
         f"pairs), {SCENARIO.n_steps} steps each through the encounter; exact GP (ML-II, 50 Adam steps) on every "
         "MPC decision there, the features' defaults (body frame, encounter features); the GPC alone then drives "
-        "the same environments from the same states.",
+        "the same environments from the same states. s: wall seconds of the kernel's row (fit, closed loops, "
+        "compile; a shared machine's)",
         "",
         "| kernel | GPC/MPC total cost per environment | median | max | collisions | closest (m) | s |",
         "|---|---|---|---|---|---|---|",
