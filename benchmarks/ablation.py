@@ -64,6 +64,12 @@ NOTES = {
     "encounter_h20": "run at commit 4ae7bc6; seed 2 stopped unfinished: seeds 0 and 1 were worse than `encounter` "
     "on both splits by the ratio (whose denominator, the horizon-20 MPC, is a much better expert: mean total cost "
     "253 vs 466, tracking RMSE 0.200 vs 0.287 m; 0 MPC collisions in 90 environments, closest 0.58 m)",
+    "encounter_matern52_q90": "run at commit 7bf5b00 (seeds 0, 1: six pipeline jobs shared the 2 cores; seed 2 "
+    "after them); adopted as the default kernel",
+    "encounter_matern32_q90": "run at commit 7bf5b00; seed 2 not run: seeds 0 and 1 had the worst p90 and the most "
+    "collisions of the kernels (in sample it was the best: `benchmarks/results/insample.md`)",
+    "encounter_iters20_q90": "run at commit 018fef3; seed 2 not run (session time): seeds 0 and 1 were not better "
+    "than `encounter` (more trajectory-split collisions)",
     "encounter_m1024": "stopped before any seed finished: the first fit alone took 1744 s (4 jobs on 2 cores), "
     "over the default run's 15-minute budget",
 }

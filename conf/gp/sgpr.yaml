@@ -1,6 +1,7 @@
 # The GP controller (sec:gp, eq:rbf). kind: exact | sgpr; kernel: rbf | matern32 | matern52 | rq
 kind: sgpr
-kernel: rbf
+kernel: matern52          # the paper's is rbf; Matérn-5/2 chosen in benchmarks/results/ablation.md (3 seeds,
+                          #   both splits) after benchmarks/results/insample.md and a higher ML-II objective
 mean: zero                # zero (the paper) | linear: explicit basis (x, 1), the GP on its residuals
 n_inducing: 512
 inducing_init: kmeans     # kmeans | farthest
