@@ -65,7 +65,10 @@ NOTES = {
     "on both splits by the ratio (whose denominator, the horizon-20 MPC, is a much better expert: mean total cost "
     "253 vs 466, tracking RMSE 0.200 vs 0.287 m; 0 MPC collisions in 90 environments, closest 0.58 m)",
     "encounter_matern52_q90": "run at commit 7bf5b00 (seeds 0, 1: six pipeline jobs shared the 2 cores; seed 2 "
-    "after them); adopted as the default kernel",
+    "after them); adopted as the default kernel. Caveat: the standalone default run of seed 0 (same code and "
+    "settings, not a sweep job) gave env 1.244 / p90 1.84 / 2 collisions and trajectory 1.179 / 2.10 / 3 where "
+    "the sweep job gave 1.160 / 1.40 / 1 and 1.182 / 1.60 / 2: full-size fits differ in their last bits between "
+    "kinds of process, and the closed loops amplify it",
     "encounter_matern32_q90": "run at commit 7bf5b00; seed 2 not run: seeds 0 and 1 had the worst p90 and the most "
     "collisions of the kernels (in sample it was the best: `benchmarks/results/insample.md`)",
     "encounter_iters20_q90": "run at commit 018fef3; seed 2 not run (session time): seeds 0 and 1 were not better "
