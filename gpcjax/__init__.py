@@ -37,6 +37,23 @@ else:
 # that pool; set it yourself to override.
 if "PJRT_NPROC" not in os.environ and _n > 1:
     os.environ["PJRT_NPROC"] = str(max(_cores(), _n + 1))
+# BLAS / LAPACK threads. jaxlib runs Cholesky factorisations and triangular solves (the GP's fit)
+# in scipy's OpenBLAS, whose rounding depends on its thread count, which it reads from
+# OPENBLAS_NUM_THREADS (else OMP_NUM_THREADS) when it is loaded. Launchers set those variables
+# (joblib's loky workers: 1 thread), so the same fit gave other bits in a sweep job than in a
+# standalone run, and the closed loops amplified the difference (measured: GPC/MPC median 1.160 vs
+# 1.244 for one seed). The count is pinned to the cores of this process instead, whatever the
+# environment says: the same cores give the same bits in any kind of process. GPCJAX_BLAS_THREADS
+# chooses another count. A library loaded later reads the variable; one loaded already
+# (numpy's OpenBLAS, scipy's if imported first) is set through threadpoolctl below.
+BLAS_THREADS = int(os.environ.get("GPCJAX_BLAS_THREADS", str(_cores())))
+os.environ["OPENBLAS_NUM_THREADS"] = str(BLAS_THREADS)
+try:
+    from threadpoolctl import threadpool_limits
+except ImportError:  # the numpy-only runtime on a robot computer
+    pass
+else:
+    threadpool_limits(BLAS_THREADS, user_api="blas")
 
 try:
     import jax  # noqa: E402

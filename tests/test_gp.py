@@ -1,5 +1,9 @@
 """Our GP against scikit-learn's GaussianProcessRegressor, finite differences and known structure."""
 
+import os
+import subprocess
+import sys
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -239,3 +243,41 @@ def test_focus_share_places_inducing_inputs_among_the_marked_rows():
         F.inducing_inputs(F.FitConfig(n_inducing=40, focus_share=0.5), Xs, focus[:10])
     with pytest.raises(ValueError, match="gp.focus_share"):
         F.fit(X, X[:, :1], F.FitConfig(n_inducing=40, focus_share=1.5), progress=False)
+
+
+_BLAS_PROBE = """
+import hashlib, jax, jax.numpy as jnp, numpy as np, threadpoolctl
+import gpcjax
+from gpcjax.gp import model as M
+rng = np.random.default_rng(0)
+X, Z = jnp.asarray(rng.uniform(-2, 2, (1000, 4))), jnp.asarray(rng.uniform(-2, 2, (384, 4)))
+y = jnp.sin(X[:, 0]) + X[:, 1]
+raw = M.unconstrain(jnp.full(4, 0.2), 1.0, 1e-4)
+v, g = jax.value_and_grad(lambda r: M.sgpr_elbo("matern52", r, Z, X, y))(raw)
+leaves = [np.asarray(v)] + [np.asarray(a) for a in jax.tree.leaves(g)]
+libs = [i["num_threads"] for i in threadpoolctl.threadpool_info() if i["user_api"] == "blas"]
+print(hashlib.sha256(b"".join(a.tobytes() for a in leaves)).hexdigest(), max(libs))
+"""
+
+
+def test_fit_bits_do_not_depend_on_inherited_blas_thread_settings():
+    """jaxlib's Cholesky / triangular solves run in scipy's OpenBLAS, whose rounding depends on its
+    thread count; launchers set it through the environment (joblib's loky workers: 1). gpcjax pins
+    it to the process's cores (``GPCJAX_BLAS_THREADS`` to choose), so the SGPR objective and its
+    gradient are the same bits under any inherited setting."""
+    import gpcjax
+
+    def probe(**env_over):
+        env = {k: v for k, v in os.environ.items() if k not in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS")}
+        env.pop("GPCJAX_BLAS_THREADS", None)
+        env.update(env_over)
+        out = subprocess.run([sys.executable, "-c", _BLAS_PROBE], env=env, capture_output=True, text=True, timeout=120)
+        assert out.returncode == 0, out.stderr[-2000:]
+        digest, threads = out.stdout.split()
+        return digest, int(threads)
+
+    plain = probe()
+    loky_like = probe(OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1")
+    assert plain[1] == loky_like[1] == gpcjax.BLAS_THREADS
+    assert plain[0] == loky_like[0]
+    assert probe(GPCJAX_BLAS_THREADS="1")[1] == 1  # the knob is honoured
