@@ -13,8 +13,9 @@ A :class:`Controller` holds everything a decision needs, precomputed once from a
 
   - ``"exact"``: ``W`` (o, m, m) in float64 — the reference;
   - ``"float32"``: ``W`` and ``k`` in float32 for the quadratic form (half the memory traffic);
-  - ``"lowrank"``: ``W ≈ V Vᵀ`` with ``V`` (o, m, r) from the ``r`` largest eigenvalues of the
-    positive semi-definite ``W`` (its error on held-out data: :func:`variance_error`);
+  - ``"lowrank"``: ``W ≈ V Vᵀ`` with ``V`` (o, m, r): ``W`` restricted to the ``r`` directions
+    that the kernel vectors at the support points occupy most (:func:`_lowrank_factor`; its
+    error on held-out data: :func:`variance_error`);
 
 * the :class:`~gpcjax.features.FeatureSpec` and ``tau_max`` as static fields, so a controller
   cannot be run with the wrong features, and a restored checkpoint is a working controller.
@@ -104,7 +105,7 @@ def from_model(
 ) -> Controller:
     """Precompute a :class:`Controller` from a fitted GP (any kind, any kernel).
 
-    ``rank``: kept eigenpairs of ``W`` for ``variance="lowrank"`` (capped at m).
+    ``rank``: directions kept for ``variance="lowrank"`` (capped at m; :func:`_lowrank_factor`).
     """
     features.validate(spec)
     if variance not in VARIANCE_PATHS:
@@ -125,11 +126,7 @@ def from_model(
     elif variance == "float32":
         Wv = jnp.asarray(W, dtype=jnp.float32)
     else:
-        lam, U = np.linalg.eigh(0.5 * (W + np.swapaxes(W, 1, 2)))  # ascending, per output
-        r = min(int(rank), W.shape[1])
-        if r < 1:
-            raise ValueError(f"controller rank: must be >= 1, got {rank}")
-        Wv = jnp.asarray(U[:, :, -r:] * np.sqrt(np.maximum(lam[:, -r:], 0.0))[:, None, :])
+        Wv = jnp.asarray(_lowrank_factor(model, kp, W, rank))
     sc = model.scaler
     return Controller(
         x_mean=jnp.asarray(sc.x_mean),
@@ -151,6 +148,32 @@ def from_model(
         kernel=model.config.kernel,
         variance=variance,
     )
+
+
+def _lowrank_factor(model: GPModel, kp: kernels.KernelParams, W: np.ndarray, rank: int) -> np.ndarray:
+    """``V`` (o, m, r) with ``W ≈ V Vᵀ`` where kernel vectors live.
+
+    ``W = R Rᵀ`` (its eigenpairs, negative rounding clipped); ``V = R P`` with ``P`` (m, r) the
+    ``r`` leading principal directions of ``{Rᵀ k(z)}`` over the support points ``z`` (k-means
+    centres of the training inputs, so a stand-in for the data). ``V Vᵀ = R P Pᵀ Rᵀ ≤ W``: the
+    variance is only ever overestimated, and ``r = m`` is exact. The plain ``r`` largest
+    eigenpairs of ``W`` would be the wrong ones: they are ``K_uu⁻¹``'s near-null directions, which
+    no kernel vector reaches (measured on the default run's controller, held-out states, r = 32:
+    median relative std error 199 % that way, 2.5 % this way; ``benchmarks/gpc.py``).
+    """
+    r = min(int(rank), W.shape[1])
+    if r < 1:
+        raise ValueError(f"controller rank: must be >= 1, got {rank}")
+    lam, U = np.linalg.eigh(0.5 * (W + np.swapaxes(W, 1, 2)))  # ascending, per output
+    R = U * np.sqrt(np.maximum(lam, 0.0))[:, None, :]
+    Z = np.asarray(model.predictor.support)  # (o, m, d), standardised
+    V = []
+    for j in range(W.shape[0]):
+        kp_j = jax.tree.map(lambda a: a[j], kp)
+        T = np.asarray(kernels.gram(model.config.kernel, kp_j, jnp.asarray(Z[j]), jnp.asarray(Z[j]))) @ R[j]
+        _, P = np.linalg.eigh(T.T @ T)  # ascending
+        V.append(R[j] @ P[:, -r:])
+    return np.stack(V)
 
 
 def kernel_vector(c: Controller, f: Array) -> Array:

@@ -82,6 +82,26 @@ def test_single_device_computations_run_inline():
     assert jax.config.read("jax_cpu_enable_async_dispatch") is False
 
 
+def test_lowrank_keeps_the_directions_kernel_vectors_occupy(fitted):
+    """At a small rank the low-rank path beats the plain truncation of W to its largest eigenpairs
+    (computed here from the exact controller's W): those are K_uu⁻¹'s near-null directions."""
+    exact = controller.from_model(fitted, FEAT, TAU)
+    x, ref, ob = observations(300, 3)
+    F = np.asarray(features.batch(FEAT, jnp.asarray(x), jnp.asarray(ref), jnp.asarray(ob)))
+    r = 6
+    W = np.asarray(exact.Wv)
+    lam, U = np.linalg.eigh(0.5 * (W + np.swapaxes(W, 1, 2)))
+    V_eig = U[:, :, -r:] * np.sqrt(np.maximum(lam[:, -r:], 0.0))[:, None, :]
+    K = np.stack([np.asarray(controller.kernel_vector(exact, jnp.asarray(f))) for f in F])  # (n, o, m)
+    prior, noise, ys2 = (np.asarray(a) for a in (exact.prior, exact.noise, exact.y_std**2))
+    v_eig = (np.maximum(prior - np.sum(np.einsum("omr,nom->nor", V_eig, K) ** 2, -1), 0.0) + noise) * ys2
+    v_exact = np.asarray(controller.predict_batch(exact, F)[1])
+    v_low = np.asarray(controller.predict_batch(controller.from_model(fitted, FEAT, TAU, "lowrank", r), F)[1])
+    err = lambda v: np.median(np.abs(np.sqrt(v) - np.sqrt(v_exact)))  # noqa: E731
+    assert np.all(v_low >= v_exact - 1e-12)  # still conservative
+    assert err(v_low) < 0.5 * err(v_eig)
+
+
 def test_approximate_variance_paths(fitted):
     exact = controller.from_model(fitted, FEAT, TAU)
     x, ref, ob = observations(200, 2)
