@@ -12,7 +12,10 @@ A :class:`Controller` holds everything a decision needs, precomputed once from a
   variance term ``kᵀ W k`` in one of three forms (``variance``):
 
   - ``"exact"``: ``W`` (o, m, m) in float64 — the reference;
-  - ``"float32"``: ``W`` and ``k`` in float32 for the quadratic form (half the memory traffic);
+  - ``"float32"``: ``kᵀ W k = |Vᵀ k|²`` with the full factor ``V`` (o, m, m), ``W = V Vᵀ``, and
+    ``k`` in float32 (half the memory traffic). The factor, not ``W`` itself: ``W``'s entries are as
+    large as ``K_uu⁻¹``'s and the float32 quadratic form in them cancels catastrophically
+    (measured: predictive std off by up to 47× its value), while ``|Vᵀ k|²`` sums squares;
   - ``"lowrank"``: ``W ≈ V Vᵀ`` with ``V`` (o, m, r): ``W`` restricted to the ``r`` directions
     that the kernel vectors at the support points occupy most (:func:`_lowrank_factor`; its
     error on held-out data: :func:`variance_error`);
@@ -42,11 +45,11 @@ from gpcjax.gp import kernels
 from gpcjax.gp import model as M
 from gpcjax.gp.fit import GPModel
 from gpcjax.runio import atomic_write_bytes
+from gpcjax.runtime import NPZ_FORMAT
 
 Array = jax.Array
 
 VARIANCE_PATHS = ("exact", "float32", "lowrank")
-NPZ_FORMAT = "gpcjax-controller-npz-v2"  # v2: ``Zl`` (o·m, d) and ``inv_ls2`` replace v1's ``Zs``
 
 
 @dataclasses.dataclass(frozen=True)
@@ -59,8 +62,8 @@ class Controller:
         Zl: (o·m, d) the support points / ℓ², output-major. zz: (o, m) the squared norms of
         the support points / ℓ. w: (o, m) mean weights.
         prior: (o,) kernel variance σ_f². noise: (o,) noise variance σ². alpha: (o,) RQ shape.
-        Wv: the variance term: (o, m, m) ``W`` (``exact``: float64, ``float32``: float32) or
-            (o, m, r) ``V`` with ``W ≈ V Vᵀ`` (``lowrank``).
+        Wv: the variance term: (o, m, m) ``W`` in float64 (``exact``), or ``V`` with
+            ``W ≈ V Vᵀ``: (o, m, m) in float32 (``float32``), (o, m, r) (``lowrank``).
         lin: (o, d+1) the GP's linear prior mean on the standardised inputs and a constant
             (zeros for the paper's zero mean; ``gpcjax.gp.fit.FitConfig.mean``).
         spec: the features. tau_max: the torque bound. kernel: the kernel name.
@@ -124,7 +127,7 @@ def from_model(
     if variance == "exact":
         Wv = jnp.asarray(W)
     elif variance == "float32":
-        Wv = jnp.asarray(W, dtype=jnp.float32)
+        Wv = jnp.asarray(_lowrank_factor(model, kp, W, W.shape[1]), dtype=jnp.float32)
     else:
         Wv = jnp.asarray(_lowrank_factor(model, kp, W, rank))
     sc = model.scaler
@@ -194,8 +197,7 @@ def _quad(c: Controller, k: Array) -> Array:
     if c.variance == "exact":
         return jnp.einsum("om,omn,on->o", k, c.Wv, k)
     if c.variance == "float32":
-        k32 = k.astype(jnp.float32)
-        return jnp.einsum("om,omn,on->o", k32, c.Wv, k32).astype(k.dtype)
+        return jnp.sum(jnp.einsum("omr,om->or", c.Wv, k.astype(jnp.float32)) ** 2, axis=-1).astype(k.dtype)
     return jnp.sum(jnp.einsum("omr,om->or", c.Wv, k) ** 2, axis=-1)
 
 

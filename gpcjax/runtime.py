@@ -24,7 +24,7 @@ import numpy as np
 
 from gpcjax import featuremath
 
-NPZ_FORMAT = "gpcjax-controller-npz-v2"
+NPZ_FORMAT = "gpcjax-controller-npz-v3"  # v3: float32 stores the factor V (W = V Vᵀ), v2 stored W
 
 
 def _profile(kernel: str, r2: np.ndarray, variance: np.ndarray, alpha: np.ndarray) -> np.ndarray:
@@ -96,12 +96,11 @@ class NumpyController:
         mean = (np.sum(k * self.w, axis=1) + prior_mean) * self.y_std + self.y_mean
         if not with_variance:
             return mean, None
-        if self.variance == "lowrank":
-            q = np.matmul(k[:, None, :], self.Wv)[:, 0, :]  # (o, r)
-            quad = np.sum(q * q, axis=1)
-        else:
-            kk = k.astype(self.Wv.dtype)
-            quad = np.array([kk[i] @ (self.Wv[i] @ kk[i]) for i in range(o)], dtype=np.float64)
+        if self.variance == "exact":
+            quad = np.array([k[i] @ (self.Wv[i] @ k[i]) for i in range(o)])
+        else:  # lowrank, float32: W ≈ V Vᵀ, kᵀ W k = |Vᵀ k|² (in V's precision)
+            q = np.matmul(k.astype(self.Wv.dtype)[:, None, :], self.Wv)[:, 0, :]  # (o, r)
+            quad = np.sum(q * q, axis=1, dtype=np.float64)
         var = np.maximum(self.prior - quad, 0.0) + self.noise
         return mean, var * self.y_std**2
 

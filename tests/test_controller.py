@@ -155,7 +155,7 @@ def test_checkpoint_restores_a_working_controller(fitted, tmp_path):
         controller.restore(tmp_path / "bare")
 
 
-@pytest.mark.parametrize("variance", ["exact", "lowrank"])
+@pytest.mark.parametrize("variance", ["exact", "lowrank", "float32"])
 def test_numpy_runtime_equals_the_jax_controller_without_jax(fitted, tmp_path, variance):
     c = controller.from_model(fitted, FEAT, TAU, variance, rank=16)
     controller.export_npz(c, tmp_path / "gpc.npz")
@@ -178,4 +178,5 @@ def test_numpy_runtime_equals_the_jax_controller_without_jax(fitted, tmp_path, v
     dec = jax.jit(jax.vmap(lambda a, b, o: controller.decide(c, a, b, o)))
     tau, var = (np.asarray(a) for a in dec(jnp.asarray(x), jnp.asarray(ref), jnp.asarray(ob)))
     np.testing.assert_allclose(out["tau"], tau, rtol=0, atol=1e-9)
-    np.testing.assert_allclose(out["var"], var, rtol=1e-9, atol=1e-12)
+    # float32: the same factor in float32, summed in another order by numpy and XLA
+    np.testing.assert_allclose(out["var"], var, rtol=1e-5 if variance == "float32" else 1e-9, atol=1e-12)
