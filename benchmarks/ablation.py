@@ -67,8 +67,11 @@ NOTES = {
     "encounter_matern52_q90": "run at commit 7bf5b00 (seeds 0, 1: six pipeline jobs shared the 2 cores; seed 2 "
     "after them); adopted as the default kernel. Caveat: the standalone default run of seed 0 (same code and "
     "settings, not a sweep job) gave env 1.244 / p90 1.84 / 2 collisions and trajectory 1.179 / 2.10 / 3 where "
-    "the sweep job gave 1.160 / 1.40 / 1 and 1.182 / 1.60 / 2: full-size fits differ in their last bits between "
-    "kinds of process, and the closed loops amplify it",
+    "the sweep job gave 1.160 / 1.40 / 1 and 1.182 / 1.60 / 2. Cause (found in session 7): scipy's OpenBLAS, "
+    "which runs jaxlib's Cholesky and triangular solves, used 1 thread in joblib's workers and 2 standalone, "
+    "and its rounding follows the thread count; both runs repeat number for number on another VM. gpcjax now "
+    "pins the count to the cores (`GPCJAX_BLAS_THREADS`), so sweep jobs equal standalone runs; every row of "
+    "this table ran as sweep jobs with 1 BLAS thread",
     "encounter_matern32_q90": "run at commit 7bf5b00; seed 2 not run: seeds 0 and 1 had the worst p90 and the most "
     "collisions of the kernels (in sample it was the best: `benchmarks/results/insample.md`)",
     "encounter_iters20_q90": "run at commit 018fef3; seed 2 not run (session time): seeds 0 and 1 were not better "

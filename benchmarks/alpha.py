@@ -60,6 +60,7 @@ def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("sweep_dir", type=Path)
     ap.add_argument("--wall", type=float, default=None, help="the sweep's wall time (s), for the table")
+    ap.add_argument("--name", default="alpha", help="writes benchmarks/results/<name>.md and <name>.png")
     args = ap.parse_args(argv)
     ov, _, rows = sweep.collect(args.sweep_dir)
     if "gpc.alpha" not in ov:
@@ -69,38 +70,53 @@ def main(argv: list[str] | None = None) -> None:
             for k in [k for k in r if k.startswith("closed_loop.")]:
                 r["closed_loop_trajectory." + k[len("closed_loop.") :]] = r.pop(k)
     ov = [c for c in ov if c != "gpc.split"]
-    common = {f"{c}={rows[0].get(c)}" for c in ov if c != "seed" and len({r.get(c) for r in rows}) == 1}
-    ov = [c for c in ov if c == "seed" or len({r.get(c) for r in rows}) > 1]  # constant overrides: not columns
+    keep = ("seed", "gpc.alpha")
+    common = {f"{c}={rows[0].get(c)}" for c in ov if c not in keep and len({r.get(c) for r in rows}) == 1}
+    ov = [c for c in ov if c in keep or len({r.get(c) for r in rows}) > 1]  # constant overrides: not columns
     wanted = [m for sec, _ in SPLITS for m in metrics_for(sec)]
     agg = sorted(sweep.over_seeds(rows, ov, wanted), key=lambda a: float(a["gpc.alpha"]))
-    alphas = np.array([float(a["gpc.alpha"]) for a in agg])
+    others = [c for c in ov if c not in ("gpc.alpha", "seed")]  # e.g. horizon, kernel: one line each
+    settings = sorted({tuple(a.get(c) for c in others) for a in agg}, key=str)
 
     splits = [(sec, t) for sec, t in SPLITS if any(f"{sec}.supervised_gpc_share" in a for a in agg)]
     fig, axes = plt.subplots(2, len(splits), figsize=(5.5 * len(splits), 7), sharex=True, squeeze=False)
     for j, (sec, title) in enumerate(splits):
-        for r, label in RULES:
-            share, ratio, coll = (
-                [a.get(f"{sec}.{r}_{k}") for a in agg] for k in ("gpc_share", "cost_ratio_median", "collisions")
-            )
-            if not any(share):
-                continue
-            for ax, vals in ((axes[0, j], share), (axes[1, j], ratio)):
-                med = np.array([v[0] if v else np.nan for v in vals])
-                lo = np.array([v[1] if v else np.nan for v in vals])
-                hi = np.array([v[2] if v else np.nan for v in vals])
-                ax.errorbar(alphas, med, yerr=[med - lo, hi - med], marker="o", capsize=3, label=label)
-            for x, v, c in zip(alphas, ratio, coll):  # collisions (median over seeds) beside the ratio
-                if v and c and c[2] > 0:
-                    axes[1, j].annotate(f"{c[0]:.0f} coll.", (x, v[0]), textcoords="offset points", xytext=(4, 6))
+        for (r, label), style in zip(RULES, ("-", "--")):  # line style: the rule; colour: the setting
+            for i, st in enumerate(settings):
+                sel = [a for a in agg if tuple(a.get(c) for c in others) == st]
+                alphas = np.array([float(a["gpc.alpha"]) for a in sel])
+                share, ratio, coll = (
+                    [a.get(f"{sec}.{r}_{k}") for a in sel] for k in ("gpc_share", "cost_ratio_median", "collisions")
+                )
+                if not any(share):
+                    continue
+                name = ", ".join([label, *(f"{c.split('.')[-1]}={v}" for c, v in zip(others, st))])
+                for ax, vals in ((axes[0, j], share), (axes[1, j], ratio)):
+                    med = np.array([v[0] if v else np.nan for v in vals])
+                    lo = np.array([v[1] if v else np.nan for v in vals])
+                    hi = np.array([v[2] if v else np.nan for v in vals])
+                    ax.errorbar(
+                        alphas,
+                        med,
+                        yerr=[med - lo, hi - med],
+                        marker="o",
+                        capsize=3,
+                        label=name,
+                        ls=style,
+                        color=f"C{i}",
+                    )
+                for x, v, c in zip(alphas, ratio, coll):  # collisions (median over seeds) beside the ratio
+                    if v and c and c[2] > 0:
+                        axes[1, j].annotate(f"{c[0]:.0f} coll.", (x, v[0]), textcoords="offset points", xytext=(4, 6))
         axes[0, j].set_title(title)
         axes[0, j].set_ylabel("GPC share of the steps")
         axes[1, j].set_ylabel("cost / MPC cost (median env)")
         axes[1, j].set_xlabel("α (threshold μ_m − α σ_m)")
-        axes[0, j].legend()
+        axes[0, j].legend(fontsize="small")
     fig.suptitle("Supervisor α trade-off: median over seeds, bars min–max")
     fig.tight_layout()
     OUT.mkdir(exist_ok=True)
-    fig.savefig(OUT / "alpha.png", dpi=110)
+    fig.savefig(OUT / f"{args.name}.png", dpi=110)
 
     counts = build_counts(args.sweep_dir)
     lines = [
@@ -115,9 +131,9 @@ def main(argv: list[str] | None = None) -> None:
         "",
         *sweep.seeds_table(rows, ov, wanted),
         "",
-        "![alpha](alpha.png)",
+        f"![{args.name}]({args.name}.png)",
     ]
-    (OUT / "alpha.md").write_text("\n".join(lines) + "\n")
+    (OUT / f"{args.name}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
 

@@ -1,0 +1,128 @@
+"""Is the sparse GP's capacity, or its hyperparameters, what keeps the GPC from imitating the MPC?
+
+``python benchmarks/capacity.py RUN_DIR [--m 512,1024,2048] [--sod 1500] [--sod-steps 50]``
+
+``RUN_DIR``: a finished ``python -m gpcjax`` run (its ``gp_checkpoint``: the env split's final
+model, its training rows and features). On the MPC data of the run's training environments (no
+DAgger states) it rebuilds the SGPR posterior
+
+1. with the run's own hyperparameters and ``m`` inducing inputs (k-means, as the fit places
+   them) for each ``--m``: more basis functions, the same ML-II;
+2. with hyperparameters from an exact GP's ML-II on ``--sod`` random training states ("subset of
+   data": no sparse approximation in the objective, so no noise inflated to cover it), for each
+   ``--m``.
+
+For each it reports the learnt noise, the held-out torque RMSE on tracking and encounter states
+(obstacle within 1.5 m), and the GPC alone in closed loop on the training environments (in
+sample) and on the held-out ones: median / p90 GPC/MPC total-cost ratio and collisions. Writes
+``benchmarks/results/capacity.md``. Nothing here is chosen on the held-out environments; they are
+reported beside the in-sample loops.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from imitation import load_run
+
+import gpcjax  # noqa: F401  (float64)
+from gpcjax import controller, dataset, gpc, scenarios, sim
+from gpcjax.experiments import closed_loop, pipeline
+from gpcjax.gp import fit as gpfit
+from gpcjax.gp import model as M
+from gpcjax.runio import write_text
+
+OUT = Path(__file__).resolve().parent / "results" / "capacity.md"
+NEAR = 1.5  # m: encounter states
+
+
+def posterior(cfg: gpfit.FitConfig, raw: M.RawParams, sc: gpfit.Scaler, X: np.ndarray, Y: np.ndarray, m: int):
+    """The SGPR model with hyperparameters ``raw`` (stacked over the outputs) conditioned on every
+    row of ``X, Y`` through ``m`` k-means inducing inputs."""
+    cfg = replace(cfg, kind="sgpr", n_inducing=m)
+    Xs = (jnp.asarray(X) - sc.x_mean) / sc.x_std
+    Ys = (jnp.asarray(Y) - sc.y_mean) / sc.y_std
+    Z = gpfit.inducing_inputs(cfg, Xs)
+    preds = [gpfit._predictor(cfg, jax.tree.map(lambda a, j=j: a[j], raw), Z, Xs, Ys[:, j]) for j in range(Y.shape[1])]
+    pred = jax.tree.map(lambda *a: jnp.stack(a), *preds)
+    return gpfit.GPModel(config=cfg, scaler=sc, predictor=jax.block_until_ready(pred), mean=None)
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("run_dir", type=Path)
+    ap.add_argument("--m", default="512,1024,2048")
+    ap.add_argument("--sod", type=int, default=1500, help="states of the exact GP's ML-II (0: skip)")
+    ap.add_argument("--sod-steps", type=int, default=50)
+    ap.add_argument("--out", type=Path, default=OUT)
+    args = ap.parse_args(argv)
+    rp, ctrl, model, ds, train, test = load_run(args.run_dir)
+    X, Y = dataset.training_arrays(ds, ctrl.spec, train)
+    Xt, Yt = dataset.training_arrays(ds, ctrl.spec, test)
+    near_t = np.linalg.norm(ds.x[test, :, :2] - ds.obstacle[test, :, :2], axis=-1).ravel() < NEAR
+    envs_all = pipeline.build_envs(rp)
+    spm = closed_loop.sim_params(rp, ctrl.spec)
+
+    def loop(c, rows) -> str:
+        rec = sim.rollout(gpc.gpc_policy(False), c, scenarios.take(envs_all, rows), rp.robot, rp.cost, spm)
+        s = {k: np.asarray(v) for k, v in sim.summarize(rec, rp.scenario.collision_radius).items()}
+        r = s["total_cost"] / ds.total_cost[rows]
+        return f"{np.median(r):.3f} / {np.percentile(r, 90):.2f} / {int(s['collision'].sum())}"
+
+    def row(label: str, mdl: gpfit.GPModel, secs: float) -> str:
+        c = controller.from_model(mdl, ctrl.spec, ctrl.tau_max)
+        mu = np.asarray(gpfit.predict(mdl, Xt)[0])
+        err = np.sqrt(np.mean((mu - Yt) ** 2, axis=1))
+        rmse = [np.sqrt(np.mean(err[sel] ** 2)) for sel in (~near_t, near_t)]
+        _, noise = jax.vmap(M.constrain)(mdl.predictor.raw)
+        line = (
+            f"| {label} | {mdl.predictor.support.shape[1]} | {np.array2string(np.asarray(noise), precision=4)} | "
+            f"{rmse[0]:.4f} | {rmse[1]:.4f} | {loop(c, train)} | {loop(c, test)} | {secs:.0f} |"
+        )
+        print(line, flush=True)
+        return line
+
+    lines = [
+        "# Capacity or hyperparameters? (`benchmarks/capacity.py`)",
+        "",
+        f"`python benchmarks/capacity.py {args.run_dir} --m {args.m} --sod {args.sod} --sod-steps {args.sod_steps}` "
+        "on this 2-core CPU. Every posterior below conditions on the MPC data of the run's "
+        f"{len(train)} training environments ({len(X)} states, no DAgger states); the first row is the run's own "
+        "final (DAgger) model for reference. Noise: the learnt noise variance per torque in standardised units "
+        "(1 = the labels' variance). RMSE in N·m on the held-out environments' MPC states, tracking vs encounter "
+        f"(obstacle within {NEAR} m). Closed loops: the GPC alone, GPC/MPC total-cost median / p90 / collisions, "
+        f"on the {len(train)} training environments (in sample) and the {len(test)} held out. s: seconds to build "
+        "the posterior.",
+        "",
+        "| hyperparameters | m | noise | RMSE tracking | RMSE encounter | in sample | held out | s |",
+        "|---|---|---|---|---|---|---|---|",
+        row("the run's final model (DAgger, its own ML-II)", model, 0.0),
+    ]
+    raws = [("the run's final hyperparameters (its SGPR ML-II)", model.predictor.raw)]
+    if args.sod > 0:
+        sub = np.random.default_rng(0).choice(len(X), args.sod, replace=False)
+        cfg = gpfit.FitConfig(
+            kind="exact", kernel=model.config.kernel, steps=args.sod_steps, hyper_subset=None, max_exact=args.sod
+        )
+        t0 = time.perf_counter()
+        ex, _ = gpfit.fit(X[sub], Y[sub], cfg, progress=False)
+        print(f"exact ML-II on {args.sod} states: {time.perf_counter() - t0:.0f} s", flush=True)
+        raws.append((f"exact GP's ML-II on {args.sod} random states", ex.predictor.raw))
+    sc = gpfit.make_scaler(X, Y)
+    for label, raw in raws:
+        for m in (int(v) for v in args.m.split(",")):
+            t0 = time.perf_counter()
+            mdl = posterior(model.config, raw, sc, X, Y, m)
+            lines.append(row(label, mdl, time.perf_counter() - t0))
+    write_text(args.out, "\n".join(lines) + "\n")
+    print(f"-> {args.out}")
+
+
+if __name__ == "__main__":
+    main()
