@@ -169,6 +169,8 @@ def _lowrank_factor(model: GPModel, kp: kernels.KernelParams, W: np.ndarray, ran
         raise ValueError(f"controller rank: must be >= 1, got {rank}")
     lam, U = np.linalg.eigh(0.5 * (W + np.swapaxes(W, 1, 2)))  # ascending, per output
     R = U * np.sqrt(np.maximum(lam, 0.0))[:, None, :]
+    if r == W.shape[1]:  # every direction: any orthonormal P gives R P Pᵀ Rᵀ = W
+        return R
     Z = np.asarray(model.predictor.support)  # (o, m, d), standardised
     V = []
     for j in range(W.shape[0]):
@@ -196,9 +198,8 @@ def _quad(c: Controller, k: Array) -> Array:
     """``kᵀ W k`` per output (o,) by the configured variance path."""
     if c.variance == "exact":
         return jnp.einsum("om,omn,on->o", k, c.Wv, k)
-    if c.variance == "float32":
-        return jnp.sum(jnp.einsum("omr,om->or", c.Wv, k.astype(jnp.float32)) ** 2, axis=-1).astype(k.dtype)
-    return jnp.sum(jnp.einsum("omr,om->or", c.Wv, k) ** 2, axis=-1)
+    # float32, lowrank: W ≈ V Vᵀ, kᵀ W k = |Vᵀ k|² in V's precision
+    return jnp.sum(jnp.einsum("omr,om->or", c.Wv, k.astype(c.Wv.dtype)) ** 2, axis=-1).astype(k.dtype)
 
 
 def predict(c: Controller, f: Array, with_variance: bool = True) -> tuple[Array, Array | None]:
