@@ -258,7 +258,7 @@ def parse_gp(section: Mapping[str, Any] | None):
 
 def parse_gpc(section: Mapping[str, Any] | None):
     from gpcjax.controller import VARIANCE_PATHS
-    from gpcjax.gpc import GPCParams
+    from gpcjax.gpc import DAGGER_KEEP, GPCParams
 
     return build(
         GPCParams,
@@ -275,6 +275,7 @@ def parse_gpc(section: Mapping[str, Any] | None):
             "switch_quantile": lambda v: None if v is None or 0 < v < 1 else "must be in (0, 1) or null",
             "dagger_rounds": nonnegative,
             "dagger_steps": positive,
+            "dagger_keep": one_of(*DAGGER_KEEP),
             "second_split": lambda v: None if v in (None, "env", "trajectory") else "must be env, trajectory or null",
         },
     )

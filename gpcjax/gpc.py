@@ -38,6 +38,9 @@ from gpcjax.sim import Observation, Policy
 Array = jax.Array
 
 
+DAGGER_KEEP = ("all", "until_collision")
+
+
 @dataclass(frozen=True)
 class GPCParams:
     """``gpc`` config group: switching rule, variance path, splits, on-policy data aggregation, timing.
@@ -47,7 +50,11 @@ class GPCParams:
     ``lowrank``. ``dagger_rounds``: after the first fit, this many rounds of DAgger on the
     training environments: the GPC drives, the MPC labels every state it visits
     (:func:`shadow_policy`), the labelled states join the data and the GP is refitted from the
-    previous hyperparameters with ``dagger_steps`` ML-II steps. ``lookahead``: steps of the
+    previous hyperparameters with ``dagger_steps`` ML-II steps. ``dagger_keep``: which of the
+    visited states are labelled and kept (:data:`DAGGER_KEEP`): ``all``, or ``until_collision``:
+    each environment's states up to and including its first collision step (after it the robot
+    has driven through the obstacle; those states teach nothing a good policy meets, and their
+    labels cost the sparse GP capacity). ``lookahead``: steps of the
     look-ahead supervisor (:func:`lookahead_supervisor_policy`), evaluated beside the paper's
     rule (0: not evaluated). ``switch_quantile``: if set, α is not taken from ``alpha`` but
     derived from the training data (:func:`switch_alpha`): the threshold ``μ_m − α σ_m`` becomes
@@ -64,6 +71,7 @@ class GPCParams:
     second_split: str | None = "trajectory"
     dagger_rounds: int = 3
     dagger_steps: int = 50
+    dagger_keep: str = "all"
     test_fraction: float = 0.2
     timing_envs: int = 3
     timing_steps: int = 100

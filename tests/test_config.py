@@ -34,6 +34,7 @@ def test_defaults_match_dataclass_defaults():
         ("gp.features.obstacle_scale=-1", "gp.features.obstacle_scale: must be > 0 or null"),
         ("gp.refine_steps=-2", "gp.refine_steps: must be >= 0"),
         ("gpc.switch_quantile=1.5", r"gpc.switch_quantile: must be in \(0, 1\) or null"),
+        ("gpc.dagger_keep=some", "gpc.dagger_keep: must be one of"),
     ],
 )
 def test_bad_values_give_one_clear_error(override, match):

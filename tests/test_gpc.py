@@ -109,6 +109,24 @@ def test_shadow_policy_drives_like_the_gpc_and_labels_with_the_mpc(setup):
     assert np.abs(np.asarray(rec_s.info["tau_mpc"]) - np.asarray(rec_s.tau)).max() > 1e-6
 
 
+def test_dagger_keeps_each_rollout_up_to_its_first_collision():
+    from gpcjax.experiments.closed_loop import keep_until_collision
+
+    rng = np.random.default_rng(3)
+    dist = rng.uniform(0.0, 3.0, (40, 25)) + 0.35
+    for e in range(0, 40, 3):  # some rows touch the obstacle once or more, the others never
+        dist[e, rng.choice(25, 1 + e % 4, replace=False)] = rng.uniform(0.0, 0.29, 1 + e % 4)
+    mask = keep_until_collision(dist, 0.3)
+    for e in range(40):  # plain reference: walk the row, stop after the first close step
+        want = np.zeros(25, bool)
+        for t in range(25):
+            want[t] = True
+            if dist[e, t] < 0.3:
+                break
+        np.testing.assert_array_equal(mask[e], want, err_msg=f"row {e}")
+    assert mask[1].all() and not mask.all()
+
+
 @pytest.mark.parametrize("kind", ["exact", "sgpr"])
 def test_fit_starts_from_given_hyperparameters(setup, kind):
     *_, model = setup

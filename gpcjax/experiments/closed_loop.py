@@ -115,7 +115,7 @@ def dagger_material(rp, dataset_key: str, rows: Any, cfg, feat, gp_params: GPCPa
     and refit steps, and the labelling MPC with its robot and cost."""
     return {
         **fit_material(dataset_key, rows, cfg, feat),
-        "dagger": [gp_params.dagger_rounds, gp_params.dagger_steps],
+        "dagger": [gp_params.dagger_rounds, gp_params.dagger_steps, gp_params.dagger_keep],
         "mpc": rp.mpc._asdict(),
         "robot": rp.robot._asdict(),
         "cost": rp.cost._asdict(),
@@ -178,7 +178,7 @@ def train_gpc(
         train_envs = scenarios.take(envs_all, train)
         for r in range(1, R + 1):
             t0 = time.perf_counter()
-            Xa, Ya, summ, Fa = aggregate(rp, model, train_envs, feat, fit_cfg.focus_radius)
+            Xa, Ya, summ, Fa = aggregate(rp, model, train_envs, feat, fit_cfg.focus_radius, gp_params.dagger_keep)
             X, Y, F = np.concatenate([X, Xa]), np.concatenate([Y, Ya]), np.concatenate([F, Fa])
             out[f"dagger_{r}_train_collisions"] = int(summ["collision"].sum())
             out[f"dagger_{r}_train_cost"] = float(summ["total_cost"].sum())
@@ -289,13 +289,27 @@ def timing_runs(
     return tuple(out)
 
 
+def keep_until_collision(dist: np.ndarray, radius: float) -> np.ndarray:
+    """(E, T) mask of each row's steps up to and including its first with ``dist < radius``
+    (all steps of a row that never comes that close); ``dist``: (E, T) robot–obstacle distances."""
+    hit = np.asarray(dist) < radius
+    first = np.where(hit.any(axis=1), hit.argmax(axis=1), hit.shape[1])
+    return np.arange(hit.shape[1])[None, :] <= first[:, None]
+
+
 def aggregate(
-    rp, model: gpfit.GPModel, envs: scenarios.Envs, feat: features.FeatureSpec, focus_radius: float = 1.5
+    rp,
+    model: gpfit.GPModel,
+    envs: scenarios.Envs,
+    feat: features.FeatureSpec,
+    focus_radius: float = 1.5,
+    keep: str = "all",
 ) -> tuple[np.ndarray, np.ndarray, dict, np.ndarray]:
     """One DAgger round's data: the GPC in closed loop on ``envs`` with the MPC deciding in its
     shadow; returns features of the visited states (n, d), the MPC's torques there (n, 2)
-    (rows with a non-finite value dropped), the rollouts' summary (collisions, cost) and which
-    rows have the obstacle within ``focus_radius`` m (n,)."""
+    (rows with a non-finite value dropped; with ``keep="until_collision"`` also every state after
+    an environment's first collision, :func:`keep_until_collision`), the rollouts' summary
+    (collisions, cost) and which rows have the obstacle within ``focus_radius`` m (n,)."""
     params = gpc.ShadowParams(gp=make_controller(rp, model, feat), mpc=(rp.robot, rp.cost))
     spm = sim_params(rp, feat)
     policy = gpc.shadow_policy(rp.mpc)
@@ -306,6 +320,11 @@ def aggregate(
     X = np.asarray(features.batch(feat, rec.x[:, :T], rec.obs_ref, rec.obstacle[:, :T]))
     Y = np.asarray(rec.info["tau_mpc"]).reshape(-1, 2)
     ok = np.isfinite(X).all(1) & np.isfinite(Y).all(1)
+    if keep == "until_collision":
+        dist = np.linalg.norm(np.asarray(rec.x[:, :T, :2] - rec.obstacle[:, :T, :2]), axis=-1)
+        ok &= keep_until_collision(dist, rp.scenario.collision_radius).ravel()
+    elif keep != "all":
+        raise ValueError(f"gpc.dagger_keep: must be one of {list(gpc.DAGGER_KEEP)}, got {keep!r}")
     near = dataset.near_obstacle(rec.x[:, :T], rec.obstacle[:, :T], focus_radius)
     summ = {k: np.asarray(v) for k, v in sim.summarize(rec, rp.scenario.collision_radius).items()}
     return X[ok], Y[ok], summ, near[ok]
