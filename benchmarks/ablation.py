@@ -52,6 +52,12 @@ ROWS: dict[str, list[str]] = {
     # the expert itself: 20 Gauss-Newton iterations per step match SLSQP in closed loop (median 1.0006
     # over 8 encounters, `benchmarks/results/expert_h10_i8-20_rdu0_encounter.md`; 8 iterations: 1.017)
     "encounter_iters20_q90": ["gp.features.encounter=true", "mpc.iters=20", "gpc.switch_quantile=0.9"],
+    # the defaults before session 8 (Matérn-5/2, encounter features, α = 0, DAgger labels every state),
+    # BLAS threads pinned: the reference row for the next
+    "dagger_all": ["gpc.dagger_keep=all"],
+    # DAgger labels each rollout only up to its first collision (the states after it teach no policy);
+    # the default since session 8
+    "dagger_until_collision": ["gpc.dagger_keep=until_collision"],
 }
 
 # provenance of finished rows whose runs predate a column (their cells stay empty, never filled in)
@@ -76,6 +82,14 @@ NOTES = {
     "collisions of the kernels (in sample it was the best: `benchmarks/results/insample.md`)",
     "encounter_iters20_q90": "run at commit 018fef3; seed 2 not run (session time): seeds 0 and 1 were not better "
     "than `encounter` (more trajectory-split collisions)",
+    "dagger_all": "session 8: standalone runs (seed 0: `runs/s7_standalone` of session 7, same code path; seeds 1, 2 "
+    "at "
+    "commit fe9a810), BLAS threads pinned to the 2 cores, so not bit-comparable with the rows above (sweep jobs, "
+    "1 BLAS thread): the reference row for `dagger_until_collision`",
+    "dagger_until_collision": "session 8: standalone runs at commit fe9a810, two at a time on the 2 cores; adopted "
+    "as the default on the training environments' DAgger collisions (last round, env split 8 [5–8] vs 11 [9–14], "
+    "trajectory split 11 [8–14] vs 11 [7–11]), not on the held-out columns (medians lower on both splits, "
+    "collisions 7 vs 7 in all on the env split, 8 vs 4 on the trajectory split)",
     "encounter_m1024": "stopped before any seed finished: the first fit alone took 1744 s (4 jobs on 2 cores), "
     "over the default run's 15-minute budget",
 }

@@ -51,8 +51,10 @@ class GPCParams:
     training environments: the GPC drives, the MPC labels every state it visits
     (:func:`shadow_policy`), the labelled states join the data and the GP is refitted from the
     previous hyperparameters with ``dagger_steps`` ML-II steps. ``dagger_keep``: which of the
-    visited states are labelled and kept (:data:`DAGGER_KEEP`): ``all``, or ``until_collision``:
-    each environment's states up to and including its first collision step (after it the robot
+    visited states are labelled and kept (:data:`DAGGER_KEEP`): ``all``, or ``until_collision``
+    (the default, chosen on the training environments' DAgger collisions over three seeds in
+    ``benchmarks/results/ablation.md``): each environment's states up to and including its first
+    collision step (after it the robot
     has driven through the obstacle; those states teach nothing a good policy meets, and their
     labels cost the sparse GP capacity). ``lookahead``: steps of the
     look-ahead supervisor (:func:`lookahead_supervisor_policy`), evaluated beside the paper's
@@ -71,7 +73,7 @@ class GPCParams:
     second_split: str | None = "trajectory"
     dagger_rounds: int = 3
     dagger_steps: int = 50
-    dagger_keep: str = "all"
+    dagger_keep: str = "until_collision"
     test_fraction: float = 0.2
     timing_envs: int = 3
     timing_steps: int = 100
