@@ -1,6 +1,6 @@
 """Is the sparse GP's capacity, or its hyperparameters, what keeps the GPC from imitating the MPC?
 
-``python benchmarks/capacity.py RUN_DIR [--m 512,1024,2048] [--sod 1500] [--sod-steps 50]``
+``python benchmarks/capacity.py RUN_DIR [--m 512,1024,2048] [--sod 1500] [--sod-steps 50] [--exact-all]``
 
 ``RUN_DIR``: a finished ``python -m gpcjax`` run (its ``gp_checkpoint``: the env split's final
 model, its training rows and features). On the MPC data of the run's training environments (no
@@ -10,7 +10,11 @@ DAgger states) it rebuilds the SGPR posterior
    them) for each ``--m``: more basis functions, the same ML-II;
 2. with hyperparameters from an exact GP's ML-II on ``--sod`` random training states ("subset of
    data": no sparse approximation in the objective, so no noise inflated to cover it), for each
-   ``--m``.
+   ``--m``;
+3. with ``--exact-all``: the *exact* GP posterior mean with those exact-GP hyperparameters,
+   conditioned on every training state (no inducing inputs at all: the n × n Cholesky, minutes
+   and 2 n² doubles of memory at n = 28,800). If even this GPC collides in its own training
+   environments, neither capacity nor hyperparameters are what it lacks.
 
 For each it reports the learnt noise, the held-out torque RMSE on tracking and encounter states
 (obstacle within 1.5 m), and the GPC alone in closed loop on the training environments (in
@@ -29,12 +33,15 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
+import scipy.linalg as sla
 from imitation import load_run
+from threadpoolctl import threadpool_limits
 
 import gpcjax  # noqa: F401  (float64)
 from gpcjax import controller, dataset, gpc, scenarios, sim
 from gpcjax.experiments import closed_loop, pipeline
 from gpcjax.gp import fit as gpfit
+from gpcjax.gp import kernels
 from gpcjax.gp import model as M
 from gpcjax.runio import write_text
 
@@ -54,12 +61,48 @@ def posterior(cfg: gpfit.FitConfig, raw: M.RawParams, sc: gpfit.Scaler, X: np.nd
     return gpfit.GPModel(config=cfg, scaler=sc, predictor=jax.block_until_ready(pred), mean=None)
 
 
+@jax.jit
+def mean_batch(c: controller.Controller, F: jax.Array) -> jax.Array:
+    """The controller's mean torque (n, o) before clipping at the rows of ``F`` (n, d)."""
+    return jax.vmap(lambda f: controller.predict(c, f, with_variance=False)[0])(F)
+
+
+def exact_mean_model(kernel: str, raw: M.RawParams, sc: gpfit.Scaler, X: np.ndarray, Y: np.ndarray, block: int = 2048):
+    """The exact GP's posterior *mean* (weights ``(K + σ² I)⁻¹ y`` per output) conditioned on every
+    row of ``X, Y``, as a mean-only :class:`~gpcjax.gp.fit.GPModel`: its ``W`` is empty (o, 0, 0),
+    so only ``with_variance=False`` decisions may use it (an n × n ``W`` would not fit in memory).
+
+    The Gram matrix is built in row blocks; the Cholesky runs in scipy's LAPACK on one BLAS thread:
+    OpenBLAS 0.3.31's multithreaded ``potrf`` crashed (segmentation fault) on this machine for
+    n ≥ 20,000 (n = 15,000 was fine), on one thread it does not."""
+    Xs = (X - np.asarray(sc.x_mean)) / np.asarray(sc.x_std)
+    Ys = (Y - np.asarray(sc.y_mean)) / np.asarray(sc.y_std)
+    n, o = Ys.shape
+    gram = jax.jit(lambda kp, A, B: kernels.gram(kernel, kp, A, B))
+    ws = []
+    for j in range(o):
+        kp, noise = M.constrain(jax.tree.map(lambda a, j=j: a[j], raw))
+        K = np.empty((n, n))
+        for a in range(0, n, block):
+            K[a : a + block] = np.asarray(gram(kp, jnp.asarray(Xs[a : a + block]), jnp.asarray(Xs)))
+        K[np.diag_indices(n)] += float(noise)
+        with threadpool_limits(1, user_api="blas"):
+            cf = sla.cho_factor(K, lower=True, overwrite_a=True, check_finite=False)
+            ws.append(sla.cho_solve(cf, Ys[:, j], check_finite=False))
+        del K, cf
+    cfg = gpfit.FitConfig(kind="exact", kernel=kernel, max_exact=n, hyper_subset=None)
+    Xj = jnp.asarray(Xs)
+    pred = M.Predictor(support=jnp.stack([Xj] * o), w=jnp.asarray(np.stack(ws)), W=jnp.zeros((o, 0, 0)), raw=raw)
+    return gpfit.GPModel(config=cfg, scaler=sc, predictor=pred, mean=None)
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("run_dir", type=Path)
     ap.add_argument("--m", default="512,1024,2048")
     ap.add_argument("--sod", type=int, default=1500, help="states of the exact GP's ML-II (0: skip)")
     ap.add_argument("--sod-steps", type=int, default=50)
+    ap.add_argument("--exact-all", action="store_true", help="also the exact GP on every training state (needs --sod)")
     ap.add_argument("--out", type=Path, default=OUT)
     args = ap.parse_args(argv)
     rp, ctrl, model, ds, train, test = load_run(args.run_dir)
@@ -77,7 +120,7 @@ def main(argv: list[str] | None = None) -> None:
 
     def row(label: str, mdl: gpfit.GPModel, secs: float) -> str:
         c = controller.from_model(mdl, ctrl.spec, ctrl.tau_max)
-        mu = np.asarray(gpfit.predict(mdl, Xt)[0])
+        mu = np.concatenate([np.asarray(mean_batch(c, jnp.asarray(Xt[a : a + 1024]))) for a in range(0, len(Xt), 1024)])
         err = np.sqrt(np.mean((mu - Yt) ** 2, axis=1))
         rmse = [np.sqrt(np.mean(err[sel] ** 2)) for sel in (~near_t, near_t)]
         _, noise = jax.vmap(M.constrain)(mdl.predictor.raw)
@@ -91,7 +134,8 @@ def main(argv: list[str] | None = None) -> None:
     lines = [
         "# Capacity or hyperparameters? (`benchmarks/capacity.py`)",
         "",
-        f"`python benchmarks/capacity.py {args.run_dir} --m {args.m} --sod {args.sod} --sod-steps {args.sod_steps}` "
+        f"`python benchmarks/capacity.py {args.run_dir} --m {args.m} --sod {args.sod} --sod-steps {args.sod_steps}"
+        f"{' --exact-all' if args.exact_all else ''}` "
         "on this 2-core CPU. Every posterior below conditions on the MPC data of the run's "
         f"{len(train)} training environments ({len(X)} states, no DAgger states); the first row is the run's own "
         "final (DAgger) model for reference. Noise: the learnt noise variance per torque in standardised units "
@@ -120,6 +164,10 @@ def main(argv: list[str] | None = None) -> None:
             t0 = time.perf_counter()
             mdl = posterior(model.config, raw, sc, X, Y, m)
             lines.append(row(label, mdl, time.perf_counter() - t0))
+    if args.exact_all and args.sod > 0:
+        t0 = time.perf_counter()
+        mdl = exact_mean_model(model.config.kernel, raws[-1][1], sc, X, Y)
+        lines.append(row(f"{raws[-1][0]}; exact posterior on all {len(X)} states", mdl, time.perf_counter() - t0))
     write_text(args.out, "\n".join(lines) + "\n")
     print(f"-> {args.out}")
 
