@@ -320,12 +320,12 @@ def aggregate(
     X = np.asarray(features.batch(feat, rec.x[:, :T], rec.obs_ref, rec.obstacle[:, :T]))
     Y = np.asarray(rec.info["tau_mpc"]).reshape(-1, 2)
     ok = np.isfinite(X).all(1) & np.isfinite(Y).all(1)
+    dist = np.linalg.norm(np.asarray(rec.x[:, :T, :2]) - np.asarray(rec.obstacle[:, :T, :2]), axis=-1)  # (E, T)
     if keep == "until_collision":
-        dist = np.linalg.norm(np.asarray(rec.x[:, :T, :2] - rec.obstacle[:, :T, :2]), axis=-1)
         ok &= keep_until_collision(dist, rp.scenario.collision_radius).ravel()
     elif keep != "all":
         raise ValueError(f"gpc.dagger_keep: must be one of {list(gpc.DAGGER_KEEP)}, got {keep!r}")
-    near = dataset.near_obstacle(rec.x[:, :T], rec.obstacle[:, :T], focus_radius)
+    near = dist.ravel() < focus_radius  # as dataset.near_obstacle, from the same distances
     summ = {k: np.asarray(v) for k, v in sim.summarize(rec, rp.scenario.collision_radius).items()}
     return X[ok], Y[ok], summ, near[ok]
 
