@@ -58,6 +58,8 @@ ROWS: dict[str, list[str]] = {
     # DAgger labels each rollout only up to its first collision (the states after it teach no policy);
     # the default since session 8
     "dagger_until_collision": ["gpc.dagger_keep=until_collision"],
+    # twice the DAgger rounds (the training collisions were still falling at round 3 on every seed)
+    "dagger6": ["gpc.dagger_rounds=6"],
 }
 
 # provenance of finished rows whose runs predate a column (their cells stay empty, never filled in)

@@ -65,7 +65,8 @@ class Controller:
         Wv: the variance term: (o, m, m) ``W`` in float64 (``exact``), or ``V`` with
             ``W ≈ V Vᵀ``: (o, m, m) in float32 (``float32``), (o, m, r) (``lowrank``).
         lin: (o, d+1) the GP's linear prior mean on the standardised inputs and a constant
-            (zeros for the paper's zero mean; ``gpcjax.gp.fit.FitConfig.mean``).
+            (``gpcjax.gp.fit.FitConfig.mean``), or ``None`` for the paper's zero mean (no terms to
+            evaluate: two XLA ops of a decision, ~0.9 µs of ~19 µs here).
         spec: the features. tau_max: the torque bound. kernel: the kernel name.
         variance: one of :data:`VARIANCE_PATHS`.
     """
@@ -83,7 +84,7 @@ class Controller:
     noise: Array
     alpha: Array
     Wv: Array
-    lin: Array
+    lin: Array | None
     spec: features.FeatureSpec
     tau_max: float
     kernel: str
@@ -145,7 +146,7 @@ def from_model(
         noise=jnp.asarray(noise),
         alpha=jnp.asarray(kp.alpha),
         Wv=Wv,
-        lin=jnp.zeros((model.n_outputs, model.input_dim + 1)) if model.mean is None else jnp.asarray(model.mean),
+        lin=None if model.mean is None else jnp.asarray(model.mean),
         spec=spec,
         tau_max=float(tau_max),
         kernel=model.config.kernel,
@@ -207,7 +208,10 @@ def predict(c: Controller, f: Array, with_variance: bool = True) -> tuple[Array,
     in N·m and (N·m)², at one raw feature vector ``f`` (d,)."""
     xs = (f - c.x_mean) / c.x_std
     k = _kernel_vector(c, xs)
-    mean = (jnp.sum(k * c.w, axis=-1) + c.lin[:, :-1] @ xs + c.lin[:, -1]) * c.y_std + c.y_mean
+    mean = jnp.sum(k * c.w, axis=-1)
+    if c.lin is not None:
+        mean = mean + c.lin[:, :-1] @ xs + c.lin[:, -1]
+    mean = mean * c.y_std + c.y_mean
     if not with_variance:
         return mean, None
     var = jnp.maximum(c.prior - _quad(c, k), 0.0) + c.noise
@@ -296,7 +300,7 @@ def export_npz(c: Controller, path: Path) -> Path:
     """Write ``c`` to one ``.npz`` for :mod:`gpcjax.runtime` (numpy only; written atomically)."""
     import io
 
-    arrays = {k: np.asarray(getattr(c, k)) for k in _DATA}
+    arrays = {k: np.asarray(getattr(c, k)) for k in _DATA if getattr(c, k) is not None}
     arrays["meta"] = np.array(json.dumps({"format": NPZ_FORMAT, **metadata(c)}))
     buf = io.BytesIO()
     np.savez(buf, **arrays)
