@@ -18,6 +18,7 @@ def features(
     obstacle_scale: float | None,
     encounter: bool,
     dt: float,
+    cpa: bool,
     x: Any,
     ref_rows: Any,
     obstacle: Any,
@@ -58,4 +59,12 @@ def features(
             if obstacle_scale is not None:
                 rel = rel * xp.exp(-xp.sum(rel**2, axis=1, keepdims=True) / obstacle_scale**2)
             parts.append(rel.ravel())
+    if cpa:
+        span = dt * max(max(preview), 1)  # the preview's time span
+        for q, v in ((p, pd), (ref_rows[0, :2], ref_rows[0, 3:5])):  # the robot coasting; the reference point now
+            r, u = po - q, vo - v  # the obstacle relative to it, position and velocity
+            t = xp.clip(-xp.sum(r * u) / (xp.sum(u * u) + 1e-12), 0.0, span)  # time of closest approach
+            gap = r + t * u  # the obstacle relative to it then
+            wc = 1.0 if obstacle_scale is None else xp.exp(-xp.sum(gap**2) / obstacle_scale**2)
+            parts.append(wc * xp.concatenate([xp.stack([t / span]), body(gap)]))
     return xp.concatenate(parts)

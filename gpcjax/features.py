@@ -26,6 +26,14 @@ by the proximity weight of its own length. The current obstacle features only sa
 obstacle *is*; these say whether it will stand on the path within the preview, and on which
 side, which is what the MPC's evasive decision depends on about one horizon before the meeting.
 
+``cpa`` (optional) adds the closest point of approach over the preview's time span ``T``, twice:
+between the obstacle and the robot coasting at its current velocity, and between the obstacle and
+the current reference point moving at the reference velocity. With ``r`` and ``u`` the obstacle's
+position and velocity relative to the one or the other, ``t* = clip(−r·u / |u|², 0, T)`` and
+the gap then ``r + t* u``; the features are ``(t*/T, gap in the frame)``, 3 per pair, weighted by
+the proximity weight of the gap. They condense the evasive decision into when, how close and
+on which side (the sign of the lateral gap) the meeting will be.
+
 The arithmetic lives in :mod:`gpcjax.featuremath`, shared with the numpy runtime.
 """
 
@@ -47,7 +55,8 @@ FRAMES = ("body", "world")
 class FeatureSpec(NamedTuple):
     """Which features: ``preview`` offsets (steps ahead, 0 = now) of the reference, the frame,
     the optional obstacle proximity weighting (``None``: raw obstacle features), the optional
-    ``encounter`` features and the control period ``dt`` (s) that turns offsets into times.
+    ``encounter`` features, the control period ``dt`` (s) that turns offsets into times and the
+    optional closest-approach features ``cpa``.
     The field order is :func:`gpcjax.featuremath.features`'s argument order."""
 
     preview: tuple[int, ...] = (0, 5, 10)
@@ -55,6 +64,7 @@ class FeatureSpec(NamedTuple):
     obstacle_scale: float | None = 1.0
     encounter: bool = True
     dt: float = 0.1
+    cpa: bool = False
 
     @property
     def max_preview(self) -> int:
@@ -63,7 +73,7 @@ class FeatureSpec(NamedTuple):
     @property
     def dim(self) -> int:
         per_ref = 6 + (4 if self.encounter else 0)
-        return (2 if self.frame == "body" else 7) + per_ref * len(self.preview) + 4
+        return (2 if self.frame == "body" else 7) + per_ref * len(self.preview) + 4 + (6 if self.cpa else 0)
 
     @classmethod
     def from_dict(cls, d: dict) -> FeatureSpec:
@@ -71,6 +81,7 @@ class FeatureSpec(NamedTuple):
         the encounter features existed had none)."""
         d = dict(d)
         d.setdefault("encounter", False)
+        d.setdefault("cpa", False)
         d["preview"] = tuple(int(k) for k in d["preview"])
         return cls(**d)
 

@@ -54,6 +54,7 @@ def features(spec: dict, x: np.ndarray, ref_rows: np.ndarray, obstacle: np.ndarr
         spec["obstacle_scale"],
         bool(spec.get("encounter", False)),
         float(spec.get("dt", 0.1)),
+        bool(spec.get("cpa", False)),
         x,
         ref_rows,
         obstacle,

@@ -36,8 +36,8 @@ def rigid(x, ref, obs, a, t):
 def test_body_features_are_invariant_to_rigid_motions_world_features_are_not():
     x, ref, obs = scene()
     x2, ref2, obs2 = rigid(x, ref, obs, 0.7, np.array([3.0, -2.0]))
-    for scale, enc in ((None, False), (1.0, False), (1.0, True), (None, True)):
-        body = features.FeatureSpec(obstacle_scale=scale, encounter=enc)
+    for scale, enc, cpa in ((None, False, False), (1.0, False, False), (1.0, True, False), (None, True, True)):
+        body = features.FeatureSpec(obstacle_scale=scale, encounter=enc, cpa=cpa)
         np.testing.assert_allclose(
             features.features(body, x, ref, obs), features.features(body, x2, ref2, obs2), atol=1e-12
         )
@@ -100,3 +100,37 @@ def test_a_spec_saved_before_the_encounter_features_restores_without_them():
     spec = features.FeatureSpec.from_dict(old)
     assert spec == features.FeatureSpec(encounter=False) and spec.dim == 24
     assert features.FeatureSpec.from_dict(features.FeatureSpec()._asdict()) == features.FeatureSpec()
+
+
+def test_closest_approach_features_match_a_fine_time_grid():
+    """t* and the gap of both closest approaches (the robot coasting; the reference point moving)
+    against the minimum over 200,001 times in [0, T], unweighted, in the body frame."""
+    spec = features.FeatureSpec(preview=(0, 5, 10), obstacle_scale=None, encounter=False, cpa=True, dt=0.1)
+    T = 1.0
+    t = np.linspace(0.0, T, 200_001)
+    for _ in range(5):
+        x, ref, obs = scene()
+        f = np.asarray(features.features(spec, jnp.asarray(x), jnp.asarray(ref), jnp.asarray(obs)))
+        assert f.shape == (spec.dim,) == (features.FeatureSpec(preview=(0, 5, 10), encounter=False).dim + 6,)
+        c, s = np.cos(x[2]), np.sin(x[2])
+        for got, (q, v) in zip(f[-6:].reshape(2, 3), ((x[:2], x[5:7]), (ref[0, :2], ref[0, 3:5]))):
+            gaps = (obs[:2] - q)[None, :] + t[:, None] * (obs[2:] - v)[None, :]
+            k = np.argmin(np.sum(gaps**2, axis=1))
+            g = gaps[k]
+            np.testing.assert_allclose(got[0], t[k] / T, atol=2e-5)
+            np.testing.assert_allclose(got[1:], [c * g[0] + s * g[1], c * g[1] - s * g[0]], atol=1e-4)
+
+
+def test_closest_approach_features_are_weighted_and_numpy_equals_jax():
+    from gpcjax import featuremath
+
+    x, ref, obs = scene()
+    obs[:2] = x[:2] + np.array([0.3, -0.2])
+    w = features.FeatureSpec(cpa=True)
+    raw = w._replace(obstacle_scale=None)
+    fw, fr = (np.asarray(features.features(s, x, ref, obs)) for s in (w, raw))
+    for a in (-6, -3):  # each block of 3 scaled by exp(-|gap|^2 / scale^2) of its own gap
+        gap2 = np.sum(fr[a + 1 : a + 3] ** 2)
+        np.testing.assert_allclose(fw[a : a + 3], np.exp(-gap2) * fr[a : a + 3], rtol=1e-12)
+    np.testing.assert_allclose(featuremath.features(np, *w, x, ref, obs), fw, rtol=1e-13, atol=1e-15)
+    assert features.FeatureSpec.from_dict({**features.FeatureSpec()._asdict(), "cpa": True}) == w
