@@ -10,7 +10,9 @@ split seed 0), so the GPC rows differ only in how the decision is computed:
   variance by each path (exact float64, float32, low rank r), each compiled for the controller
   (:func:`gpcjax.controller.compile_decide`, what ``experiment=timing`` and the default run time);
   against it the same decision jitted with the controller as an argument, and as a policy
-  through ``gpcjax.gpc.gpc_policy``;
+  through ``gpcjax.gpc.gpc_policy``; the mean-only decision once more with numpy arrays in and the
+  torque back as numpy (a robot's loop: the JAX rows above pass device arrays made in advance);
+  and the dispatch floor: a trivial compiled call on the same three arrays;
 * the numpy-only runtime (:mod:`gpcjax.runtime`): mean only and mean + exact variance;
 * our batched JAX MPC at its default (Gauss–Newton, 8 iterations), at 3 and at 20 iterations, and the
   paper's SLSQP MPC, stepped along their own closed loops (``gpcjax.experiments.timing``).
@@ -119,9 +121,21 @@ def main() -> None:
     for k, c in paths.items():
         f, comp = compiled(c, True)
         single.append((f"GPC JAX, mean + variance {k} (compile_decide)", f, obs, comp))
+    f_np = single[0][1]
+    single.append(  # what a robot's loop does: numpy observation in, numpy torque out
+        (
+            "GPC JAX, mean only (compile_decide), numpy arrays in, numpy torque out",
+            lambda *a: np.asarray(f_np(*a)[0]),
+            obs_np,
+            single[0][3],
+        )
+    )
     single.append(
         ("GPC JAX, mean only (jitted decide, controller as an argument)", as_argument(ctrl, False), obs, "first")
     )
+    shapes = [jax.ShapeDtypeStruct(a.shape[1:], a.dtype) for a in obs_np]
+    floor = jax.jit(lambda x, ref, o: x[:2] + o[:2]).lower(*shapes).compile()
+    single.append(("dispatch floor: a trivial compiled call on the same three arrays (no GPC)", floor, obs, None))
     npc = {}
     for k in ("exact", f"lowrank r={args.rank}"):
         f = CACHE / "benchmarks" / f"gpc_{k.split()[0]}.npz"
