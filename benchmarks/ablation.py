@@ -60,6 +60,9 @@ ROWS: dict[str, list[str]] = {
     "dagger_until_collision": ["gpc.dagger_keep=until_collision"],
     # twice the DAgger rounds (the training collisions were still falling at round 3 on every seed)
     "dagger6": ["gpc.dagger_rounds=6"],
+    # the closest point of approach (time, gap in the body frame) to the robot coasting and to the
+    # moving reference point as 6 more GP inputs (`gp.features.cpa`)
+    "cpa": ["gp.features.cpa=true"],
 }
 
 # provenance of finished rows whose runs predate a column (their cells stay empty, never filled in)
@@ -92,6 +95,12 @@ NOTES = {
     "as the default on the training environments' DAgger collisions (last round, env split 8 [5–8] vs 11 [9–14], "
     "trajectory split 11 [8–14] vs 11 [7–11]), not on the held-out columns (medians lower on both splits, "
     "collisions 7 vs 7 in all on the env split, 8 vs 4 on the trajectory split)",
+    "dagger6": "session 9: sweep jobs at commit c01cb44 (BLAS pinned, so equal to standalone runs), two at a time "
+    "with other work on the 2 cores; seed 0 both splits, seed 1 the env split only (its trajectory split was killed "
+    "when the seed-2 job failed at start: `conf/gp/sgpr.yaml` gained a key the already-loaded code did not know), "
+    "seed 2 not run. DAgger training collisions per round, env split: 16 13 8 10 9 10 (seed 0), 22 9 8 7 9 6 (seed "
+    "1); trajectory split 14 11 8 5 8 6 (seed 0): rounds 4-6 do not go on falling (last round 10 / 6 vs 8 / 8 with "
+    "3 rounds). Not adopted (and twice the DAgger time)",
     "encounter_m1024": "stopped before any seed finished: the first fit alone took 1744 s (4 jobs on 2 cores), "
     "over the default run's 15-minute budget",
 }

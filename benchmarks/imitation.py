@@ -9,7 +9,9 @@
 1. **Offline torque error by state class**: the GP mean against the MPC's labels, in sample (the
    training environments' MPC data) and held out, for *tracking* states and *encounter* states
    (robot–obstacle distance below ``--near`` m), with the share of saturated labels
-   (|τ| ≥ 0.9 τ_max) in each class.
+   (|τ| ≥ 0.9 τ_max) in each class and the *gain*: the least-squares slope of the GP's torque on
+   the MPC's (1: the GP reproduces the size of the MPC's actions; below 1: it shrinks them, as a
+   smoother with a large noise variance does to the sharp evasive pulses).
 2. **Are the labels a function of the GP's inputs?** Every encounter state's nearest neighbour
    among the training states of *other* environments, in the GP's own metric (standardised
    inputs divided by the learnt ARD length scales of that torque). If neighbours at a small
@@ -70,10 +72,13 @@ def error_table(model, X, Y, near, tau_max) -> dict[str, dict[str, float]]:
     out = {}
     for name, m in (("tracking", ~near), ("encounter", near)):
         e = mu[m] - Y[m]
+        yc, pc = Y[m] - Y[m].mean(0), mu[m] - mu[m].mean(0)
         out[name] = {
             "share": float(m.mean()),
             "rmse": float(np.sqrt(np.mean(e**2))),
             "saturated": float(np.mean(np.abs(Y[m]) >= 0.9 * tau_max)),
+            # least-squares slope of the GP's torque on the MPC's, per torque: < 1 = shrunk evasions
+            "gain": [float(g) for g in np.sum(yc * pc, 0) / np.sum(yc * yc, 0)],
         }
     return out
 
@@ -205,13 +210,17 @@ def diagnose(run_dir: Path, near_m: float, n_query: int) -> tuple[list[str], dic
         f"MPC horizon {rp.mpc.horizon}, r_du {rp.mpc.r_du}; seed {rp.seed}; "
         f"{len(train)} training / {len(test)} held-out environments; encounter = obstacle within {near_m} m.",
         "",
-        "| data | class | share of states | torque RMSE (N·m) | RMSE / τ_max | saturated labels |",
-        "|---|---|---|---|---|---|",
+        "| data | class | share of states | torque RMSE (N·m) | RMSE / τ_max | saturated labels "
+        "| gain: slope of GP torque on MPC torque (left / right) |",
+        "|---|---|---|---|---|---|---|",
     ]
     for where, err in (("in sample (MPC data)", err_in), ("held out", err_out)):
         for cls, e in err.items():
             rel = e["rmse"] / tau
-            lines.append(f"| {where} | {cls} | {e['share']:.3f} | {e['rmse']:.4f} | {rel:.3f} | {e['saturated']:.3f} |")
+            gain = " / ".join(f"{g:.2f}" for g in e["gain"])
+            lines.append(
+                f"| {where} | {cls} | {e['share']:.3f} | {e['rmse']:.4f} | {rel:.3f} | {e['saturated']:.3f} | {gain} |"
+            )
     lines += [
         "",
         "Nearest training state of another environment (GP metric), both torques pooled:",
