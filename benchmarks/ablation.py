@@ -101,6 +101,12 @@ NOTES = {
     "seed 2 not run. DAgger training collisions per round, env split: 16 13 8 10 9 10 (seed 0), 22 9 8 7 9 6 (seed "
     "1); trajectory split 14 11 8 5 8 6 (seed 0): rounds 4-6 do not go on falling (last round 10 / 6 vs 8 / 8 with "
     "3 rounds). Not adopted (and twice the DAgger time)",
+    "cpa": "session 9: sweep jobs at commit f887ec1 (the features commit), two at a time with other "
+    "work on the 2 cores; adopted as the default on the training environments' DAgger collisions: last round, env "
+    "split 6 [4–10] vs 8 [5–8] (`dagger_until_collision`), trajectory split 7 [5–9] vs 11 [8–14]; the first fit's "
+    "(round 1) 11 [9–16] vs 22 [16–23] on the env split, 16 [16–16] vs 14 [14–15] on the trajectory split. Held out "
+    "(not used for the choice): GPC collisions 5 vs 7 (env) and 3 vs 8 (trajectory) in all; medians 1.11 vs 1.13 "
+    "(env), 1.20 vs 1.14 (trajectory); env p90 worse (1.73 vs 1.45)",
     "encounter_m1024": "stopped before any seed finished: the first fit alone took 1744 s (4 jobs on 2 cores), "
     "over the default run's 15-minute budget",
 }

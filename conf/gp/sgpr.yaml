@@ -21,5 +21,6 @@ features:
   obstacle_scale: 1.0     # metres: weight obstacle features by exp(-(d/scale)^2); null = raw
   encounter: true         # + the obstacle predicted (eq:pred) at each preview time, relative to the
                           #   reference point and to the robot coasting (4 per preview offset)
-  cpa: false              # + the closest approach over the preview (time, gap in the frame) to the
-                          #   robot coasting and to the moving reference point (6)
+  cpa: true               # + the closest approach over the preview (time, gap in the frame) to the
+                          #   robot coasting and to the moving reference point (6); chosen in
+                          #   benchmarks/results/ablation.md (row cpa: fewer DAgger training collisions)
