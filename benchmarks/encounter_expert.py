@@ -23,16 +23,10 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from imitation import RESULTS, load_run, states  # noqa: E402
+from imitation import RESULTS, gain, load_run, states  # noqa: E402
 
 from gpcjax.gp import fit as gpfit  # noqa: E402
 from gpcjax.runio import write_text  # noqa: E402
-
-
-def gain(pred: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Least-squares slope of ``pred`` on ``y`` per column (n, o) → (o,)."""
-    yc, pc = y - y.mean(0), pred - pred.mean(0)
-    return np.sum(yc * pc, 0) / np.sum(yc * yc, 0)
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -53,11 +53,13 @@ def noisy_mpc_policy(mp: mpc.MPCParams, sigma: float, rho: float, seed: int) -> 
     return sim.Policy(init=init, apply=apply)
 
 
-def closed_loops(policy: sim.Policy, robot, cp, envs: scenarios.Envs, spm: sim.SimParams) -> dict[str, np.ndarray]:
+def closed_loops(
+    policy: sim.Policy, robot, cp, envs: scenarios.Envs, spm: sim.SimParams, collision_radius: float
+) -> dict[str, np.ndarray]:
     B = dataset.DatasetSpec.block  # blocks as in the data set: the same bits on any number of devices
     run = lambda robot, cost, e: sim.rollout(policy, (robot, cost), e, robot, cost, spm, B)  # noqa: E731
     rec = devices.run_split(run, (robot, cp), (envs,), envs.n_envs, B)
-    return {k: np.asarray(v) for k, v in sim.summarize(rec, scenarios.ScenarioParams().collision_radius).items()}
+    return {k: np.asarray(v) for k, v in sim.summarize(rec, collision_radius).items()}
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -78,11 +80,11 @@ def main(argv: list[str] | None = None) -> None:
     envs = scenarios.make_envs(sp, robot)
     rows = []
     t0 = time.perf_counter()
-    nominal = closed_loops(noisy_mpc_policy(mp, 0.0, args.rho, args.seed), robot, cp, envs, spm)
+    nominal = closed_loops(noisy_mpc_policy(mp, 0.0, args.rho, args.seed), robot, cp, envs, spm, sp.collision_radius)
     print(f"nominal MPC: {time.perf_counter() - t0:.0f} s, {int(nominal['collision'].sum())} collisions", flush=True)
     for s in sigmas:
         t0 = time.perf_counter()
-        r = closed_loops(noisy_mpc_policy(mp, s, args.rho, args.seed), robot, cp, envs, spm)
+        r = closed_loops(noisy_mpc_policy(mp, s, args.rho, args.seed), robot, cp, envs, spm, sp.collision_radius)
         ratio = r["total_cost"] / nominal["total_cost"]
         rows.append((s, ratio, r))
         print(

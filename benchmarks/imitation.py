@@ -67,18 +67,23 @@ def states(ds: dataset.Dataset, spec: features.FeatureSpec, rows: np.ndarray):
     return X, Y, d, env
 
 
+def gain(pred: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Least-squares slope of ``pred`` on ``y`` per column (n, o) → (o,): 1 = the size of the MPC's
+    actions, below 1 = shrunk (as a smoother with a large noise variance shrinks evasive pulses)."""
+    yc, pc = y - y.mean(0), pred - pred.mean(0)
+    return np.sum(yc * pc, 0) / np.sum(yc * yc, 0)
+
+
 def error_table(model, X, Y, near, tau_max) -> dict[str, dict[str, float]]:
     mu = np.asarray(gpfit.predict(model, X)[0])
     out = {}
     for name, m in (("tracking", ~near), ("encounter", near)):
         e = mu[m] - Y[m]
-        yc, pc = Y[m] - Y[m].mean(0), mu[m] - mu[m].mean(0)
         out[name] = {
             "share": float(m.mean()),
             "rmse": float(np.sqrt(np.mean(e**2))),
             "saturated": float(np.mean(np.abs(Y[m]) >= 0.9 * tau_max)),
-            # least-squares slope of the GP's torque on the MPC's, per torque: < 1 = shrunk evasions
-            "gain": [float(g) for g in np.sum(yc * pc, 0) / np.sum(yc * yc, 0)],
+            "gain": [float(g) for g in gain(mu[m], Y[m])],
         }
     return out
 
