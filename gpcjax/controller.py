@@ -218,14 +218,99 @@ def predict(c: Controller, f: Array, with_variance: bool = True) -> tuple[Array,
     return mean, var * c.y_std**2
 
 
-def decide(c: Controller, x: Array, ref_rows: Array, obstacle: Array, with_variance: bool = True):
+def decide(c: Controller | Gated, x: Array, ref_rows: Array, obstacle: Array, with_variance: bool = True):
     """One GPC decision: ``(tau (2,), variance (2,) or None)`` from the robot state ``x`` (10,),
-    the reference rows from now on ``ref_rows`` (P+1, 8) and the obstacle state (4,)."""
-    mean, var = predict(c, features.features(c.spec, x, ref_rows, obstacle), with_variance)
+    the reference rows from now on ``ref_rows`` (P+1, 8) and the obstacle state (4,). A
+    :class:`Gated` controller blends its two GPs by the robot–obstacle distance."""
+    f = features.features(c.spec, x, ref_rows, obstacle)
+    if isinstance(c, Gated):
+        mean, var = predict_gated(c, f, jnp.linalg.norm(x[:2] - obstacle[:2]), with_variance)
+    else:
+        mean, var = predict(c, f, with_variance)
     return jnp.clip(mean, -c.tau_max, c.tau_max), var
 
 
-def compile_decide(c: Controller, with_variance: bool = True, ref_rows: int | None = None):
+# --------------------------------------------------------------------------- gated by proximity
+
+
+@dataclasses.dataclass(frozen=True)
+class Gated:
+    """Two controllers on the same features, blended by the robot–obstacle distance ``d`` (a
+    pytree; ``radius`` and ``width`` static): ``far`` is fitted on every state, ``near`` on the
+    encounter states alone (``d < radius + width``), with its own length scales and noise, so the
+    sharp evasive torques are not smoothed to the tracking states' noise level. The mean is
+    ``(1 − g) μ_far + g μ_near`` with the compact weight :func:`gate` ``g(d)``, and the variance
+    that of the mixture, ``(1 − g) σ²_far + g σ²_near + g (1 − g) (μ_near − μ_far)²``. Where
+    ``g`` is 0 or 1 only one GP is evaluated (one branch of a ``lax.switch``; under ``vmap``
+    both are, and the unused one is discarded)."""
+
+    far: Controller
+    near: Controller
+    radius: float
+    width: float
+
+    @property
+    def spec(self) -> features.FeatureSpec:
+        return self.far.spec
+
+    @property
+    def tau_max(self) -> float:
+        return self.far.tau_max
+
+    @property
+    def input_dim(self) -> int:
+        return self.far.input_dim
+
+
+jax.tree_util.register_dataclass(Gated, data_fields=["far", "near"], meta_fields=["radius", "width"])
+
+
+def gated(far: Controller, near: Controller, radius: float, width: float) -> Gated:
+    """:class:`Gated` after checking that the two controllers fit together."""
+    if far.spec != near.spec:
+        raise ValueError(f"gated controller: the two GPs' features differ: {far.spec} vs {near.spec}")
+    if far.tau_max != near.tau_max or far.variance != near.variance:
+        raise ValueError("gated controller: the two controllers' tau_max or variance path differ")
+    if not radius > 0 or not 0 < width <= radius:
+        raise ValueError(f"gated controller: need radius > 0 and 0 < width <= radius, got {radius}, {width}")
+    return Gated(far=far, near=near, radius=float(radius), width=float(width))
+
+
+def gate(d: Array, radius: float, width: float) -> Array:
+    """Weight of the near GP at robot–obstacle distance ``d`` (m), any shape: 1 for
+    ``d ≤ radius − width``, 0 for ``d ≥ radius + width``, the smoothstep ``3s² − 2s³`` between
+    (continuous with its derivative)."""
+    s = jnp.clip((radius + width - d) / (2.0 * width), 0.0, 1.0)
+    return s * s * (3.0 - 2.0 * s)
+
+
+def predict_gated(c: Gated, f: Array, d: Array, with_variance: bool = True) -> tuple[Array, Array | None]:
+    """:func:`predict` of a :class:`Gated` controller at features ``f`` (d,) and robot–obstacle
+    distance ``d`` (scalar)."""
+    g = gate(d, c.radius, c.width)
+
+    def one(ctrl):
+        return lambda _: _as_pair(predict(ctrl, f, with_variance))
+
+    def both(_):
+        mf, vf = predict(c.far, f, with_variance)
+        mn, vn = predict(c.near, f, with_variance)
+        mean = (1.0 - g) * mf + g * mn
+        if not with_variance:
+            return mean, jnp.zeros_like(mean)
+        return mean, (1.0 - g) * vf + g * vn + g * (1.0 - g) * (mn - mf) ** 2
+
+    idx = (g > 0.0).astype(jnp.int32) + (g >= 1.0).astype(jnp.int32)
+    mean, var = jax.lax.switch(idx, [one(c.far), both, one(c.near)], None)
+    return mean, (var if with_variance else None)
+
+
+def _as_pair(mv: tuple[Array, Array | None]) -> tuple[Array, Array]:
+    mean, var = mv
+    return mean, (jnp.zeros_like(mean) if var is None else var)
+
+
+def compile_decide(c: Controller | Gated, with_variance: bool = True, ref_rows: int | None = None):
     """:func:`decide` of this one controller compiled ahead of time, for a control loop:
     ``f(x (10,), ref_rows (R, 8), obstacle (4,)) -> (tau (2,), variance (2,) or None)``.
 
@@ -237,7 +322,8 @@ def compile_decide(c: Controller, with_variance: bool = True, ref_rows: int | No
     R = c.spec.max_preview + 1 if ref_rows is None else int(ref_rows)
     if R < c.spec.max_preview + 1:
         raise ValueError(f"compile_decide: ref_rows={R} < the features' preview + 1 = {c.spec.max_preview + 1}")
-    shapes = [jax.ShapeDtypeStruct(s, c.x_mean.dtype) for s in ((10,), (R, 8), (4,))]
+    dtype = jax.tree.leaves(c)[0].dtype
+    shapes = [jax.ShapeDtypeStruct(s, dtype) for s in ((10,), (R, 8), (4,))]
     return jax.jit(lambda x, ref, ob: decide(c, x, ref, ob, with_variance)).lower(*shapes).compile()
 
 

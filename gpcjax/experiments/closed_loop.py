@@ -178,7 +178,8 @@ def train_gpc(
         train_envs = scenarios.take(envs_all, train)
         for r in range(1, R + 1):
             t0 = time.perf_counter()
-            Xa, Ya, summ, Fa = aggregate(rp, model, train_envs, feat, fit_cfg.focus_radius, gp_params.dagger_keep)
+            Xa, Ya, summ, da = aggregate(rp, make_controller(rp, model, feat), train_envs, gp_params.dagger_keep)
+            Fa = da < fit_cfg.focus_radius  # as dataset.focus_rows, from the same distances
             X, Y, F = np.concatenate([X, Xa]), np.concatenate([Y, Ya]), np.concatenate([F, Fa])
             out[f"dagger_{r}_train_collisions"] = int(summ["collision"].sum())
             out[f"dagger_{r}_train_cost"] = float(summ["total_cost"].sum())
@@ -299,18 +300,17 @@ def keep_until_collision(dist: np.ndarray, radius: float) -> np.ndarray:
 
 def aggregate(
     rp,
-    model: gpfit.GPModel,
+    ctrl: controller.Controller | controller.Gated,
     envs: scenarios.Envs,
-    feat: features.FeatureSpec,
-    focus_radius: float = 1.5,
     keep: str = "all",
 ) -> tuple[np.ndarray, np.ndarray, dict, np.ndarray]:
-    """One DAgger round's data: the GPC in closed loop on ``envs`` with the MPC deciding in its
-    shadow; returns features of the visited states (n, d), the MPC's torques there (n, 2)
+    """One DAgger round's data: the GPC ``ctrl`` in closed loop on ``envs`` with the MPC deciding
+    in its shadow; returns features of the visited states (n, d), the MPC's torques there (n, 2)
     (rows with a non-finite value dropped; with ``keep="until_collision"`` also every state after
     an environment's first collision, :func:`keep_until_collision`), the rollouts' summary
-    (collisions, cost) and which rows have the obstacle within ``focus_radius`` m (n,)."""
-    params = gpc.ShadowParams(gp=make_controller(rp, model, feat), mpc=(rp.robot, rp.cost))
+    (collisions, cost) and the robot–obstacle distance of each row (n,)."""
+    feat = ctrl.spec
+    params = gpc.ShadowParams(gp=ctrl, mpc=(rp.robot, rp.cost))
     spm = sim_params(rp, feat)
     policy = gpc.shadow_policy(rp.mpc)
     B = dataset.DatasetSpec.block  # blocks as in the data set: the same bits on any number of devices
@@ -325,9 +325,8 @@ def aggregate(
         ok &= keep_until_collision(dist, rp.scenario.collision_radius).ravel()
     elif keep != "all":
         raise ValueError(f"gpc.dagger_keep: must be one of {list(gpc.DAGGER_KEEP)}, got {keep!r}")
-    near = dist.ravel() < focus_radius  # as dataset.near_obstacle, from the same distances
     summ = {k: np.asarray(v) for k, v in sim.summarize(rec, rp.scenario.collision_radius).items()}
-    return X[ok], Y[ok], summ, near[ok]
+    return X[ok], Y[ok], summ, dist.ravel()[ok]
 
 
 def row(envs: scenarios.Envs, i: int) -> scenarios.Envs:
