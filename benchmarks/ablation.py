@@ -63,6 +63,12 @@ ROWS: dict[str, list[str]] = {
     # the closest point of approach (time, gap in the body frame) to the robot coasting and to the
     # moving reference point as 6 more GP inputs (`gp.features.cpa`)
     "cpa": ["gp.features.cpa=true"],
+    # the expert's collision term (eq:jc) less steep: k = 6 / 10 per metre instead of 20, so the MPC
+    # feels the obstacle from farther away and evades earlier and more gently (the closed loops of
+    # both controllers are scored with the same cost; `benchmarks/collision_steepness.py` scores the
+    # experts under the k = 20 cost too)
+    "k6": ["cost.k=6"],
+    "k10": ["cost.k=10"],
 }
 
 # provenance of finished rows whose runs predate a column (their cells stay empty, never filled in)
