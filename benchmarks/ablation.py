@@ -113,6 +113,16 @@ NOTES = {
     "(round 1) 11 [9–16] vs 22 [16–23] on the env split, 16 [16–16] vs 14 [14–15] on the trajectory split. Held out "
     "(not used for the choice): GPC collisions 5 vs 7 (env) and 3 vs 8 (trajectory) in all; medians 1.11 vs 1.13 "
     "(env), 1.20 vs 1.14 (trajectory); env p90 worse (1.73 vs 1.45)",
+    "k6": "session 10: sweep jobs at commit 07f63ae, two at a time on the 2 cores (seed 0's env split reused the "
+    "cache of a standalone run of the same settings). The MPC columns are under the row's own cost (k = 6); under "
+    "the k = 20 cost the same MPC trajectories cost 686 per environment (k = 20's MPC: 466), tracking RMSE 0.379 vs "
+    "0.287 m, 0 collisions, closest 0.533 m (`collision_steepness.md`). Rescored under the k = 20 cost the env "
+    "split's GPC/MPC medians are 1.038 / 1.008 / 1.220 (seeds 0 / 1 / 2) and over the k = 20 MPC 1.776 / 1.877 / "
+    "2.048 (`rescore.md`). DAgger training collisions per round, env split: 5 5 1 (seed 0). Not adopted as the "
+    "default (the expert is worse at the k = 20 task); `cost=soft`",
+    "k10": "session 10: sweep jobs at commit 07f63ae, two at a time on the 2 cores. MPC columns under k = 10; under "
+    "the k = 20 cost 577 per environment (k = 20: 466), tracking RMSE 0.341 m, closest 0.574 m "
+    "(`collision_steepness.md`). Env split rescored under k = 20: see `rescore.md`. Not adopted",
     "encounter_m1024": "stopped before any seed finished: the first fit alone took 1744 s (4 jobs on 2 cores), "
     "over the default run's 15-minute budget",
 }
