@@ -17,7 +17,6 @@ def test_defaults_match_dataclass_defaults():
     assert rp.scenario.n_steps == 400 and len(rp.scenario.trajectories) == 10
 
 
-
 def test_soft_cost_changes_only_the_collision_steepness():
     paper, soft = parse(composed()).cost, parse(composed("cost=soft")).cost
     assert paper.k == 20.0 and soft.k == 6.0
