@@ -16,7 +16,16 @@ from conftest import COMPARED, comparable, smoke_command
 def run_until(cmd, env, marker: str | None, sig: int, log: Path) -> int:
     """Run ``cmd``; once a line of its output contains ``marker``, send ``sig``. Returns the exit code."""
     with log.open("w") as out:
-        p = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        # a shell's background job (`cmd &` without job control) ignores SIGINT, and a Python started
+        # with SIGINT ignored never raises KeyboardInterrupt: give the run the default disposition
+        p = subprocess.Popen(
+            cmd,
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+        )
         sent = False
         t0 = time.monotonic()
         for line in p.stdout:
