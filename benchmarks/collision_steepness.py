@@ -39,8 +39,10 @@ def rescored(cp: CostParams, x: np.ndarray, ref: np.ndarray, obstacle: np.ndarra
     """(E,) the running cost of ``cp`` summed over the steps of states ``x`` (E, T, 10), reference
     rows ``ref`` (E, T, 8) and obstacles (E, T, 4) (a data set stores no reference row for its
     final state, so sums here leave the final state out)."""
-    f = jax.jit(jax.vmap(jax.vmap(lambda a, r, o: running_cost(cp, a, r, o))))
-    return np.asarray(f(x, ref, obstacle[..., :2])).sum(axis=1)
+    return np.asarray(_costs(cp, x, ref, obstacle[..., :2])).sum(axis=1)
+
+
+_costs = jax.jit(jax.vmap(jax.vmap(running_cost, (None, 0, 0, 0)), (None, 0, 0, 0)))  # cp traced: one compile
 
 
 def ds_rescored(ds: dataset.Dataset, cp: CostParams, rows=slice(None)) -> np.ndarray:
@@ -52,8 +54,7 @@ def expert_row(ds: dataset.Dataset, cp: CostParams, paper: CostParams, tau_max: 
     own = ds_rescored(ds, cp)
     if not np.allclose(own, ds.cost.sum(axis=1), rtol=1e-9):  # the rescoring reproduces the record
         raise AssertionError("rescoring under the data set's own cost does not reproduce its recorded costs")
-    d = np.linalg.norm(ds.x[..., :2] - ds.obstacle[..., :2], axis=-1)  # (E, T)
-    near = d < NEAR
+    near = dataset.near_obstacle(ds.x, ds.obstacle, NEAR).reshape(ds.x.shape[:2])  # (E, T)
     dtau = np.abs(np.diff(ds.tau, axis=1)).max(axis=-1) / tau_max  # (E, T-1), the larger wheel's
     sat = (np.abs(ds.tau) >= 0.9 * tau_max).any(axis=-1)  # (E, T)
     return {
@@ -66,7 +67,6 @@ def expert_row(ds: dataset.Dataset, cp: CostParams, paper: CostParams, tau_max: 
         "dtau_far": float(dtau[~near[:, 1:]].mean()),
         "sat_near": float(sat[near].mean()),
         "sat_far": float(sat[~near].mean()),
-        "near_share": float(near.mean()),
         "converged": float(ds.converged.mean()),
     }
 

@@ -13,7 +13,7 @@ gain of both GPs (``benchmarks/imitation.py``'s slope). The run's own DAgger mod
 reference row. Judge on the training environments; the held-out columns are for information.
 
 ``python benchmarks/gated.py RUN_DIR [--radius 1.5] [--width 0.25] [--rounds 3]`` (the run's
-first fit must be in its cache). ~20 min on the 2-core CPU.
+first fit is reused from its cache, or refitted where the code has changed since). ~20 min on the 2-core CPU.
 """
 
 from __future__ import annotations
@@ -28,25 +28,11 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from imitation import gain, load_run  # noqa: E402
+from imitation import gain, load_run, states  # noqa: E402
 
-from gpcjax import controller, dataset, gpc, scenarios, sim  # noqa: E402
+from gpcjax import controller, gpc, scenarios, sim  # noqa: E402
 from gpcjax.experiments import closed_loop, pipeline  # noqa: E402
-from gpcjax.gp import checkpoint  # noqa: E402
 from gpcjax.gp import fit as gpfit  # noqa: E402
-
-
-def first_fit(cache_dir: Path, train: np.ndarray, spec) -> gpfit.GPModel:
-    """The run's cached first fit: a model of these training rows and features without DAgger."""
-    want = json.loads(json.dumps(spec._asdict()))
-    for p in sorted((cache_dir / "gp").glob("*")):
-        if not (p / checkpoint.CONFIG_NAME).exists():
-            continue
-        model, cfg = checkpoint.restore(p)
-        mat = cfg["metadata"]["material"]
-        if "dagger" not in mat and mat["rows"] == train.tolist() and mat["features"] == want:
-            return model
-    raise SystemExit(f"no cached first fit for these training rows under {cache_dir / 'gp'}: run the pipeline first")
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -58,7 +44,11 @@ def main(argv: list[str] | None = None) -> None:
     args = ap.parse_args(argv)
     rp, ctrl_d, model_d, ds, train, test = load_run(args.run_dir)
     feat, cfg = ctrl_d.spec, rp.gp
-    far_m = first_fit(rp.cache_dir, train, feat)
+    X, Y, D, _ = states(ds, feat, train)
+    Xte, Yte, Dte, _ = states(ds, feat, test)
+    # the run's first fit, as the pipeline makes it (reused from the cache when the code is the run's)
+    ds_key = Path(json.loads((args.run_dir / "dataset.json").read_text())["path"]).name
+    far_m, _ = closed_loop.fit_gp(rp.cache_dir, ds_key, X, Y, cfg, feat, train, focus=D < cfg.focus_radius)
     envs_all = pipeline.build_envs(rp)
     sets = (("train", scenarios.take(envs_all, train), train), ("held out", scenarios.take(envs_all, test), test))
     spm = closed_loop.sim_params(rp, feat)
@@ -75,23 +65,17 @@ def main(argv: list[str] | None = None) -> None:
             )
         print(f"{label}: " + " | ".join(out), flush=True)
 
-    def dist(rows):
-        return np.linalg.norm(ds.x[rows, :, :2] - ds.obstacle[rows, :, :2], axis=-1).ravel()
-
     def make(far, near):
         ctrls = [controller.from_model(m, feat, rp.tau_max) for m in (far, near)]
         return controller.gated(*ctrls, args.radius, args.width)
 
-    X, Y = dataset.training_arrays(ds, feat, train)
-    D = dist(train)
     evaluate(controller.from_model(far_m, feat, rp.tau_max), "far GP alone (the run's first fit)")
     sel = D < args.radius + args.width
     t0 = time.perf_counter()
     near_m, _ = gpfit.fit(X[sel], Y[sel], cfg)
     noise = gpfit.hyperparameters(near_m)["noise"]
     print(f"near GP on {sel.sum()} states: {time.perf_counter() - t0:.0f} s, noise {noise}", flush=True)
-    Xte, Yte = dataset.training_arrays(ds, feat, test)
-    for name, XX, YY, DD in (("in sample", X, Y, D), ("held out", Xte, Yte, dist(test))):
+    for name, XX, YY, DD in (("in sample", X, Y, D), ("held out", Xte, Yte, Dte)):
         e = DD < 1.5
         g = [gain(np.asarray(gpfit.predict(m, XX[e])[0]), YY[e]) for m in (far_m, near_m)]
         print(f"encounter gain {name}: far {g[0].round(2)}, near {g[1].round(2)}", flush=True)
