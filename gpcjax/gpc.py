@@ -12,7 +12,10 @@
   the GPC is rolled out over ``lookahead`` steps with the prediction model (the MPC's
   ``dynamics.step``, the obstacle at constant velocity, ``eq:pred``), and the MPC decides when
   the predicted running cost anywhere ahead crosses the threshold — before the encounter, not
-  once the robot is in it.
+  once the robot is in it. With ``lookahead_cost="collision"`` only the predicted collision term
+  ``J_c`` (``eq:jc``) is checked ahead, the current state keeps the paper's full ``C_g``: the
+  look-ahead then guards against a predicted encounter without also handing over wherever the
+  GPC's predicted tracking error grows.
 * :func:`shadow_policy`: the GPC drives and the MPC labels every visited state (DAgger).
 
 Under ``vmap`` both branches of the supervisor are evaluated (a ``select``), so batched runs do
@@ -32,13 +35,14 @@ import numpy as np
 
 from gpcjax import controller, dynamics, mpc
 from gpcjax.controller import Controller
-from gpcjax.cost import running_cost
+from gpcjax.cost import collision_cost, running_cost
 from gpcjax.sim import Observation, Policy
 
 Array = jax.Array
 
 
 DAGGER_KEEP = ("all", "until_collision")
+LOOKAHEAD_COSTS = ("running", "collision")
 
 
 @dataclass(frozen=True)
@@ -58,15 +62,18 @@ class GPCParams:
     has driven through the obstacle; those states teach nothing a good policy meets, and their
     labels cost the sparse GP capacity). ``lookahead``: steps of the
     look-ahead supervisor (:func:`lookahead_supervisor_policy`), evaluated beside the paper's
-    rule (0: not evaluated). ``switch_quantile``: if set, α is not taken from ``alpha`` but
-    derived from the training data (:func:`switch_alpha`): the threshold ``μ_m − α σ_m`` becomes
-    the ``switch_quantile``-quantile of the MPC's running costs there.
+    rule (0: not evaluated); ``lookahead_cost``: what it checks ahead (:data:`LOOKAHEAD_COSTS`):
+    the ``running`` cost ``J_x + J_c`` or the ``collision`` term ``J_c`` alone.
+    ``switch_quantile``: if set, α is not taken from ``alpha`` but derived from the training data
+    (:func:`switch_alpha`): the threshold ``μ_m − α σ_m`` becomes the ``switch_quantile``-quantile
+    of the MPC's running costs there.
     """
 
     alpha: float = 0.0
     switch_quantile: float | None = None
     std_gate: float | None = None
     lookahead: int = 10
+    lookahead_cost: str = "running"
     variance: str = "exact"
     variance_rank: int = 32
     split: str = "env"
@@ -146,11 +153,13 @@ def _both(p, mpc_pol: Policy, mp: mpc.MPCParams, state, obs, with_variance: bool
 
 
 @cache
-def supervisor_policy(mp: mpc.MPCParams, lookahead: int = 0) -> Policy:
+def supervisor_policy(mp: mpc.MPCParams, lookahead: int = 0, lookahead_cost: str = "running") -> Policy:
     """The switching supervisor over the MPC and the GPC; info: ``use_gpc``, ``c_g``, ``var``,
-    ``tau_mpc``. ``lookahead > 0``: the rule applies to the largest of ``C_g`` and the running
-    costs of the GPC's predicted rollout over that many steps (:func:`predicted_costs`; info
-    adds ``c_ahead``); 0 is the paper's rule on ``C_g`` alone."""
+    ``tau_mpc``. ``lookahead > 0``: the rule applies to the largest of ``C_g`` and the
+    ``lookahead_cost`` costs (:data:`LOOKAHEAD_COSTS`) of the GPC's predicted rollout over that
+    many steps (:func:`predicted_costs`; info adds ``c_ahead``); 0 is the paper's rule on ``C_g``
+    alone."""
+    _check_lookahead_cost(lookahead_cost)
     mpc_pol = mpc.mpc_policy(mp)
 
     def init(p: SupervisorParams, obs):
@@ -161,7 +170,8 @@ def supervisor_policy(mp: mpc.MPCParams, lookahead: int = 0) -> Policy:
         extra = {}
         c_rule = c_g
         if lookahead > 0:
-            c_rule = extra["c_ahead"] = jnp.maximum(c_g, jnp.max(predicted_costs(p, mp, obs, lookahead)))
+            ahead = predicted_costs(p, mp, obs, lookahead, lookahead_cost)
+            c_rule = extra["c_ahead"] = jnp.maximum(c_g, jnp.max(ahead))
         tau_g, var, tau_m, state_g, state_m = _both(p, mpc_pol, mp, state, obs)
         use_gpc = (c_rule < p.mu_m - p.alpha * p.sigma_m) & (jnp.sqrt(jnp.max(var)) <= p.std_gate)
         tau = jnp.where(use_gpc, tau_g, tau_m)
@@ -171,11 +181,21 @@ def supervisor_policy(mp: mpc.MPCParams, lookahead: int = 0) -> Policy:
     return Policy(init=init, apply=apply)
 
 
-def predicted_costs(p: SupervisorParams, mp: mpc.MPCParams, obs: Observation, steps: int) -> Array:
-    """Running costs (steps,) of the GPC rolled out ``steps`` steps from ``obs`` with the
-    prediction model: the GPC decides at each predicted state (mean only) on the reference
-    preview from there and the obstacle predicted at constant velocity (``eq:pred``, delay δ).
-    Preview rows past the observed ones repeat the last (the scenario's padding does the same)."""
+def _check_lookahead_cost(which: str) -> None:
+    if which not in LOOKAHEAD_COSTS:
+        raise ValueError(f"gpc.lookahead_cost: must be one of {list(LOOKAHEAD_COSTS)}, got {which!r}")
+
+
+def predicted_costs(
+    p: SupervisorParams, mp: mpc.MPCParams, obs: Observation, steps: int, which: str = "running"
+) -> Array:
+    """Costs (steps,) of the GPC rolled out ``steps`` steps from ``obs`` with the prediction
+    model: the GPC decides at each predicted state (mean only) on the reference preview from
+    there and the obstacle predicted at constant velocity (``eq:pred``, delay δ). ``which``
+    (:data:`LOOKAHEAD_COSTS`): the ``running`` cost ``J_x + J_c`` of each predicted state or its
+    ``collision`` term ``J_c`` alone. Preview rows past the observed ones repeat the last (the
+    scenario's padding does the same)."""
+    _check_lookahead_cost(which)
     robot, cost = p.mpc
     P = p.gp.spec.max_preview
     ref = jnp.concatenate([obs.ref, jnp.repeat(obs.ref[-1:], steps + 1, axis=0)])
@@ -187,23 +207,25 @@ def predicted_costs(p: SupervisorParams, mp: mpc.MPCParams, obs: Observation, st
         ob = jnp.concatenate([pos[i], obs.obstacle[2:4]])
         tau, _ = controller.decide(p.gp, x, rows, ob, False)
         xn = dynamics.step(robot, x, tau, mp.dt)
+        if which == "collision":
+            return xn, collision_cost(cost, xn, pos[i + 1])
         return xn, running_cost(cost, xn, ref[i + 1], pos[i + 1])
 
     return jax.lax.scan(body, obs.x, jnp.arange(steps))[1]
 
 
-def lookahead_supervisor_policy(mp: mpc.MPCParams, steps: int) -> Policy:
+def lookahead_supervisor_policy(mp: mpc.MPCParams, steps: int, cost: str = "running") -> Policy:
     """The switching rule over the GPC's predicted future: the GPC is in control while the running
-    cost now (``eq:cg``) and at every one of the next ``steps`` predicted states
-    (:func:`predicted_costs`) stays below ``μ_m − α σ_m`` (and the variance gate holds);
-    :func:`supervisor_policy` with ``lookahead=steps``."""
+    cost now (``eq:cg``) and the ``cost`` (:data:`LOOKAHEAD_COSTS`) at every one of the next
+    ``steps`` predicted states (:func:`predicted_costs`) stay below ``μ_m − α σ_m`` (and the
+    variance gate holds); :func:`supervisor_policy` with ``lookahead=steps``."""
     if steps < 1:
         raise ValueError(f"gpc.lookahead: the look-ahead supervisor needs >= 1 step, got {steps}")
-    return supervisor_policy(mp, steps)
+    return supervisor_policy(mp, steps, cost)
 
 
 @cache
-def lookahead_check_policy(mp: mpc.MPCParams, steps: int) -> Policy:
+def lookahead_check_policy(mp: mpc.MPCParams, steps: int, cost: str = "running") -> Policy:
     """The look-ahead supervisor's cost on a GPC step, for timing: the GPC decides (mean + the
     configured variance, for the gate) and checks its predicted future; ``params``: a
     :class:`SupervisorParams`; info: ``c_ahead``."""
@@ -213,7 +235,7 @@ def lookahead_check_policy(mp: mpc.MPCParams, steps: int) -> Policy:
 
     def apply(p: SupervisorParams, state, obs):
         tau, _ = _decide(p.gp, obs)
-        return tau, state, {"c_ahead": jnp.max(predicted_costs(p, mp, obs, steps))}
+        return tau, state, {"c_ahead": jnp.max(predicted_costs(p, mp, obs, steps, cost))}
 
     return Policy(init=init, apply=apply)
 

@@ -142,9 +142,10 @@ def test_fit_starts_from_given_hyperparameters(setup, kind):
 
 
 def test_predicted_costs_equal_an_explicit_rollout(setup):
-    """The look-ahead's prediction against a plain Python loop over the public pieces."""
+    """The look-ahead's prediction (either cost it checks) against a plain Python loop over the
+    public pieces."""
     from gpcjax import dynamics
-    from gpcjax.cost import running_cost
+    from gpcjax.cost import collision_cost, running_cost
 
     envs, robot, cp, spm, _, model = setup
     p = sup_params(model, robot, cp, alpha=0.0)
@@ -152,9 +153,10 @@ def test_predicted_costs_equal_an_explicit_rollout(setup):
     obs = sim.observe(env, env.x0, jnp.asarray(3), spm.preview)
     steps = 6
     got = np.asarray(gpc.predicted_costs(p, MP, obs, steps))
+    got_c = np.asarray(gpc.predicted_costs(p, MP, obs, steps, "collision"))
     x, ref = obs.x, np.asarray(obs.ref)
     ref = np.concatenate([ref, np.repeat(ref[-1:], steps + 1, axis=0)])
-    want = []
+    want, want_c = [], []
     for i in range(steps):
         pos = np.asarray(obs.obstacle[:2]) + i * MP.dt * np.asarray(obs.obstacle[2:])
         ob = jnp.asarray(np.concatenate([pos, np.asarray(obs.obstacle[2:])]))
@@ -162,12 +164,22 @@ def test_predicted_costs_equal_an_explicit_rollout(setup):
         x = dynamics.step(robot, x, tau, MP.dt)
         nxt = np.asarray(obs.obstacle[:2]) + (i + 1) * MP.dt * np.asarray(obs.obstacle[2:])
         want.append(float(running_cost(cp, x, jnp.asarray(ref[i + 1]), jnp.asarray(nxt))))
+        want_c.append(float(collision_cost(cp, x, jnp.asarray(nxt))))
     np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(got_c, want_c, rtol=1e-12, atol=1e-12)
+    assert (got_c < got).all() and (got_c > 0).all()
+    with pytest.raises(ValueError, match="gpc.lookahead_cost"):
+        gpc.predicted_costs(p, MP, obs, steps, "tracking")
 
 
-def test_lookahead_supervisor_limits_and_hands_over_no_later_than_the_paper_rule(setup):
+def first_mpc_step(use_gpc: np.ndarray) -> int:
+    return int(np.argmin(use_gpc)) if not use_gpc.all() else len(use_gpc)
+
+
+@pytest.mark.parametrize("cost", gpc.LOOKAHEAD_COSTS)
+def test_lookahead_supervisor_limits_and_hands_over_no_later_than_the_paper_rule(setup, cost):
     envs, robot, cp, spm, rec_m, model = setup
-    pol = gpc.lookahead_supervisor_policy(MP, 5)
+    pol = gpc.lookahead_supervisor_policy(MP, 5, cost)
     never = sim.rollout(pol, sup_params(model, robot, cp, alpha=1e9), envs, robot, cp, spm)
     np.testing.assert_allclose(never.x, rec_m.x, atol=1e-12)
     rec_g = sim.rollout(gpc.gpc_policy(), ctrl(model), envs, robot, cp, spm)
@@ -183,11 +195,16 @@ def test_lookahead_supervisor_limits_and_hands_over_no_later_than_the_paper_rule
     assert (c_ahead >= c_g).all()
     np.testing.assert_array_equal(np.asarray(look.info["use_gpc"]), c_ahead < mu)
     for e in range(envs.n_envs):
-        u_l, u_p = np.asarray(look.info["use_gpc"][e]), np.asarray(paper.info["use_gpc"][e])
-        first_l = np.argmin(u_l) if not u_l.all() else T
-        first_p = np.argmin(u_p) if not u_p.all() else T
-        assert first_l <= first_p
+        assert first_mpc_step(np.asarray(look.info["use_gpc"][e])) <= first_mpc_step(
+            np.asarray(paper.info["use_gpc"][e])
+        )
     assert not np.asarray(look.info["use_gpc"]).all()  # the threshold bites somewhere
+    if cost == "collision":  # J_c <= J_x + J_c ahead: no earlier a hand-over than the running-cost look-ahead
+        running = sim.rollout(gpc.lookahead_supervisor_policy(MP, 5), p, envs, robot, cp, spm)
+        for e in range(envs.n_envs):
+            assert first_mpc_step(np.asarray(running.info["use_gpc"][e])) <= first_mpc_step(
+                np.asarray(look.info["use_gpc"][e])
+            )
 
 
 @pytest.mark.slow

@@ -252,7 +252,7 @@ def closed_loops(
         "sup_params": sup_p,
     }
     if gp_params.lookahead > 0:
-        pol = gpc.lookahead_supervisor_policy(rp.mpc, gp_params.lookahead)
+        pol = gpc.lookahead_supervisor_policy(rp.mpc, gp_params.lookahead, gp_params.lookahead_cost)
         rec_l = sim.rollout(pol, sup_p, envs, rp.robot, rp.cost, spm)
         out["look"] = {k: np.asarray(v) for k, v in sim.summarize(rec_l, r).items()}
         out["look_share"] = np.asarray(rec_l.info["use_gpc"]).mean(axis=1)
@@ -285,7 +285,7 @@ def timing_runs(
     t_v = [time_decider(dec_v, e, rp.robot, spm, n)[0] for e in envs]
     out = [np.concatenate(t_m), np.concatenate(t_g), np.concatenate(t_v)]
     if sup_params is not None and gp_params is not None and gp_params.lookahead > 0:
-        pol = gpc.lookahead_check_policy(rp.mpc, gp_params.lookahead)
+        pol = gpc.lookahead_check_policy(rp.mpc, gp_params.lookahead, gp_params.lookahead_cost)
         out.append(np.concatenate([time_policy(pol, sup_params, e, rp.robot, spm, n)[0] for e in envs]))
     return tuple(out)
 
@@ -390,6 +390,7 @@ def evaluate(
         r_l = runs["look"]["total_cost"] / mpc_cost
         cl.update(
             lookahead_steps=int(gp_params.lookahead),
+            lookahead_checks=gp_params.lookahead_cost,
             lookahead_gpc_share=float(np.mean(runs["look_share"])),
             lookahead_total_cost=float(runs["look"]["total_cost"].sum()),
             lookahead_cost_ratio_median=float(np.median(r_l)),
@@ -397,7 +398,8 @@ def evaluate(
             lookahead_collisions=int(runs["look"]["collision"].sum()),
         )
         log(
-            f"look-ahead supervisor ({gp_params.lookahead} steps): GPC share {cl['lookahead_gpc_share']:.2f}, "
+            f"look-ahead supervisor ({gp_params.lookahead} steps, {gp_params.lookahead_cost} cost): "
+            f"GPC share {cl['lookahead_gpc_share']:.2f}, "
             f"ratio median {cl['lookahead_cost_ratio_median']:.3f}, collisions {cl['lookahead_collisions']}"
         )
     log(
