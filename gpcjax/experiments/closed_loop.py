@@ -221,17 +221,25 @@ def closed_loops(
     feat: features.FeatureSpec,
     gp_params: GPCParams,
     n_steps: int | None = None,
+    supervised: bool = True,
+    lookahead: bool = True,
 ) -> dict[str, Any]:
     """The GPC alone and the MPC→GPC supervisor in closed loop on every environment of ``envs``.
 
     ``train_costs``: the MPC's running costs in the training data (their mean and standard
     deviation are μ_m, σ_m of ``eq:switch_condition``). Returns the two batched records
     (``rec_gpc``, ``rec_sup``), their per-environment summaries (``gpc``, ``sup``: numpy dicts of
-    :func:`gpcjax.sim.summarize`) and ``share`` (E,), the fraction of steps under GPC.
+    :func:`gpcjax.sim.summarize`) and ``share`` (E,), the fraction of steps under GPC; with
+    ``gp_params.lookahead > 0`` and ``lookahead`` also the look-ahead supervisor's (``look``,
+    ``look_share``). ``supervised=False``: the GPC alone (``rec_gpc``, ``gpc``) and nothing else —
+    an experiment that reports no supervisor compiles none.
     """
     spm = sim_params(rp, feat, n_steps)
     ctrl = make_controller(rp, model, feat, gp_params)
     rec_g = sim.rollout(gpc.gpc_policy(), ctrl, envs, rp.robot, rp.cost, spm)
+    r = rp.scenario.collision_radius
+    if not supervised:
+        return {"rec_gpc": rec_g, "gpc": {k: np.asarray(v) for k, v in sim.summarize(rec_g, r).items()}}
     c = np.asarray(train_costs).ravel()
     sup_p = gpc.SupervisorParams(
         gp=ctrl,
@@ -242,7 +250,6 @@ def closed_loops(
         std_gate=jnp.asarray(np.inf if gp_params.std_gate is None else gp_params.std_gate),
     )
     rec_s = sim.rollout(gpc.supervisor_policy(rp.mpc), sup_p, envs, rp.robot, rp.cost, spm)
-    r = rp.scenario.collision_radius
     out = {
         "rec_gpc": rec_g,
         "rec_sup": rec_s,
@@ -251,7 +258,7 @@ def closed_loops(
         "share": np.asarray(rec_s.info["use_gpc"]).mean(axis=1),
         "sup_params": sup_p,
     }
-    if gp_params.lookahead > 0:
+    if lookahead and gp_params.lookahead > 0:
         pol = gpc.lookahead_supervisor_policy(rp.mpc, gp_params.lookahead, gp_params.lookahead_cost)
         rec_l = sim.rollout(pol, sup_p, envs, rp.robot, rp.cost, spm)
         out["look"] = {k: np.asarray(v) for k, v in sim.summarize(rec_l, r).items()}
