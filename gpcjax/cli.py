@@ -29,12 +29,17 @@ def run_from_config(cfg: dict, run_dir: Path) -> dict:
 
 
 def enable_compilation_cache(path: Path) -> None:
-    """JAX's persistent compilation cache: sweeps and repeated runs reuse compiled MPC/GP code."""
+    """JAX's persistent compilation cache: sweeps and repeated runs reuse compiled MPC/GP code.
+
+    Every program is cached, however fast it compiled (JAX's default skips those under 1 s): a
+    smoke run compiles ~380 programs, most of them in well under a second, and a second run on
+    the warm cache took 29 s of CPU instead of 39 s with the 1 s floor (measured with a sweep
+    sharing the 2 cores; the cache is 3.9 MB instead of 2.3 MB)."""
     import jax
 
     path.mkdir(parents=True, exist_ok=True)
     jax.config.update("jax_compilation_cache_dir", str(path.resolve()))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 
 
 def terminate_as_interrupt() -> None:
