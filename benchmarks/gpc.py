@@ -6,7 +6,8 @@ environment, one decision per control step, called from Python and waited on; co
 first ``--steps`` states of a held-out environment's MPC closed loop (default data set, env
 split seed 0), so the GPC rows differ only in how the decision is computed:
 
-* JAX controller (:mod:`gpcjax.controller`, SGPR m = 512, both torques): mean only; mean +
+* JAX controller (:mod:`gpcjax.controller`, SGPR m = 512, both torques): mean only (three arrays
+  in, or packed into one: ``compile_decide(..., packed=True)``, from device or numpy arrays); mean +
   variance by each path (exact float64, float32, low rank r), each compiled for the controller
   (:func:`gpcjax.controller.compile_decide`, what ``experiment=timing`` and the default run time);
   against it the same decision jitted with the controller as an argument, and as a policy
@@ -121,7 +122,21 @@ def main() -> None:
     for k, c in paths.items():
         f, comp = compiled(c, True)
         single.append((f"GPC JAX, mean + variance {k} (compile_decide)", f, obs, comp))
+    R = obs_np[1].shape[1]
+    t0 = time.perf_counter()
+    f_pk = controller.compile_decide(ctrl, False, R, packed=True)
+    comp_pk = time.perf_counter() - t0
+    packed_obs = ([jax.device_put(controller.pack_observation(*o)) for o in zip(*obs_np)],)
+    single.append(("GPC JAX, mean only (compile_decide, packed: one array in)", f_pk, packed_obs, comp_pk))
     f_np = single[0][1]
+    single.append(  # a robot's loop on the packed entry: pack the numpy observation, numpy torque out
+        (
+            "GPC JAX, mean only (compile_decide, packed), numpy arrays packed in, numpy torque out",
+            lambda *a: np.asarray(f_pk(controller.pack_observation(*a))[0]),
+            obs_np,
+            comp_pk,
+        )
+    )
     single.append(  # what a robot's loop does: numpy observation in, numpy torque out
         (
             "GPC JAX, mean only (compile_decide), numpy arrays in, numpy torque out",
@@ -136,6 +151,9 @@ def main() -> None:
     shapes = [jax.ShapeDtypeStruct(a.shape[1:], a.dtype) for a in obs_np]
     floor = jax.jit(lambda x, ref, o: x[:2] + o[:2]).lower(*shapes).compile()
     single.append(("dispatch floor: a trivial compiled call on the same three arrays (no GPC)", floor, obs, None))
+    one = jax.ShapeDtypeStruct(packed_obs[0][0].shape, packed_obs[0][0].dtype)
+    floor1 = jax.jit(lambda o: o[:2] + o[-4:-2]).lower(one).compile()
+    single.append(("dispatch floor: the same on the one packed array (no GPC)", floor1, packed_obs, None))
     npc = {}
     for k in ("exact", f"lowrank r={args.rank}"):
         f = CACHE / "benchmarks" / f"gpc_{k.split()[0]}.npz"

@@ -310,9 +310,13 @@ def _as_pair(mv: tuple[Array, Array | None]) -> tuple[Array, Array]:
     return mean, (jnp.zeros_like(mean) if var is None else var)
 
 
-def compile_decide(c: Controller | Gated, with_variance: bool = True, ref_rows: int | None = None):
+def compile_decide(
+    c: Controller | Gated, with_variance: bool = True, ref_rows: int | None = None, packed: bool = False
+):
     """:func:`decide` of this one controller compiled ahead of time, for a control loop:
-    ``f(x (10,), ref_rows (R, 8), obstacle (4,)) -> (tau (2,), variance (2,) or None)``.
+    ``f(x (10,), ref_rows (R, 8), obstacle (4,)) -> (tau (2,), variance (2,) or None)``, or with
+    ``packed`` ``f(obs (10 + 8 R + 4,))`` on :func:`pack_observation`'s one flat array (one
+    argument to transfer and check per call instead of three).
 
     The controller's arrays are constants of the compiled program, so a call passes three arrays
     and nothing else: no pytree of the controller flattened per call (measured on this 2-core
@@ -323,8 +327,34 @@ def compile_decide(c: Controller | Gated, with_variance: bool = True, ref_rows: 
     if R < c.spec.max_preview + 1:
         raise ValueError(f"compile_decide: ref_rows={R} < the features' preview + 1 = {c.spec.max_preview + 1}")
     dtype = jax.tree.leaves(c)[0].dtype
+    if packed:
+        f = jax.jit(lambda obs: decide(c, *unpack_observation(obs, R), with_variance))
+        return f.lower(jax.ShapeDtypeStruct((packed_size(R),), dtype)).compile()
     shapes = [jax.ShapeDtypeStruct(s, dtype) for s in ((10,), (R, 8), (4,))]
     return jax.jit(lambda x, ref, ob: decide(c, x, ref, ob, with_variance)).lower(*shapes).compile()
+
+
+def packed_size(ref_rows: int) -> int:
+    """Length of :func:`pack_observation`'s array for ``ref_rows`` reference rows."""
+    return 10 + 8 * int(ref_rows) + 4
+
+
+def pack_observation(x, ref_rows, obstacle) -> np.ndarray:
+    """The robot state (10,), the reference rows (R, 8) and the obstacle state (4,) as one flat
+    float64 array (10 + 8 R + 4,), the argument of ``compile_decide(..., packed=True)``."""
+    x, ref_rows, obstacle = (np.asarray(a, dtype=np.float64) for a in (x, ref_rows, obstacle))
+    if x.shape != (10,) or ref_rows.ndim != 2 or ref_rows.shape[1] != 8 or obstacle.shape != (4,):
+        raise ValueError(
+            f"pack_observation: want x (10,), ref_rows (R, 8), obstacle (4,); got {x.shape}, "
+            f"{ref_rows.shape}, {obstacle.shape}"
+        )
+    return np.concatenate([x, ref_rows.ravel(), obstacle])
+
+
+def unpack_observation(obs: Array, ref_rows: int) -> tuple[Array, Array, Array]:
+    """Inverse of :func:`pack_observation`: ``(x (10,), ref_rows (R, 8), obstacle (4,))``."""
+    R = int(ref_rows)
+    return obs[:10], obs[10 : 10 + 8 * R].reshape(R, 8), obs[10 + 8 * R :]
 
 
 @jax.jit

@@ -65,16 +65,26 @@ def test_compiled_decision_equals_decide(fitted, variance):
     long_ref = np.concatenate([ref, ref[:, -1:].repeat(3, axis=1)], axis=1)  # the MPC's longer preview
     with_var = controller.compile_decide(c, True)
     mean_only = controller.compile_decide(c, False, ref_rows=long_ref.shape[1])
+    packed = controller.compile_decide(c, True, ref_rows=long_ref.shape[1], packed=True)
     for i in range(5):
         tau, var = controller.decide(c, jnp.asarray(x[i]), jnp.asarray(ref[i]), jnp.asarray(ob[i]))
         t1, v1 = with_var(jnp.asarray(x[i]), jnp.asarray(ref[i]), jnp.asarray(ob[i]))
         t2, none = mean_only(jnp.asarray(x[i]), jnp.asarray(long_ref[i]), jnp.asarray(ob[i]))
+        obs = controller.pack_observation(x[i], long_ref[i], ob[i])  # one flat numpy array in
+        t3, v3 = packed(obs)
         np.testing.assert_allclose(t1, tau, rtol=0, atol=1e-12)
         np.testing.assert_allclose(v1, var, rtol=1e-12)
         np.testing.assert_allclose(t2, tau, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(t3, tau, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(v3, var, rtol=1e-12)
         assert none is None
+        back = controller.unpack_observation(jnp.asarray(obs), long_ref.shape[1])
+        for got, want in zip(back, (x[i], long_ref[i], ob[i])):
+            np.testing.assert_array_equal(got, want)
     with pytest.raises(ValueError, match="ref_rows=2"):
         controller.compile_decide(c, False, ref_rows=2)
+    with pytest.raises(ValueError, match="pack_observation: want x"):
+        controller.pack_observation(x[0], long_ref[0].ravel(), ob[0])
 
 
 def test_single_device_computations_run_inline():
