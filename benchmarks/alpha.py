@@ -3,10 +3,10 @@
 Usage (the sweeps may sit side by side under one folder; a job with ``gpc.split=trajectory``
 counts for the trajectory split)::
 
-    python -m gpcjax -m gpc.alpha=-1,-0.5,-0.25,0,0.25,0.5,1,2 seed=0,1,2 gpc.second_split=null \\
-        figures=false hydra.sweep.dir=runs/alpha/env
-    python -m gpcjax -m gpc.alpha=-1,-0.5,0 seed=0,1 gpc.split=trajectory gpc.second_split=null \\
-        figures=false hydra.sweep.dir=runs/alpha/trajectory
+    python -m gpcjax -m gpc.alpha=-1,-0.5,-0.25,0,0.25,0.5,1,2 seed=0,1,2 gpc.switch_quantile=null \\
+        gpc.second_split=null figures=false hydra.sweep.dir=runs/alpha/env
+    python -m gpcjax -m gpc.alpha=-1,-0.5,0 seed=0,1 gpc.split=trajectory gpc.switch_quantile=null \\
+        gpc.second_split=null figures=false hydra.sweep.dir=runs/alpha/trajectory
     python benchmarks/alpha.py runs/alpha
 
 Writes ``benchmarks/results/alpha.md`` (median [min–max] over the seeds per α and split; the

@@ -260,7 +260,7 @@ def parse_gpc(section: Mapping[str, Any] | None):
     from gpcjax.controller import VARIANCE_PATHS
     from gpcjax.gpc import DAGGER_KEEP, LOOKAHEAD_COSTS, GPCParams
 
-    return build(
+    p = build(
         GPCParams,
         section,
         "gpc",
@@ -280,6 +280,12 @@ def parse_gpc(section: Mapping[str, Any] | None):
             "second_split": lambda v: None if v in (None, "env", "trajectory") else "must be env, trajectory or null",
         },
     )
+    if p.switch_quantile is not None and p.alpha != 0:
+        raise ConfigError(
+            f"gpc.alpha: {p.alpha!r} has no effect while gpc.switch_quantile={p.switch_quantile!r} sets α; "
+            "add gpc.switch_quantile=null to use it"
+        )
+    return p
 
 
 EXPERIMENTS = ("pipeline", "smoke", "s1", "s2", "s5", "table3", "timing", "showcase")

@@ -63,17 +63,20 @@ class GPCParams:
     labels cost the sparse GP capacity). ``lookahead``: steps of the
     look-ahead supervisor (:func:`lookahead_supervisor_policy`), evaluated beside the paper's
     rule (0: not evaluated); ``lookahead_cost``: what it checks ahead (:data:`LOOKAHEAD_COSTS`):
-    the ``running`` cost ``J_x + J_c`` or the ``collision`` term ``J_c`` alone.
-    ``switch_quantile``: if set, α is not taken from ``alpha`` but derived from the training data
-    (:func:`switch_alpha`): the threshold ``μ_m − α σ_m`` becomes the ``switch_quantile``-quantile
-    of the MPC's running costs there.
+    the ``running`` cost ``J_x + J_c`` or the ``collision`` term ``J_c`` alone (the default, chosen
+    on the training environments: the same safety and cost at a larger GPC share,
+    ``benchmarks/results/supervisors.md``). ``switch_quantile``: if set (default 0.9, chosen on the
+    training environments' GPC share, ibid.; ``None``: α = ``alpha``, the paper's rule as stated),
+    α is not taken from ``alpha`` but derived from the training data (:func:`switch_alpha`): the
+    threshold ``μ_m − α σ_m`` becomes the ``switch_quantile``-quantile of the MPC's running costs
+    there.
     """
 
     alpha: float = 0.0
-    switch_quantile: float | None = None
+    switch_quantile: float | None = 0.9
     std_gate: float | None = None
     lookahead: int = 10
-    lookahead_cost: str = "running"
+    lookahead_cost: str = "collision"
     variance: str = "exact"
     variance_rank: int = 32
     split: str = "env"

@@ -246,9 +246,12 @@ def test_focus_share_places_inducing_inputs_among_the_marked_rows():
 
 
 _BLAS_PROBE = """
-import hashlib, jax, jax.numpy as jnp, numpy as np, threadpoolctl
+import hashlib, os, sys, jax, jax.numpy as jnp, numpy as np, threadpoolctl
 import gpcjax
 from gpcjax.gp import model as M
+if os.environ.get("PROBE_THREADS_ONLY"):  # the thread count alone: no objective to compile
+    print("-", max(i["num_threads"] for i in threadpoolctl.threadpool_info() if i["user_api"] == "blas"))
+    sys.exit()
 rng = np.random.default_rng(0)
 X, Z = jnp.asarray(rng.uniform(-2, 2, (1000, 4))), jnp.asarray(rng.uniform(-2, 2, (384, 4)))
 y = jnp.sin(X[:, 0]) + X[:, 1]
@@ -280,4 +283,4 @@ def test_fit_bits_do_not_depend_on_inherited_blas_thread_settings():
     loky_like = probe(OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1")
     assert plain[1] == loky_like[1] == gpcjax.BLAS_THREADS
     assert plain[0] == loky_like[0]
-    assert probe(GPCJAX_BLAS_THREADS="1")[1] == 1  # the knob is honoured
+    assert probe(GPCJAX_BLAS_THREADS="1", PROBE_THREADS_ONLY="1")[1] == 1  # the knob is honoured

@@ -1,9 +1,10 @@
 # GPC and the MPC->GPC supervisor (eq:cg, eq:switch_condition)
-alpha: 0.0          # GPC in control while C_g < mu_m - alpha * sigma_m
-switch_quantile: null  # q in (0, 1): alpha from the training data instead, the threshold = the
-                       #   q-quantile of the MPC's training running costs (metrics: supervisor_alpha)
+alpha: 0.0          # GPC in control while C_g < mu_m - alpha * sigma_m (used with switch_quantile=null)
+switch_quantile: 0.9   # q in (0, 1): alpha from the training data instead, the threshold = the
+                       #   q-quantile of the MPC's training running costs (metrics: supervisor_alpha);
+                       #   null: alpha as given (the paper's rule with alpha = 0)
 lookahead: 10       # steps of the look-ahead supervisor evaluated beside the paper's rule; 0: not evaluated
-lookahead_cost: running   # what it checks ahead: running (J_x + J_c) | collision (J_c alone)
+lookahead_cost: collision   # what it checks ahead: collision (J_c alone) | running (J_x + J_c)
 std_gate: null      # optional: back to the MPC where the GP's predictive std (N m) exceeds this
 variance: exact     # the controller's variance path: exact | float32 | lowrank (gate, records)
 variance_rank: 32   # rank of W for variance=lowrank
