@@ -89,7 +89,7 @@ def test_switch_quantile_hands_that_share_of_the_training_states_to_the_gpc():
         a = gpc.switch_alpha(gpc.GPCParams(alpha=7.0, switch_quantile=q), costs)
         threshold = costs.mean() - a * costs.std()  # eq:switch_condition with the derived α
         assert np.mean(costs < threshold) == pytest.approx(q, abs=1.5 / costs.size)
-    assert gpc.switch_alpha(gpc.GPCParams(alpha=-0.5), costs) == -0.5  # no quantile: α as given
+    assert gpc.switch_alpha(gpc.GPCParams(alpha=-0.5, switch_quantile=None), costs) == -0.5  # α as given
     # the median of a right-skewed sample lies below its mean: α > 0; the 0.97-quantile above: α < 0
     assert gpc.switch_alpha(gpc.GPCParams(switch_quantile=0.5), costs) > 0
     assert gpc.switch_alpha(gpc.GPCParams(switch_quantile=0.97), costs) < 0
