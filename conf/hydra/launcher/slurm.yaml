@@ -1,6 +1,6 @@
 # @package hydra.launcher
 # SLURM through hydra-submitit-launcher: python -m gpcjax -m hydra/launcher=slurm \
-#     hydra.launcher.partition=<yours> gpc.alpha=0,0.5,1 ...
+#     hydra.launcher.partition=<yours> gpc.switch_quantile=null gpc.alpha=0,0.5,1 ...
 # One sweep job = one SLURM array task on one node. gpcjax gives JAX one CPU device per core
 # the job may use (its CPU affinity, which SLURM restricts to cpus_per_task), so the batched
 # MPC uses exactly its allocation. Caches (cache_dir) must live on a filesystem every node sees.
