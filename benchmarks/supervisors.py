@@ -25,7 +25,6 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
-import jax.numpy as jnp
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -46,22 +45,14 @@ def policy(rule: str, rp):
 
 def run_rules(run_dir: Path, quantiles: list[float]) -> list[dict]:
     rp, ctrl, _, ds, train, test = load_run(run_dir)
-    c = np.asarray(ds.cost[train]).ravel()
     envs_all = pipeline.build_envs(rp)
     spm = closed_loop.sim_params(rp, ctrl.spec)
     r = rp.scenario.collision_radius
     metrics = json.loads((run_dir / "metrics.json").read_text())["closed_loop"]
     out = []
     for q in quantiles:
-        gp_params = replace(rp.gpc, switch_quantile=None if q == 0 else q, alpha=0.0)
-        sup_p = gpc.SupervisorParams(
-            gp=ctrl,
-            mpc=(rp.robot, rp.cost),
-            mu_m=jnp.asarray(c.mean()),
-            sigma_m=jnp.asarray(c.std()),
-            alpha=jnp.asarray(gpc.switch_alpha(gp_params, c)),
-            std_gate=jnp.asarray(np.inf),
-        )
+        gp_params = replace(rp.gpc, switch_quantile=None if q == 0 else q, alpha=0.0, std_gate=None)
+        sup_p = closed_loop.supervisor_params(rp, ctrl, ds.cost[train], gp_params)
         for where, rows in (("training", train), ("held out", test)):
             envs = scenarios.take(envs_all, rows)
             for rule in RULES:

@@ -213,6 +213,21 @@ def sim_params(rp, feat: features.FeatureSpec, n_steps: int | None = None) -> si
     )
 
 
+def supervisor_params(rp, ctrl: controller.Controller, train_costs, gp_params: GPCParams) -> gpc.SupervisorParams:
+    """The supervisors' parameters for ``ctrl``: μ_m, σ_m of the MPC's training running costs
+    ``train_costs`` (any shape), α of ``gp_params`` (:func:`gpcjax.gpc.switch_alpha`) and its
+    variance gate (none: ``inf``)."""
+    c = np.asarray(train_costs).ravel()
+    return gpc.SupervisorParams(
+        gp=ctrl,
+        mpc=(rp.robot, rp.cost),
+        mu_m=jnp.asarray(c.mean()),
+        sigma_m=jnp.asarray(c.std()),
+        alpha=jnp.asarray(gpc.switch_alpha(gp_params, c)),
+        std_gate=jnp.asarray(np.inf if gp_params.std_gate is None else gp_params.std_gate),
+    )
+
+
 def closed_loops(
     rp,
     model: gpfit.GPModel,
@@ -240,15 +255,7 @@ def closed_loops(
     r = rp.scenario.collision_radius
     if not supervised:
         return {"rec_gpc": rec_g, "gpc": {k: np.asarray(v) for k, v in sim.summarize(rec_g, r).items()}}
-    c = np.asarray(train_costs).ravel()
-    sup_p = gpc.SupervisorParams(
-        gp=ctrl,
-        mpc=(rp.robot, rp.cost),
-        mu_m=jnp.asarray(c.mean()),
-        sigma_m=jnp.asarray(c.std()),
-        alpha=jnp.asarray(gpc.switch_alpha(gp_params, c)),
-        std_gate=jnp.asarray(np.inf if gp_params.std_gate is None else gp_params.std_gate),
-    )
+    sup_p = supervisor_params(rp, ctrl, train_costs, gp_params)
     rec_s = sim.rollout(gpc.supervisor_policy(rp.mpc), sup_p, envs, rp.robot, rp.cost, spm)
     out = {
         "rec_gpc": rec_g,
