@@ -42,6 +42,7 @@ Array = jax.Array
 
 
 DAGGER_KEEP = ("all", "until_collision")
+DAGGER_INDUCING = ("kmeans", "previous")
 LOOKAHEAD_COSTS = ("running", "collision")
 
 
@@ -60,7 +61,10 @@ class GPCParams:
     ``benchmarks/results/ablation.md``): each environment's states up to and including its first
     collision step (after it the robot
     has driven through the obstacle; those states teach nothing a good policy meets, and their
-    labels cost the sparse GP capacity). ``lookahead``: steps of the
+    labels cost the sparse GP capacity). ``dagger_inducing`` (:data:`DAGGER_INDUCING`, ``sgpr``):
+    where each refit's inducing inputs start: ``kmeans``, placed anew among the aggregated
+    states, or ``previous``, the previous model's (with ``gp.learn_inducing`` the learnt ones, so
+    the optimisation of the inducing inputs goes on across rounds). ``lookahead``: steps of the
     look-ahead supervisor (:func:`lookahead_supervisor_policy`), evaluated beside the paper's
     rule (0: not evaluated); ``lookahead_cost``: what it checks ahead (:data:`LOOKAHEAD_COSTS`):
     the ``running`` cost ``J_x + J_c`` or the ``collision`` term ``J_c`` alone (the default, chosen
@@ -85,6 +89,7 @@ class GPCParams:
     dagger_rounds: int = 3
     dagger_steps: int = 50
     dagger_keep: str = "until_collision"
+    dagger_inducing: str = "kmeans"
     test_fraction: float = 0.2
     timing_envs: int = 3
     timing_steps: int = 100

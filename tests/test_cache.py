@@ -30,6 +30,7 @@ def test_every_ingredient_changes_the_key():
         "DAgger rounds": CL.dagger_material(rp, "ds1", [0, 1, 2], CFG, FEAT, replace(gp, dagger_rounds=2)),
         "DAgger steps": CL.dagger_material(rp, "ds1", [0, 1, 2], CFG, FEAT, replace(gp, dagger_steps=20)),
         "DAgger keep": CL.dagger_material(rp, "ds1", [0, 1, 2], CFG, FEAT, replace(gp, dagger_keep="all")),
+        "DAgger inducing": CL.dagger_material(rp, "ds1", [0, 1, 2], CFG, FEAT, replace(gp, dagger_inducing="previous")),
         "labelling MPC": CL.dagger_material(
             replace(rp, mpc=rp.mpc._replace(horizon=12)), "ds1", [0, 1, 2], CFG, FEAT, gp
         ),

@@ -85,10 +85,10 @@ def test_gram_equals_vmapped_pair_kernel(name):
 
 def test_sgpr_bound_gradient_matches_finite_differences():
     X, y = data(n=30)
-    Z = jnp.asarray(X[:8])
+    Z = jnp.asarray(X[:8]) + 0.1  # off the data rows (|x - z| = 0 is where the Matérn's r has its kink)
     raw = M.unconstrain(LS, VAR, NOISE)
-    flat, unravel = jax.flatten_util.ravel_pytree(raw)
-    f = jax.jit(lambda v: M.sgpr_elbo("matern52", unravel(v), Z, jnp.asarray(X), jnp.asarray(y)))
+    flat, unravel = jax.flatten_util.ravel_pytree((raw, Z))  # hyperparameters and inducing inputs
+    f = jax.jit(lambda v: M.sgpr_elbo("matern52", *unravel(v), jnp.asarray(X), jnp.asarray(y)))
     g = jax.grad(f)(flat)
     h = 1e-6
     fd = np.array([(f(flat.at[i].add(h)) - f(flat.at[i].add(-h))) / (2 * h) for i in range(flat.size)])
@@ -215,6 +215,30 @@ def test_linear_mean_is_the_least_squares_law_and_the_gp_fits_its_residual(tmp_p
     np.testing.assert_array_equal(np.asarray(F.predict(back, far)[0]), np.asarray(F.predict(model, far)[0]))
     with pytest.raises(ValueError, match="gp.mean"):
         F.fit(X, Y, F.FitConfig(kind="exact", mean="quadratic"), progress=False)
+
+
+def test_learnt_inducing_inputs_raise_the_bound_and_a_refit_starts_from_them():
+    X, y = data(n=400, noise=0.05)
+    Y = np.stack([y, np.cos(2 * X[:, 1])], 1)
+    cfg = F.FitConfig(n_inducing=6, steps=60, lr=0.05, hyper_subset=None)
+    frozen, rf = F.fit(X, Y, cfg, progress=False)
+    learnt, rl = F.fit(X, Y, F.FitConfig(**{**F.config_dict(cfg), "learn_inducing": True}), progress=False)
+    # the same start (k-means), the same steps: moving the 6 inducing inputs buys a higher bound per output
+    assert (rl.objective[-1] > rf.objective[-1] + 0.1).all(), (rl.objective[-1], rf.objective[-1])
+    Zf, Zl = F.inducing_raw(frozen), F.inducing_raw(learnt)
+    assert Zl.shape == (2, 6, 3)
+    np.testing.assert_allclose(Zf[0], Zf[1], atol=1e-12)  # frozen: both outputs keep the k-means centres
+    assert np.abs(Zl[0] - Zf[0]).max() > 0.05 and np.abs(Zl[0] - Zl[1]).max() > 0.05  # each output its own
+    # a refit on other data (another scaler) starts exactly where the given inducing inputs are, in raw units
+    X2, y2 = data(n=300, seed=5)
+    again, _ = F.fit(X2, np.stack([y2, y2], 1), F.FitConfig(n_inducing=6, steps=1), progress=False, init_inducing=Zl)
+    np.testing.assert_allclose(F.inducing_raw(again), Zl, atol=1e-12)
+    shared, _ = F.fit(X2, np.stack([y2, y2], 1), F.FitConfig(n_inducing=6, steps=1), False, init_inducing=Zl[0])
+    np.testing.assert_allclose(F.inducing_raw(shared), np.stack([Zl[0]] * 2), atol=1e-12)
+    with pytest.raises(ValueError, match=r"init_inducing of shape \(6, 2\), expected \(m, 3\)"):
+        F.fit(X2, Y[:300], cfg, progress=False, init_inducing=Zl[0, :, :2])
+    with pytest.raises(ValueError, match="no inducing inputs"):
+        F.inducing_raw(F.fit(X[:30], Y[:30], F.FitConfig(kind="exact", steps=1), progress=False)[0])
 
 
 def test_focus_share_places_inducing_inputs_among_the_marked_rows():

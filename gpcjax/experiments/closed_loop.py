@@ -115,7 +115,7 @@ def dagger_material(rp, dataset_key: str, rows: Any, cfg, feat, gp_params: GPCPa
     and refit steps, and the labelling MPC with its robot and cost."""
     return {
         **fit_material(dataset_key, rows, cfg, feat),
-        "dagger": [gp_params.dagger_rounds, gp_params.dagger_steps, gp_params.dagger_keep],
+        "dagger": [gp_params.dagger_rounds, gp_params.dagger_steps, gp_params.dagger_keep, gp_params.dagger_inducing],
         "mpc": rp.mpc._asdict(),
         "robot": rp.robot._asdict(),
         "cost": rp.cost._asdict(),
@@ -160,7 +160,8 @@ def train_gpc(
 ) -> tuple[gpfit.GPModel, dict]:
     """The GPC's GP: fitted on the MPC data of the ``train`` rows, then ``gp_params.dagger_rounds``
     rounds of DAgger on those environments (:func:`aggregate`), each refit starting from the
-    previous hyperparameters. The first fit and the final model are cached."""
+    previous hyperparameters (and with ``gpc.dagger_inducing=previous`` its inducing inputs).
+    The first fit and the final model are cached."""
     Xtr, Ytr = dataset.training_arrays(ds, feat, train)
     Ftr = dataset.focus_rows(ds, fit_cfg.focus_radius, train)
     refresh = rp.refresh_cache
@@ -175,6 +176,7 @@ def train_gpc(
         out: dict[str, Any] = {}
         seconds = gp_metrics["seconds"]
         refit_cfg = replace(fit_cfg, steps=gp_params.dagger_steps)
+        warm_inducing = fit_cfg.kind == "sgpr" and gp_params.dagger_inducing == "previous"
         train_envs = scenarios.take(envs_all, train)
         for r in range(1, R + 1):
             t0 = time.perf_counter()
@@ -187,7 +189,8 @@ def train_gpc(
                 f"DAgger round {r}/{R}: GPC on {len(train)} training envs ({out[f'dagger_{r}_train_collisions']} "
                 f"collisions), {len(Xa)} states labelled by the MPC; refitting on {len(X)} points"
             )
-            model, rep = gpfit.fit(X, Y, refit_cfg, init=model.predictor.raw, focus=F)
+            Z0 = gpfit.inducing_raw(model) if warm_inducing else None
+            model, rep = gpfit.fit(X, Y, refit_cfg, init=model.predictor.raw, focus=F, init_inducing=Z0)
             seconds += time.perf_counter() - t0
         return model, {**fit_metrics(refit_cfg, rep), "seconds": seconds, "dagger_rounds": R, **out}
 

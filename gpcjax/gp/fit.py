@@ -307,6 +307,7 @@ def fit(
     progress: bool = True,
     init: M.RawParams | None = None,
     focus: np.ndarray | None = None,
+    init_inducing: np.ndarray | None = None,
 ) -> tuple[GPModel, FitReport]:
     """Fit an independent GP per output column of ``Y`` (n, o) on inputs ``X`` (n, d).
 
@@ -316,6 +317,11 @@ def fit(
     ``init``: hyperparameters to start ML-II from (``RawParams`` stacked over the o outputs,
     e.g. ``previous_model.predictor.raw`` — their standardised units change slightly with the
     data's scaler); default :func:`init_raw`.
+
+    ``init_inducing``: for ``sgpr``, the inducing inputs to start from, in raw input units, (m, d)
+    shared or (o, m, d) per output (e.g. :func:`inducing_raw` of the previous model, so that a
+    refit with ``learn_inducing`` continues from the learnt ones); default: placed by
+    ``inducing_init`` among the rows (:func:`inducing_inputs`).
     """
     check_training_data(X, Y)
     _validate(cfg, X.shape[0])
@@ -328,7 +334,12 @@ def fit(
         mean = linear_mean(Xs, Ys)
         Ys = Ys - (Xs @ mean[:, :-1].T + mean[:, -1])
     d, o = Xs.shape[1], Ys.shape[1]
-    if cfg.kind == "sgpr":
+    if cfg.kind == "sgpr" and init_inducing is not None:
+        Zr = np.asarray(init_inducing, float)
+        if Zr.shape[-1] != d or Zr.ndim not in (2, 3) or (Zr.ndim == 3 and Zr.shape[0] != o):
+            raise ValueError(f"fit: init_inducing of shape {Zr.shape}, expected (m, {d}) or ({o}, m, {d})")
+        Z = (jnp.asarray(Zr) - sc.x_mean) / sc.x_std
+    elif cfg.kind == "sgpr":
         Z = inducing_inputs(cfg, Xs, focus)
     else:
         Z = jnp.zeros((0, d))
@@ -344,7 +355,8 @@ def fit(
     preds, hists = [], []
     for j in range(o):  # an independent GP per output, each with its own hyperparameters
         raw0 = jax.tree.map(lambda a: a[j], raw_init)
-        params, hist = _optimise(cfg, (raw0, Z), Xh, Yh[:, j], cfg.steps, progress, f" output {j}")
+        Zj = Z[j] if Z.ndim == 3 else Z
+        params, hist = _optimise(cfg, (raw0, Zj), Xh, Yh[:, j], cfg.steps, progress, f" output {j}")
         if subset and cfg.refine_steps > 0:
             refine = dataclasses.replace(cfg, optimizer="adam")
             params, h2 = _optimise(refine, params, Xs, Ys[:, j], cfg.refine_steps, progress, f" output {j} (all)")
@@ -393,6 +405,14 @@ def predict(model: GPModel, X: Array) -> tuple[Array, Array, Array]:
 @jax.jit
 def _predict_batch(model: GPModel, X: Array):
     return jax.vmap(lambda x: predict_point(model, x))(X)
+
+
+def inducing_raw(model: GPModel) -> np.ndarray:
+    """The inducing inputs (o, m, d) of an ``sgpr`` model in raw input units."""
+    if model.config.kind != "sgpr":
+        raise ValueError(f"inducing_raw: a {model.config.kind!r} model has no inducing inputs")
+    sc = model.scaler
+    return np.asarray(model.predictor.support * sc.x_std + sc.x_mean)
 
 
 def hyperparameters(model: GPModel) -> dict[str, np.ndarray]:
