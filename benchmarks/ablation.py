@@ -69,6 +69,11 @@ ROWS: dict[str, list[str]] = {
     # experts under the k = 20 cost too)
     "k6": ["cost.k=6"],
     "k10": ["cost.k=10"],
+    # the SGPR's inducing inputs learnt with the hyperparameters (ML-II on the bound, Titsias 2009) instead
+    # of left where k-means put them: on a first fit's 50 steps (seed 0, the training environments' MPC
+    # data) the learnt noise falls from 0.36 to 0.21 of the label variance and the encounter gain rises
+    # from 0.63 to 0.77
+    "learnz": ["gp.learn_inducing=true"],
 }
 
 # provenance of finished rows whose runs predate a column (their cells stay empty, never filled in)

@@ -5,7 +5,9 @@ kernel: matern52          # the paper's is rbf; Matérn-5/2 chosen in benchmarks
 mean: zero                # zero (the paper) | linear: explicit basis (x, 1), the GP on its residuals
 n_inducing: 512
 inducing_init: kmeans     # kmeans | farthest
-learn_inducing: false
+learn_inducing: true      # the inducing inputs learnt with the hyperparameters (ML-II on the bound), not
+                          #   left where k-means put them; chosen in benchmarks/results/ablation.md (row
+                          #   learnz: fewer DAgger training collisions over three seeds)
 optimizer: adam           # adam | lbfgs (optax.lbfgs with its zoom line search)
 steps: 150
 lr: 0.05
