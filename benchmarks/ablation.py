@@ -74,6 +74,8 @@ ROWS: dict[str, list[str]] = {
     # data) the learnt noise falls from 0.36 to 0.21 of the label variance and the encounter gain rises
     # from 0.63 to 0.77
     "learnz": ["gp.learn_inducing=true"],
+    # the defaults of session 12 (inducing inputs where k-means put them): the reference row for learnz
+    "frozen_z": ["gp.learn_inducing=false"],
 }
 
 # provenance of finished rows whose runs predate a column (their cells stay empty, never filled in)
@@ -128,6 +130,20 @@ NOTES = {
     "k10": "session 10: sweep jobs at commit 07f63ae, two at a time on the 2 cores. MPC columns under k = 10; under "
     "the k = 20 cost 577 per environment (k = 20: 466), tracking RMSE 0.341 m, closest 0.574 m "
     "(`collision_steepness.md`). Env split rescored under k = 20: see `rescore.md`. Not adopted",
+    "learnz": "session 13: sweep jobs at commit a5fd550 (a worktree) with the override, two at a time on the 2 cores "
+    "(seed 2 alone); adopted as the default (`gp.learn_inducing=true`) on the training environments' DAgger "
+    "collisions: env split per round 12-1-4, 14-4-0, 20-4-7 (seeds 0 / 1 / 2; summed 17 / 18 / 31, median 18) "
+    "against the previous default's 16-12-7, 9-13-6, 12-5-6 (35 / 28 / 23, median 28), last round 4 [0-7] vs 6 "
+    "[6-7]; trajectory split 21-7-2, 23-2-6, 12-7-0 (30 / 31 / 19) against 16-2-9, 16-8-6, 18-3-2 (27 / 30 / 23): "
+    "more in the first round, fewer in the last (2 [0-6] vs 6 [2-9]). The first fits' bound per point rises from "
+    "-0.96 / -0.93 and -0.96 / -0.95 to -0.46 / -0.43 and -0.49 / -0.52 (the two torques; the env split's jobs of "
+    "seeds 0 and 1, which ran side by side); a 50-step first fit of seed 0 learns a noise of 0.21 of the label "
+    "variance instead of 0.36 and keeps 0.77 of the MPC's encounter torques in sample instead of 0.63. "
+    "The previous default: row `frozen_z`",
+    "frozen_z": "session 12: the default sweep `runs/s12/default` at commit b19686e (the defaults then: inducing "
+    "inputs not learnt, `gpc.switch_quantile=0.9`, so the supervisor columns are at q = 0.9; the GPC-alone columns "
+    "do not depend on q), sweep jobs two at a time on the 2 cores. DAgger training collisions per round in the "
+    "`learnz` note",
     "encounter_m1024": "stopped before any seed finished: the first fit alone took 1744 s (4 jobs on 2 cores), "
     "over the default run's 15-minute budget",
 }

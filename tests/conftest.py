@@ -100,13 +100,25 @@ GROUPS = {
 }
 
 
+def module_fixture(item) -> str | None:
+    """The name of a module-scoped fixture ``item`` uses, if any."""
+    info = getattr(item, "_fixtureinfo", None)
+    for name in getattr(item, "fixturenames", ()):
+        defs = info.name2fixturedefs.get(name, ()) if info is not None else ()
+        if any(d.scope == "module" for d in defs):
+            return name
+    return None
+
+
 def pytest_collection_modifyitems(config, items):
     """Under pytest-xdist (``--dist loadgroup``) the tests of one group (:data:`GROUPS`: those
-    that use the session's smoke run; those that use the sweep cache) go to one worker; the
-    other tests spread over the rest."""
+    that use the session's smoke run; those that use the sweep cache) go to one worker, and so do
+    the tests of a module that share a module-scoped fixture (built once, not once per worker:
+    each costs 15-30 s of compiles); the other tests spread over the rest."""
     for item in items:
         names = set(getattr(item, "fixturenames", ()))
-        for group, fixtures in GROUPS.items():
-            if fixtures & names:
-                item.add_marker(pytest.mark.xdist_group(group))
-                break
+        group = next((g for g, fixtures in GROUPS.items() if fixtures & names), None)
+        if group is None and (fixture := module_fixture(item)) is not None:
+            group = f"{item.module.__name__}.{fixture}"
+        if group is not None:
+            item.add_marker(pytest.mark.xdist_group(group))
