@@ -73,6 +73,11 @@ def test_smoke_pipeline_writes_metrics_and_figures(smoke_run: Path):
         c = metrics[sec]
         assert c["lookahead_collisions"] == 0 and c["lookahead_cost_ratio_median"] <= 1.3, (sec, c)
         assert 0 < c["lookahead_gpc_share"] < 1 and c["cost_ratio_p90"] >= c["cost_ratio_median"]
+        # regression guard for the imitation: with learnt inducing inputs (session 13) the GPC alone reaches
+        # both held-out encounters of each split (ratio medians 1.86 and 2.15 measured) and the paper's rule
+        # never collides; with the inducing inputs left at k-means it cost 4.38 (one collision) and 3.27
+        assert c["gpc_collisions"] == 0 and c["cost_ratio_median"] <= 3.0, (sec, c)
+        assert c["supervised_collisions"] == 0, (sec, c)
     assert metrics["gp_trajectory"]["n_train"] == 480
     assert 0.0 <= cl["supervised_gpc_share"] <= 1.0
     t = metrics["timing"]
