@@ -74,6 +74,8 @@ ROWS: dict[str, list[str]] = {
     # data) the learnt noise falls from 0.36 to 0.21 of the label variance and the encounter gain rises
     # from 0.63 to 0.77
     "learnz": ["gp.learn_inducing=true"],
+    # each DAgger refit starts from the previous model's learnt inducing inputs instead of k-means anew
+    "dagger_prev": ["gpc.dagger_inducing=previous"],
     # the defaults of session 12 (inducing inputs where k-means put them): the reference row for learnz
     "frozen_z": ["gp.learn_inducing=false"],
 }
@@ -140,6 +142,12 @@ NOTES = {
     "seeds 0 and 1, which ran side by side); a 50-step first fit of seed 0 learns a noise of 0.21 of the label "
     "variance instead of 0.36 and keeps 0.77 of the MPC's encounter torques in sample instead of 0.63. "
     "The previous default: row `frozen_z`",
+    "dagger_prev": "session 13: sweep jobs at commit cb44cd8, two at a time on the 2 cores (seed 0 reused its first "
+    "fits from the standalone default run). Not adopted, on the training environments' DAgger collisions: env split "
+    "12-1-4, 14-2-5, 20-6-2 (summed 17 / 21 / 28, median 21; `learnz`: 18), last round 4 [2-5] (`learnz`: 4 [0-7]); "
+    "trajectory split 21-6-5, 23-5-5, 12-8-6 (32 / 33 / 26), last round 5 [5-6] (`learnz`: 2 [0-6]). Held out (not "
+    "used for the choice) its env p90 is narrower (1.42 [1.35-1.54] vs 1.91), its median higher (1.125 vs 1.083), "
+    "collisions 5 vs 2 (env) and 1 vs 2 (trajectory)",
     "frozen_z": "session 12: the default sweep `runs/s12/default` at commit b19686e (the defaults then: inducing "
     "inputs not learnt, `gpc.switch_quantile=0.9`, so the supervisor columns are at q = 0.9; the GPC-alone columns "
     "do not depend on q), sweep jobs two at a time on the 2 cores. DAgger training collisions per round in the "
