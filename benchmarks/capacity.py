@@ -34,12 +34,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import scipy.linalg as sla
-from imitation import load_run
+from imitation import gpc_alone, load_run, near_rows
 from threadpoolctl import threadpool_limits
 
 import gpcjax  # noqa: F401  (float64)
-from gpcjax import controller, dataset, gpc, scenarios, sim
-from gpcjax.experiments import closed_loop, pipeline
+from gpcjax import controller, dataset
+from gpcjax.experiments import pipeline
 from gpcjax.gp import fit as gpfit
 from gpcjax.gp import kernels
 from gpcjax.gp import model as M
@@ -108,15 +108,8 @@ def main(argv: list[str] | None = None) -> None:
     rp, ctrl, model, ds, train, test = load_run(args.run_dir)
     X, Y = dataset.training_arrays(ds, ctrl.spec, train)
     Xt, Yt = dataset.training_arrays(ds, ctrl.spec, test)
-    near_t = np.linalg.norm(ds.x[test, :, :2] - ds.obstacle[test, :, :2], axis=-1).ravel() < NEAR
+    near_t = near_rows(ds, test, NEAR)
     envs_all = pipeline.build_envs(rp)
-    spm = closed_loop.sim_params(rp, ctrl.spec)
-
-    def loop(c, rows) -> str:
-        rec = sim.rollout(gpc.gpc_policy(False), c, scenarios.take(envs_all, rows), rp.robot, rp.cost, spm)
-        s = {k: np.asarray(v) for k, v in sim.summarize(rec, rp.scenario.collision_radius).items()}
-        r = s["total_cost"] / ds.total_cost[rows]
-        return f"{np.median(r):.3f} / {np.percentile(r, 90):.2f} / {int(s['collision'].sum())}"
 
     def row(label: str, mdl: gpfit.GPModel, secs: float) -> str:
         c = controller.from_model(mdl, ctrl.spec, ctrl.tau_max)
@@ -126,7 +119,8 @@ def main(argv: list[str] | None = None) -> None:
         _, noise = jax.vmap(M.constrain)(mdl.predictor.raw)
         line = (
             f"| {label} | {mdl.predictor.support.shape[1]} | {np.array2string(np.asarray(noise), precision=4)} | "
-            f"{rmse[0]:.4f} | {rmse[1]:.4f} | {loop(c, train)} | {loop(c, test)} | {secs:.0f} |"
+            f"{rmse[0]:.4f} | {rmse[1]:.4f} | {gpc_alone(rp, c, ds, envs_all, train)} | "
+            f"{gpc_alone(rp, c, ds, envs_all, test)} | {secs:.0f} |"
         )
         print(line, flush=True)
         return line

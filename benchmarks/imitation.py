@@ -67,6 +67,22 @@ def states(ds: dataset.Dataset, spec: features.FeatureSpec, rows: np.ndarray):
     return X, Y, d, env
 
 
+def near_rows(ds: dataset.Dataset, rows: np.ndarray, near_m: float) -> np.ndarray:
+    """(n,) mask of the ``rows``' states (environment-major) with the obstacle within ``near_m`` m."""
+    return np.linalg.norm(ds.x[rows, :, :2] - ds.obstacle[rows, :, :2], axis=-1).ravel() < near_m
+
+
+def gpc_alone(rp, ctrl, ds: dataset.Dataset, envs_all: scenarios.Envs, rows: np.ndarray) -> str:
+    """``median / p90 / collisions`` of the GPC-alone / MPC total-cost ratio on the data set's ``rows``
+    (``envs_all``: the run's environments, ``pipeline.build_envs(rp)``)."""
+    spm = closed_loop.sim_params(rp, ctrl.spec)
+    envs = scenarios.take(envs_all, rows)
+    rec = sim.rollout(gpc.gpc_policy(False), ctrl, envs, rp.robot, rp.cost, spm)
+    s = {k: np.asarray(v) for k, v in sim.summarize(rec, rp.scenario.collision_radius).items()}
+    r = s["total_cost"] / ds.total_cost[rows]
+    return f"{np.median(r):.3f} / {np.percentile(r, 90):.2f} / {int(s['collision'].sum())}"
+
+
 def gain(pred: np.ndarray, y: np.ndarray) -> np.ndarray:
     """Least-squares slope of ``pred`` on ``y`` per column (n, o) → (o,): 1 = the size of the MPC's
     actions, below 1 = shrunk (as a smoother with a large noise variance shrinks evasive pulses)."""

@@ -24,29 +24,15 @@ from pathlib import Path
 
 import jax
 import numpy as np
-from imitation import RESULTS, gain, load_run
+from imitation import RESULTS, gain, gpc_alone, load_run, near_rows
 
-from gpcjax import dataset, gpc, scenarios, sim
+from gpcjax import dataset
 from gpcjax.experiments import closed_loop, pipeline
 from gpcjax.gp import fit as gpfit
 from gpcjax.gp import model as M
 from gpcjax.runio import write_text
 
 NEAR = 1.5  # m: encounter states
-
-
-def near_rows(ds: dataset.Dataset, rows: np.ndarray) -> np.ndarray:
-    return np.linalg.norm(ds.x[rows, :, :2] - ds.obstacle[rows, :, :2], axis=-1).ravel() < NEAR
-
-
-def gpc_alone(rp, ctrl, ds: dataset.Dataset, rows: np.ndarray) -> str:
-    """``median / p90 / collisions`` of the GPC/MPC total-cost ratio on the data set's ``rows``."""
-    spm = closed_loop.sim_params(rp, ctrl.spec)
-    envs = scenarios.take(pipeline.build_envs(rp), rows)
-    rec = sim.rollout(gpc.gpc_policy(False), ctrl, envs, rp.robot, rp.cost, spm)
-    s = {k: np.asarray(v) for k, v in sim.summarize(rec, rp.scenario.collision_radius).items()}
-    r = s["total_cost"] / ds.total_cost[rows]
-    return f"{np.median(r):.3f} / {np.percentile(r, 90):.2f} / {int(s['collision'].sum())}"
 
 
 def noise_of(model: gpfit.GPModel) -> str:
@@ -57,7 +43,8 @@ def first_fits(run_dir: Path, steps: int) -> list[str]:
     rp, ctrl, model, ds, train, test = load_run(run_dir)
     X, Y = dataset.training_arrays(ds, ctrl.spec, train)
     Xt, Yt = dataset.training_arrays(ds, ctrl.spec, test)
-    near, near_t = near_rows(ds, train), near_rows(ds, test)
+    near, near_t = near_rows(ds, train, NEAR), near_rows(ds, test, NEAR)
+    envs_all = pipeline.build_envs(rp)
     lines = [
         f"## First fits of {steps} steps on `{run_dir}`'s training MPC data ({len(X)} states)",
         "",
@@ -77,8 +64,8 @@ def first_fits(run_dir: Path, steps: int) -> list[str]:
         g_in, g_out = (" / ".join(f"{v:.2f}" for v in gain(a, b)) for a, b in ((mu, Y[near]), (mut, Yt[near_t])))
         line = (
             f"| {'learnt' if learn else 'k-means, frozen'} | {noise_of(mdl)} | {g_in} | {g_out} | "
-            f"{rmse[0]:.4f} / {rmse[1]:.4f} | {gpc_alone(rp, c, ds, train)} | {gpc_alone(rp, c, ds, test)} | "
-            f"{secs:.0f} |"
+            f"{rmse[0]:.4f} / {rmse[1]:.4f} | {gpc_alone(rp, c, ds, envs_all, train)} | "
+            f"{gpc_alone(rp, c, ds, envs_all, test)} | {secs:.0f} |"
         )
         print(line, flush=True)
         lines.append(line)
@@ -95,9 +82,10 @@ def final_models(run_dirs: list[Path]) -> list[str]:
     for d in run_dirs:
         rp, ctrl, model, ds, train, _ = load_run(d)
         X, Y = dataset.training_arrays(ds, ctrl.spec, train)
-        near = near_rows(ds, train)
+        near = near_rows(ds, train, NEAR)
         g = " / ".join(f"{v:.2f}" for v in gain(np.asarray(gpfit.predict(model, X[near])[0]), Y[near]))
-        line = f"| `{d}` | {model.config.learn_inducing} | {noise_of(model)} | {g} | {gpc_alone(rp, ctrl, ds, train)} |"
+        loop = gpc_alone(rp, ctrl, ds, pipeline.build_envs(rp), train)
+        line = f"| `{d}` | {model.config.learn_inducing} | {noise_of(model)} | {g} | {loop} |"
         print(line, flush=True)
         lines.append(line)
     return lines
