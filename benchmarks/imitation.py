@@ -72,12 +72,21 @@ def near_rows(ds: dataset.Dataset, rows: np.ndarray, near_m: float) -> np.ndarra
     return np.linalg.norm(ds.x[rows, :, :2] - ds.obstacle[rows, :, :2], axis=-1).ravel() < near_m
 
 
-def gpc_alone(rp, ctrl, ds: dataset.Dataset, envs_all: scenarios.Envs, rows: np.ndarray) -> str:
+def gpc_alone(
+    rp,
+    ctrl,
+    ds: dataset.Dataset,
+    envs_all: scenarios.Envs,
+    rows: np.ndarray,
+    policy: sim.Policy | None = None,
+    spec: features.FeatureSpec | None = None,
+) -> str:
     """``median / p90 / collisions`` of the GPC-alone / MPC total-cost ratio on the data set's ``rows``
-    (``envs_all``: the run's environments, ``pipeline.build_envs(rp)``)."""
-    spm = closed_loop.sim_params(rp, ctrl.spec)
+    (``envs_all``: the run's environments, ``pipeline.build_envs(rp)``). ``policy`` (default: the
+    GPC, mean only) runs with ``ctrl`` as its params; ``spec``: its features (default ``ctrl.spec``)."""
+    spm = closed_loop.sim_params(rp, spec or ctrl.spec)
     envs = scenarios.take(envs_all, rows)
-    rec = sim.rollout(gpc.gpc_policy(False), ctrl, envs, rp.robot, rp.cost, spm)
+    rec = sim.rollout(policy or gpc.gpc_policy(False), ctrl, envs, rp.robot, rp.cost, spm)
     s = {k: np.asarray(v) for k, v in sim.summarize(rec, rp.scenario.collision_radius).items()}
     r = s["total_cost"] / ds.total_cost[rows]
     return f"{np.median(r):.3f} / {np.percentile(r, 90):.2f} / {int(s['collision'].sum())}"

@@ -114,6 +114,30 @@ def test_sgpr_bound_below_exact_and_tight_at_m_equals_n():
         np.testing.assert_allclose(u, v, rtol=1e-5, atol=1e-7)
 
 
+def test_heteroscedastic_sgpr_bound_and_predictor_against_dense_gaussian():
+    """Per-point noise Λ: with Z = X the bound is log N(y | 0, K + Λ) (scipy), the predictor's
+    mean K_* (K + Λ)⁻¹ y; with Λ = σ² I both equal the homoscedastic bound."""
+    from scipy.stats import multivariate_normal
+
+    X, y = data(n=30, seed=5)
+    lam = np.random.default_rng(6).uniform(0.01, 0.5, 30)
+    raw = M.unconstrain(LS, VAR, NOISE)
+    kp, _ = M.constrain(raw)
+    K = np.asarray(kernels.gram("rbf", kp, jnp.asarray(X), jnp.asarray(X)))
+    ref = multivariate_normal(np.zeros(30), K + np.diag(lam)).logpdf(y)
+    Xj, yj = jnp.asarray(X), jnp.asarray(y)
+    np.testing.assert_allclose(float(M.sgpr_elbo("rbf", raw, Xj, Xj, yj, jnp.asarray(lam))), ref, rtol=1e-6)
+    Xs = np.random.default_rng(7).uniform(-2, 2, (8, 3))
+    Ks = np.asarray(kernels.gram("rbf", kp, jnp.asarray(Xs), Xj))
+    pred = M.sgpr_predictor("rbf", raw, Xj, Xj, yj, jnp.asarray(lam))
+    mean = jax.vmap(lambda x: M.predict_one("rbf", pred, x)[0])(jnp.asarray(Xs))
+    np.testing.assert_allclose(mean, Ks @ np.linalg.solve(K + np.diag(lam), y), rtol=1e-6, atol=1e-8)
+    s2 = float(M.constrain(raw)[1])
+    Z = Xj[:10]
+    hom = float(M.sgpr_elbo("rbf", raw, Z, Xj, yj))
+    np.testing.assert_allclose(float(M.sgpr_elbo("rbf", raw, Z, Xj, yj, jnp.full(30, s2))), hom, rtol=1e-10)
+
+
 def test_learnt_lml_reaches_sklearn_optimum():
     X, y = data(n=60, seed=3)
     ys = (y - y.mean()) / y.std()
