@@ -78,6 +78,10 @@ ROWS: dict[str, list[str]] = {
     "dagger_prev": ["gpc.dagger_inducing=previous"],
     # the defaults of session 12 (inducing inputs where k-means put them): the reference row for learnz
     "frozen_z": ["gp.learn_inducing=false"],
+    # ML-II on a subset twice as large in fewer first-fit steps (the same first-fit time): 512 learnt inducing
+    # inputs per torque overfit 6,000 points (seed 0's first fit: bound per point -0.46 on its subset, -0.94 on
+    # all 28,800 training states; 100 steps on 12,000: -0.58 and -0.68; benchmarks/results/budgets.md)
+    "subset12k": ["gp.steps=100", "gp.hyper_subset=12000"],
 }
 
 # provenance of finished rows whose runs predate a column (their cells stay empty, never filled in)
@@ -152,6 +156,16 @@ NOTES = {
     "inputs not learnt, `gpc.switch_quantile=0.9`, so the supervisor columns are at q = 0.9; the GPC-alone columns "
     "do not depend on q), sweep jobs two at a time on the 2 cores. DAgger training collisions per round in the "
     "`learnz` note",
+    "subset12k": "session 14: sweep jobs at commit c1d1b4c (a worktree) with the overrides, two at a time on the 2 "
+    "cores (seed 2 alone). Not adopted: the training environments' DAgger collisions do not separate it from "
+    "`learnz` — env split 14-0-1, 16-6-1, 17-4-3 (summed 15 / 23 / 24, median 23; `learnz` 18), last round 1 [1-3] "
+    "(`learnz` 4 [0-7]); trajectory split 21-4-4, 20-4-2, 9-0-5 (29 / 26 / 14, median 26; `learnz` 30), last round "
+    "4 [2-5] (`learnz` 2 [0-6]); all twelve split-seed sums 131 vs 146 — within the spread of redrawn chaotic "
+    "rollouts — for DAgger refits of 72-75 s instead of 39-47 s (seed 2's job alone). The first fits' bound on "
+    "every training state is much higher (seed 0: -0.68 vs -0.94 per point, `budgets.md`) but that does not show "
+    "in closed loop. Held out (not used): env 1.074 / 1.056 / 1.140, p90 1.38 / 1.71 / 1.59, collisions 1 / 1 / 1; "
+    "trajectory 1.175 / 1.109 / 1.189, collisions 1 / 0 / 2; the paper's supervisor 1.0253 on seed 0's trajectory "
+    "split (over the 1.02 target), 0 collisions",
     "encounter_m1024": "stopped before any seed finished: the first fit alone took 1744 s (4 jobs on 2 cores), "
     "over the default run's 15-minute budget",
 }

@@ -19,9 +19,10 @@ inducing inputs learnt), first fits of ``--steps`` ML-II steps of:
 
 Reported: learnt noise, RMSE and gain (least-squares slope of the GP's torque on the MPC's) per
 state class, and the GPC alone in closed loop on the training environments (where a choice may be
-made) and held out (reported only). ``--budgets steps:subset``: one DAgger round driven by the run's
-final model, then refits of that data from k-means inputs with the given ML-II steps and
-hyperparameter subset, scored by the bound on *every* point as well as on their subset.
+made) and held out (reported only). ``--first-budgets steps:subset``: first fits with the given ML-II
+steps and hyperparameter subset; ``--budgets``: the same for the refit after one DAgger round driven
+by the run's final model; each scored by the bound on *every* point as well as on its subset (the
+inducing inputs, 512 × d coordinates per torque, overfit a small subset). Empty: skipped.
 
 Writes ``benchmarks/results/variants.md``. A closed loop through an encounter is chaotic: the same
 model up to rounding moves the collision count by several in 72 environments; read these rows as
@@ -184,28 +185,41 @@ def first_fits(run_dir: Path, steps: int, variants: list[str], kp: float, kd: fl
     return lines
 
 
-def refit_budgets(run_dir: Path, budgets: list[str]) -> list[str]:
-    rp, ctrl, model, ds, train, _ = load_run(run_dir)
+def budgets(run_dir: Path, specs: list[str], dagger: bool) -> list[str]:
+    """ML-II budgets ``steps:subset`` on the run's training MPC data (``dagger`` False: first fits
+    from the default start) or on that data joined by one DAgger round driven by the run's final
+    model (refits from k-means inputs and the final model's hyperparameters), each scored by
+    the bound per point on its subset and on *every* point, and by the held-out RMSE."""
+    rp, ctrl, model, ds, train, test = load_run(run_dir)
     X, Y = dataset.training_arrays(ds, ctrl.spec, train)
+    Xt, Yt = dataset.training_arrays(ds, ctrl.spec, test)
     near = near_rows(ds, train, NEAR)
     envs_all = pipeline.build_envs(rp)
-    Xa, Ya, summ, _ = closed_loop.aggregate(rp, ctrl, scenarios.take(envs_all, train), "until_collision")
-    XX, YY = np.concatenate([X, Xa]), np.concatenate([Y, Ya])
+    XX, YY, init = X, Y, None
+    if dagger:
+        Xa, Ya, summ, _ = closed_loop.aggregate(rp, ctrl, scenarios.take(envs_all, train), "until_collision")
+        XX, YY, init = np.concatenate([X, Xa]), np.concatenate([Y, Ya]), model.predictor.raw
+        title = (
+            f"DAgger refit budgets: one round driven by `{run_dir}`'s final model ({len(Xa)} states labelled, "
+            f"{int(summ['collision'].sum())} collisions) joined to the MPC data: {len(XX)} points; refits from "
+            "k-means inducing inputs and the final model's hyperparameters"
+        )
+    else:
+        title = f"First-fit budgets on `{run_dir}`'s training MPC data ({len(XX)} points), inducing inputs learnt"
     lines = [
-        f"## DAgger refit budgets: one round driven by `{run_dir}`'s final model ({len(Xa)} states labelled, "
-        f"{int(summ['collision'].sum())} collisions) joined to the MPC data: {len(XX)} points",
+        f"## {title}",
         "",
-        "Refits from k-means inducing inputs and the final model's hyperparameters. Bound: per point, per torque.",
+        "Bound: per point, per torque. Held-out RMSE: the GP mean on the held-out environments' MPC data (N·m).",
         "",
-        "| steps | subset | noise | bound on the subset | bound on every point | encounter gain (MPC data) "
-        "| GPC alone, training envs | fit s |",
-        "|---|---|---|---|---|---|---|---|",
+        "| steps | subset | noise | bound on the subset | bound on every point | held-out RMSE "
+        "| encounter gain (MPC data) | GPC alone, training envs | fit s |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
-    for b in budgets:
+    for b in specs:
         steps, sub = (int(x) for x in b.split(":"))
-        cfg = replace(model.config, steps=steps, hyper_subset=sub)
+        cfg = replace(model.config, steps=steps, hyper_subset=sub, learn_inducing=True)
         t0 = time.perf_counter()
-        mdl, rep = gpfit.fit(XX, YY, cfg, progress=False, init=model.predictor.raw)
+        mdl, rep = gpfit.fit(XX, YY, cfg, progress=False, init=init)
         secs = time.perf_counter() - t0
         sc = mdl.scaler
         Xs, Ys = (jnp.asarray(XX) - sc.x_mean) / sc.x_std, (jnp.asarray(YY) - sc.y_mean) / sc.y_std
@@ -214,11 +228,12 @@ def refit_budgets(run_dir: Path, budgets: list[str]) -> list[str]:
             float(M.sgpr_elbo(cfg.kernel, jax.tree.map(lambda a, j=j: a[j], raw), Z[j], Xs, Ys[:, j])) / len(XX)
             for j in range(Ys.shape[1])
         ]
+        held = np.sqrt(np.mean((np.asarray(gpfit.predict(mdl, Xt)[0]) - Yt) ** 2))
         mu = np.asarray(gpfit.predict(mdl, X[near])[0])
         c = closed_loop.make_controller(rp, mdl, ctrl.spec)
         line = (
             f"| {steps} | {sub} | {fmt(jax.vmap(M.constrain)(raw)[1])} | {fmt(rep.objective[-1])} | {fmt(full)} | "
-            f"{fmt(gain(mu, Y[near]))} | {gpc_alone(rp, c, ds, envs_all, train)} | {secs:.0f} |"
+            f"{held:.5f} | {fmt(gain(mu, Y[near]))} | {gpc_alone(rp, c, ds, envs_all, train)} | {secs:.0f} |"
         )
         print(line, flush=True)
         lines.append(line)
@@ -232,6 +247,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--variants", default=",".join(VARIANTS))
     ap.add_argument("--kp", type=float, default=1.0)
     ap.add_argument("--kd", type=float, default=2.0)
+    ap.add_argument("--first-budgets", default="150:6000,100:12000,150:9000")
     ap.add_argument("--budgets", default="50:6000,150:6000,50:18000")
     ap.add_argument("--out", type=Path, default=RESULTS / "variants.md")
     a = ap.parse_args(argv)
@@ -243,13 +259,15 @@ def main(argv: list[str] | None = None) -> None:
         "# Structural variants of the GPC's first fit; DAgger refit budgets (`benchmarks/variants.py`)",
         "",
         f"`python benchmarks/variants.py {a.run_dir} --steps {a.steps} --variants {a.variants} --kp {a.kp} "
-        f"--kd {a.kd} --budgets {a.budgets}` on this 2-core CPU. GPC alone: GPC/MPC total-cost median / p90 / "
-        f"collisions. Encounter: obstacle within {NEAR} m.",
-        "",
-        *first_fits(a.run_dir, a.steps, variants, a.kp, a.kd),
+        f"--kd {a.kd} --first-budgets {a.first_budgets} --budgets {a.budgets}` on this 2-core CPU. "
+        f"GPC alone: GPC/MPC total-cost median / p90 / collisions. Encounter: obstacle within {NEAR} m.",
     ]
+    if variants:
+        lines += ["", *first_fits(a.run_dir, a.steps, variants, a.kp, a.kd)]
+    if a.first_budgets:
+        lines += ["", *budgets(a.run_dir, a.first_budgets.split(","), dagger=False)]
     if a.budgets:
-        lines += ["", *refit_budgets(a.run_dir, a.budgets.split(","))]
+        lines += ["", *budgets(a.run_dir, a.budgets.split(","), dagger=True)]
     write_text(a.out, "\n".join(lines) + "\n")
     print(f"-> {a.out}")
 

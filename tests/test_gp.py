@@ -261,6 +261,8 @@ def test_learnt_inducing_inputs_raise_the_bound_and_a_refit_starts_from_them():
     np.testing.assert_allclose(F.inducing_raw(shared), np.stack([Zl[0]] * 2), atol=1e-12)
     with pytest.raises(ValueError, match=r"init_inducing of shape \(6, 2\), expected \(m, 3\)"):
         F.fit(X2, Y[:300], cfg, progress=False, init_inducing=Zl[0, :, :2])
+    with pytest.raises(ValueError, match="init_inducing is for gp.kind=sgpr"):
+        F.fit(X2[:20], Y[:20], F.FitConfig(kind="exact", steps=1), progress=False, init_inducing=Zl[0])
     with pytest.raises(ValueError, match="no inducing inputs"):
         F.inducing_raw(F.fit(X[:30], Y[:30], F.FitConfig(kind="exact", steps=1), progress=False)[0])
 

@@ -334,6 +334,8 @@ def fit(
         mean = linear_mean(Xs, Ys)
         Ys = Ys - (Xs @ mean[:, :-1].T + mean[:, -1])
     d, o = Xs.shape[1], Ys.shape[1]
+    if cfg.kind != "sgpr" and init_inducing is not None:
+        raise ValueError(f"fit: init_inducing is for gp.kind=sgpr; a {cfg.kind!r} GP has no inducing inputs")
     if cfg.kind == "sgpr" and init_inducing is not None:
         Zr = np.asarray(init_inducing, float)
         if Zr.shape[-1] != d or Zr.ndim not in (2, 3) or (Zr.ndim == 3 and Zr.shape[0] != o):
