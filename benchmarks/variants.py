@@ -120,6 +120,11 @@ def fit_two_noise(X, Y, focus, cfg: gpfit.FitConfig) -> tuple[gpfit.GPModel, np.
     return gpfit.GPModel(config=cfg, scaler=sc, predictor=pred), np.asarray(noises)
 
 
+def arg(v: str) -> str:
+    """A command-line value as typed: an empty one quoted."""
+    return v or "''"
+
+
 def fmt(v) -> str:
     return " / ".join(f"{x:.3f}" for x in np.ravel(v))
 
@@ -258,8 +263,8 @@ def main(argv: list[str] | None = None) -> None:
     lines = [
         "# Structural variants of the GPC's first fit; DAgger refit budgets (`benchmarks/variants.py`)",
         "",
-        f"`python benchmarks/variants.py {a.run_dir} --steps {a.steps} --variants {a.variants} --kp {a.kp} "
-        f"--kd {a.kd} --first-budgets {a.first_budgets} --budgets {a.budgets}` on this 2-core CPU. "
+        f"`python benchmarks/variants.py {a.run_dir} --steps {a.steps} --variants {arg(a.variants)} --kp {a.kp} "
+        f"--kd {a.kd} --first-budgets {arg(a.first_budgets)} --budgets {arg(a.budgets)}` on this 2-core CPU. "
         f"GPC alone: GPC/MPC total-cost median / p90 / collisions. Encounter: obstacle within {NEAR} m.",
     ]
     if variants:
