@@ -23,6 +23,9 @@ made) and held out (reported only). ``--first-budgets steps:subset``: first fits
 steps and hyperparameter subset; ``--budgets``: the same for the refit after one DAgger round driven
 by the run's final model; each scored by the bound on *every* point as well as on its subset (the
 inducing inputs, 512 × d coordinates per torque, overfit a small subset). Empty: skipped.
+``--scales 0.5,0.25``: the default first fit with its signal and noise variances re-estimated on every point
+(closed form in an eigendecomposition, :func:`rescaled_on_every_point`) and with its noise scaled at
+prediction by each factor.
 
 Writes ``benchmarks/results/variants.md``. A closed loop through an encounter is chaotic: the same
 model up to rounding moves the collision count by several in 72 environments; read these rows as
@@ -41,10 +44,12 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 from imitation import RESULTS, gain, gpc_alone, load_run, near_rows
+from scipy.optimize import minimize
 
 from gpcjax import controller, dataset, features, scenarios, sim
 from gpcjax.experiments import closed_loop, pipeline
 from gpcjax.gp import fit as gpfit
+from gpcjax.gp import kernels
 from gpcjax.gp import model as M
 from gpcjax.policies import TRACKER, TrackerParams
 from gpcjax.runio import write_text
@@ -245,6 +250,85 @@ def budgets(run_dir: Path, specs: list[str], dagger: bool) -> list[str]:
     return lines
 
 
+def rescaled_on_every_point(kernel: str, raw: M.RawParams, Z, Xs, y) -> tuple[float, float, float, float]:
+    """``(σ_f², σ², bound before, bound after)`` per point: the signal and noise variances that
+    maximise the bound on *every* point with ``Z`` and the length scales kept. With the kernel at
+    unit variance, ``Ã = L̃⁻¹ K̃_mn K̃_nm L̃⁻ᵀ = Q diag(λ) Qᵀ`` and ``b̂ = Qᵀ L̃⁻¹ K̃_mn y`` (one
+    O(n m²) pass and one eigendecomposition), the bound is, with ``r = σ_f²/σ²``,
+    ``−½ Σ log(1 + rλ) − n/2 log 2πσ² − yᵀy/2σ² + σ_f²/(2σ⁴) Σ b̂²/(1 + rλ) − n σ_f²/2σ² + r Σλ/2``
+    (stationary kernel: ``k(x, x) = σ_f²``), O(m) per evaluation; maximised by Nelder–Mead."""
+    kp, t0 = M.constrain(raw)
+    k1 = kp._replace(variance=jnp.ones(()))
+    m, n = Z.shape[0], Xs.shape[0]
+    Lt = jnp.linalg.cholesky(kernels.gram(kernel, k1, Z, Z) + 1e-8 * jnp.eye(m))  # the same jitter as the bound
+    Kmn = kernels.gram(kernel, k1, Z, Xs)
+    A = M._tri(Lt, M._tri(Lt, Kmn @ Kmn.T).T)
+    lam, Q = np.linalg.eigh(np.asarray(0.5 * (A + A.T)))
+    lam = np.maximum(lam, 0.0)
+    bh2 = np.asarray(Q.T @ M._tri(Lt, Kmn @ y)) ** 2
+    yy = float(y @ y)
+
+    def neg(p):
+        s, t = np.exp(p)
+        r = s / t
+        v = -0.5 * np.sum(np.log1p(r * lam)) - 0.5 * n * np.log(2 * np.pi * t) - yy / (2 * t)
+        return -(v + 0.5 * s / t**2 * np.sum(bh2 / (1 + r * lam)) - n * s / (2 * t) + 0.5 * r * lam.sum()) / n
+
+    x0 = np.log([float(kp.variance), float(t0)])
+    res = minimize(neg, x0, method="Nelder-Mead", options={"xatol": 1e-6, "fatol": 1e-9, "maxiter": 2000})
+    s, t = np.exp(res.x)
+    return float(s), float(t), -float(neg(x0)), -float(res.fun)
+
+
+def scales(run_dir: Path, steps: int, noise_factors: list[float]) -> list[str]:
+    """The default first fit (``steps`` on the pipeline's subset) with its signal / noise variances
+    re-estimated on every point (:func:`rescaled_on_every_point`), or its noise scaled at
+    prediction by each of ``noise_factors`` (< 1: less shrinkage of the posterior mean)."""
+    rp, ctrl, model, ds, train, _ = load_run(run_dir)
+    X, Y = dataset.training_arrays(ds, ctrl.spec, train)
+    near = near_rows(ds, train, NEAR)
+    envs_all = pipeline.build_envs(rp)
+    cfg = replace(model.config, steps=steps, learn_inducing=True)
+    mdl, _ = gpfit.fit(X, Y, cfg, progress=False)
+    sc = mdl.scaler
+    Xs, Ys = (jnp.asarray(X) - sc.x_mean) / sc.x_std, (jnp.asarray(Y) - sc.y_mean) / sc.y_std
+    outs = range(Ys.shape[1])
+    raws = [jax.tree.map(lambda a, j=j: a[j], mdl.predictor.raw) for j in outs]
+    resc = [rescaled_on_every_point(cfg.kernel, raws[j], mdl.predictor.support[j], Xs, Ys[:, j]) for j in outs]
+    lines = [
+        f"## The first fit's scale parameters ({steps} steps on the {cfg.hyper_subset}-state subset, `{run_dir}`'s "
+        f"training MPC data, {len(X)} states)",
+        "",
+        "Re-estimated: σ_f² and σ² maximise the bound on every training state, the inducing inputs and length "
+        f"scales kept (bound per point before: {fmt([r[2] for r in resc])}, after: {fmt([r[3] for r in resc])}). "
+        "Noise × f: the posterior on every point with the noise variance scaled.",
+        "",
+        "| variant | σ_f² | σ² | encounter gain (MPC data) | GPC alone, training envs |",
+        "|---|---|---|---|---|",
+    ]
+    variants = [("subset ML-II (the pipeline's)", [M.constrain(r)[0].variance for r in raws], None)]
+    variants.append(("σ_f², σ² re-estimated on every point", [r[0] for r in resc], [r[1] for r in resc]))
+    variants += [(f"noise × {f}", [M.constrain(r)[0].variance for r in raws], f) for f in noise_factors]
+    for name, svar, noise in variants:
+        preds = []
+        for j in outs:
+            kp, t = M.constrain(raws[j])
+            t = t if noise is None else (t * noise if isinstance(noise, float) else noise[j])
+            raw = M.unconstrain(kp.lengthscale, svar[j], t, kp.alpha)
+            preds.append(M.sgpr_predictor(cfg.kernel, raw, mdl.predictor.support[j], Xs, Ys[:, j]))
+        mm = mdl._replace(predictor=jax.tree.map(lambda *a: jnp.stack(a), *preds))
+        mu = np.asarray(gpfit.predict(mm, X[near])[0])
+        c = closed_loop.make_controller(rp, mm, ctrl.spec)
+        hp = jax.vmap(M.constrain)(mm.predictor.raw)
+        line = (
+            f"| {name} | {fmt(hp[0].variance)} | {fmt(hp[1])} | {fmt(gain(mu, Y[near]))} | "
+            f"{gpc_alone(rp, c, ds, envs_all, train)} |"
+        )
+        print(line, flush=True)
+        lines.append(line)
+    return lines
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("run_dir", type=Path)
@@ -254,6 +338,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--kd", type=float, default=2.0)
     ap.add_argument("--first-budgets", default="150:6000,100:12000,150:9000")
     ap.add_argument("--budgets", default="50:6000,150:6000,50:18000")
+    ap.add_argument("--scales", default="", help="noise factors, e.g. 0.5,0.25: the scale-parameter table")
+    ap.add_argument("--scale-steps", type=int, default=150)
     ap.add_argument("--out", type=Path, default=RESULTS / "variants.md")
     a = ap.parse_args(argv)
     variants = [v for v in a.variants.split(",") if v]
@@ -264,7 +350,9 @@ def main(argv: list[str] | None = None) -> None:
         "# Structural variants of the GPC's first fit; DAgger refit budgets (`benchmarks/variants.py`)",
         "",
         f"`python benchmarks/variants.py {a.run_dir} --steps {a.steps} --variants {arg(a.variants)} --kp {a.kp} "
-        f"--kd {a.kd} --first-budgets {arg(a.first_budgets)} --budgets {arg(a.budgets)}` on this 2-core CPU. "
+        f"--kd {a.kd} --first-budgets {arg(a.first_budgets)} --budgets {arg(a.budgets)}"
+        + (f" --scales {a.scales} --scale-steps {a.scale_steps}" if a.scales else "")
+        + "` on this 2-core CPU. "
         f"GPC alone: GPC/MPC total-cost median / p90 / collisions. Encounter: obstacle within {NEAR} m.",
     ]
     if variants:
@@ -273,6 +361,8 @@ def main(argv: list[str] | None = None) -> None:
         lines += ["", *budgets(a.run_dir, a.first_budgets.split(","), dagger=False)]
     if a.budgets:
         lines += ["", *budgets(a.run_dir, a.budgets.split(","), dagger=True)]
+    if a.scales:
+        lines += ["", *scales(a.run_dir, a.scale_steps, [float(f) for f in a.scales.split(",")])]
     write_text(a.out, "\n".join(lines) + "\n")
     print(f"-> {a.out}")
 
