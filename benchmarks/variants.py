@@ -1,6 +1,7 @@
 """Structural variants of the GPC's first fit, and the DAgger refit's budget (issue 9, session 14).
 
-``python benchmarks/variants.py RUN_DIR [--steps 50] [--variants zero,tracker,...] [--budgets 50:6000,...]``
+``python benchmarks/variants.py RUN_DIR [--steps 50] [--variants zero,tracker,...] [--first-budgets 150:6000,...]
+[--budgets 50:6000,...] [--scales 0.5,0.25] [--out FILE]``
 
 On the MPC data of ``RUN_DIR``'s training environments (its env split, features and GP settings,
 inducing inputs learnt), first fits of ``--steps`` ML-II steps of:
@@ -27,9 +28,10 @@ inducing inputs, 512 × d coordinates per torque, overfit a small subset). Empty
 (closed form in an eigendecomposition, :func:`rescaled_on_every_point`) and with its noise scaled at
 prediction by each factor.
 
-Writes ``benchmarks/results/variants.md``. A closed loop through an encounter is chaotic: the same
-model up to rounding moves the collision count by several in 72 environments; read these rows as
-one draw.
+Writes ``--out`` (default ``benchmarks/results/variants.md``; the committed ``budgets.md`` and
+``scales.md`` are the first-fit budgets and the scales alone, their commands in their headers).
+A closed loop through an encounter is chaotic: the same model up to rounding moves the collision
+count by several in 72 environments; read these rows as one draw.
 """
 
 from __future__ import annotations
