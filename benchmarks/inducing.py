@@ -22,21 +22,19 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-import jax
 import numpy as np
 from imitation import RESULTS, gain, gpc_alone, load_run, near_rows
 
 from gpcjax import dataset
 from gpcjax.experiments import closed_loop, pipeline
 from gpcjax.gp import fit as gpfit
-from gpcjax.gp import model as M
 from gpcjax.runio import write_text
 
 NEAR = 1.5  # m: encounter states
 
 
 def noise_of(model: gpfit.GPModel) -> str:
-    return " / ".join(f"{v:.3f}" for v in np.asarray(jax.vmap(M.constrain)(model.predictor.raw)[1]))
+    return " / ".join(f"{v:.3f}" for v in gpfit.hyperparameters(model)["noise"])
 
 
 def first_fits(run_dir: Path, steps: int) -> list[str]:

@@ -40,6 +40,7 @@ import argparse
 import time
 from dataclasses import replace
 from pathlib import Path
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -127,6 +128,34 @@ def fit_two_noise(X, Y, focus, cfg: gpfit.FitConfig) -> tuple[gpfit.GPModel, np.
     return gpfit.GPModel(config=cfg, scaler=sc, predictor=pred), np.asarray(noises)
 
 
+class Run(NamedTuple):
+    """One finished run, loaded once for every section: ``imitation.load_run``'s six, its
+    environments, and the training / held-out MPC data with their encounter masks."""
+
+    dir: Path
+    rp: Any
+    ctrl: controller.Controller
+    model: gpfit.GPModel
+    ds: dataset.Dataset
+    train: np.ndarray
+    test: np.ndarray
+    envs_all: scenarios.Envs
+    X: np.ndarray
+    Y: np.ndarray
+    Xt: np.ndarray
+    Yt: np.ndarray
+    near: np.ndarray
+    near_t: np.ndarray
+
+
+def load(run_dir: Path) -> Run:
+    rp, ctrl, model, ds, train, test = load_run(run_dir)
+    X, Y = dataset.training_arrays(ds, ctrl.spec, train)
+    Xt, Yt = dataset.training_arrays(ds, ctrl.spec, test)
+    near, near_t = near_rows(ds, train, NEAR), near_rows(ds, test, NEAR)
+    return Run(run_dir, rp, ctrl, model, ds, train, test, pipeline.build_envs(rp), X, Y, Xt, Yt, near, near_t)
+
+
 def arg(v: str) -> str:
     """A command-line value as typed: an empty one quoted."""
     return v or "''"
@@ -136,13 +165,10 @@ def fmt(v) -> str:
     return " / ".join(f"{x:.3f}" for x in np.ravel(v))
 
 
-def first_fits(run_dir: Path, steps: int, variants: list[str], kp: float, kd: float) -> list[str]:
-    rp, ctrl, model, ds, train, test = load_run(run_dir)
+def first_fits(run: Run, steps: int, variants: list[str], kp: float, kd: float) -> list[str]:
+    rp, ctrl, model, ds, train, test, envs_all, X, Y, Xt, Yt, near, near_t = run[1:]
+    run_dir = run.dir
     cfg = replace(model.config, steps=steps, learn_inducing=True)
-    X, Y = dataset.training_arrays(ds, ctrl.spec, train)
-    Xt, Yt = dataset.training_arrays(ds, ctrl.spec, test)
-    near, near_t = near_rows(ds, train, NEAR), near_rows(ds, test, NEAR)
-    envs_all = pipeline.build_envs(rp)
     tp = TrackerParams(robot=rp.robot, kp=kp, kd=kd)
 
     def obs_rows(rows):
@@ -175,7 +201,7 @@ def first_fits(run_dir: Path, steps: int, variants: list[str], kp: float, kd: fl
             noise = fmt(noises)
         elif v in VARIANTS:
             mdl, _ = gpfit.fit(Xf, Y - base, cfg, progress=False)
-            noise = fmt(jax.vmap(M.constrain)(mdl.predictor.raw)[1])
+            noise = fmt(gpfit.hyperparameters(mdl)["noise"])
         else:
             raise ValueError(f"--variants: unknown {v!r}; one of {list(VARIANTS)}")
         secs = time.perf_counter() - t0
@@ -197,16 +223,13 @@ def first_fits(run_dir: Path, steps: int, variants: list[str], kp: float, kd: fl
     return lines
 
 
-def budgets(run_dir: Path, specs: list[str], dagger: bool) -> list[str]:
+def budgets(run: Run, specs: list[str], dagger: bool) -> list[str]:
     """ML-II budgets ``steps:subset`` on the run's training MPC data (``dagger`` False: first fits
     from the default start) or on that data joined by one DAgger round driven by the run's final
     model (refits from k-means inputs and the final model's hyperparameters), each scored by
     the bound per point on its subset and on *every* point, and by the held-out RMSE."""
-    rp, ctrl, model, ds, train, test = load_run(run_dir)
-    X, Y = dataset.training_arrays(ds, ctrl.spec, train)
-    Xt, Yt = dataset.training_arrays(ds, ctrl.spec, test)
-    near = near_rows(ds, train, NEAR)
-    envs_all = pipeline.build_envs(rp)
+    rp, ctrl, model, ds, train, _, envs_all, X, Y, Xt, Yt, near, _ = run[1:]
+    run_dir = run.dir
     XX, YY, init = X, Y, None
     if dagger:
         Xa, Ya, summ, _ = closed_loop.aggregate(rp, ctrl, scenarios.take(envs_all, train), "until_collision")
@@ -244,7 +267,8 @@ def budgets(run_dir: Path, specs: list[str], dagger: bool) -> list[str]:
         mu = np.asarray(gpfit.predict(mdl, X[near])[0])
         c = closed_loop.make_controller(rp, mdl, ctrl.spec)
         line = (
-            f"| {steps} | {sub} | {fmt(jax.vmap(M.constrain)(raw)[1])} | {fmt(rep.objective[-1])} | {fmt(full)} | "
+            f"| {steps} | {sub} | {fmt(gpfit.hyperparameters(mdl)['noise'])} | {fmt(rep.objective[-1])} | "
+            f"{fmt(full)} | "
             f"{held:.5f} | {fmt(gain(mu, Y[near]))} | {gpc_alone(rp, c, ds, envs_all, train)} | {secs:.0f} |"
         )
         print(line, flush=True)
@@ -282,14 +306,12 @@ def rescaled_on_every_point(kernel: str, raw: M.RawParams, Z, Xs, y) -> tuple[fl
     return float(s), float(t), -float(neg(x0)), -float(res.fun)
 
 
-def scales(run_dir: Path, steps: int, noise_factors: list[float]) -> list[str]:
+def scales(run: Run, steps: int, noise_factors: list[float]) -> list[str]:
     """The default first fit (``steps`` on the pipeline's subset) with its signal / noise variances
     re-estimated on every point (:func:`rescaled_on_every_point`), or its noise scaled at
     prediction by each of ``noise_factors`` (< 1: less shrinkage of the posterior mean)."""
-    rp, ctrl, model, ds, train, _ = load_run(run_dir)
-    X, Y = dataset.training_arrays(ds, ctrl.spec, train)
-    near = near_rows(ds, train, NEAR)
-    envs_all = pipeline.build_envs(rp)
+    rp, ctrl, model, ds, train, _, envs_all, X, Y, _, _, near, _ = run[1:]
+    run_dir = run.dir
     cfg = replace(model.config, steps=steps, learn_inducing=True)
     mdl, _ = gpfit.fit(X, Y, cfg, progress=False)
     sc = mdl.scaler
@@ -321,9 +343,9 @@ def scales(run_dir: Path, steps: int, noise_factors: list[float]) -> list[str]:
         mm = mdl._replace(predictor=jax.tree.map(lambda *a: jnp.stack(a), *preds))
         mu = np.asarray(gpfit.predict(mm, X[near])[0])
         c = closed_loop.make_controller(rp, mm, ctrl.spec)
-        hp = jax.vmap(M.constrain)(mm.predictor.raw)
+        hp = gpfit.hyperparameters(mm)
         line = (
-            f"| {name} | {fmt(hp[0].variance)} | {fmt(hp[1])} | {fmt(gain(mu, Y[near]))} | "
+            f"| {name} | {fmt(hp['variance'])} | {fmt(hp['noise'])} | {fmt(gain(mu, Y[near]))} | "
             f"{gpc_alone(rp, c, ds, envs_all, train)} |"
         )
         print(line, flush=True)
@@ -357,14 +379,15 @@ def main(argv: list[str] | None = None) -> None:
         + "` on this 2-core CPU. "
         f"GPC alone: GPC/MPC total-cost median / p90 / collisions. Encounter: obstacle within {NEAR} m.",
     ]
+    run = load(a.run_dir)
     if variants:
-        lines += ["", *first_fits(a.run_dir, a.steps, variants, a.kp, a.kd)]
+        lines += ["", *first_fits(run, a.steps, variants, a.kp, a.kd)]
     if a.first_budgets:
-        lines += ["", *budgets(a.run_dir, a.first_budgets.split(","), dagger=False)]
+        lines += ["", *budgets(run, a.first_budgets.split(","), dagger=False)]
     if a.budgets:
-        lines += ["", *budgets(a.run_dir, a.budgets.split(","), dagger=True)]
+        lines += ["", *budgets(run, a.budgets.split(","), dagger=True)]
     if a.scales:
-        lines += ["", *scales(a.run_dir, a.scale_steps, [float(f) for f in a.scales.split(",")])]
+        lines += ["", *scales(run, a.scale_steps, [float(f) for f in a.scales.split(",")])]
     write_text(a.out, "\n".join(lines) + "\n")
     print(f"-> {a.out}")
 
