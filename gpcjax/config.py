@@ -258,7 +258,7 @@ def parse_gp(section: Mapping[str, Any] | None):
 
 def parse_gpc(section: Mapping[str, Any] | None):
     from gpcjax.controller import VARIANCE_PATHS
-    from gpcjax.gpc import DAGGER_INDUCING, DAGGER_KEEP, LOOKAHEAD_COSTS, GPCParams
+    from gpcjax.gpc import DAGGER_INDUCING, DAGGER_KEEP, DAGGER_SELECT, LOOKAHEAD_COSTS, GPCParams
 
     p = build(
         GPCParams,
@@ -277,6 +277,7 @@ def parse_gpc(section: Mapping[str, Any] | None):
             "dagger_steps": positive,
             "dagger_keep": one_of(*DAGGER_KEEP),
             "dagger_inducing": one_of(*DAGGER_INDUCING),
+            "dagger_select": one_of(*DAGGER_SELECT),
             "lookahead_cost": one_of(*LOOKAHEAD_COSTS),
             "second_split": lambda v: None if v in (None, "env", "trajectory") else "must be env, trajectory or null",
         },

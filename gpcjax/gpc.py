@@ -43,6 +43,7 @@ Array = jax.Array
 
 DAGGER_KEEP = ("all", "until_collision")
 DAGGER_INDUCING = ("kmeans", "previous")
+DAGGER_SELECT = ("last", "validation")
 LOOKAHEAD_COSTS = ("running", "collision")
 
 
@@ -64,7 +65,13 @@ class GPCParams:
     labels cost the sparse GP capacity). ``dagger_inducing`` (:data:`DAGGER_INDUCING`, ``sgpr``):
     where each refit's inducing inputs start: ``kmeans``, placed anew among the aggregated
     states, or ``previous``, the previous model's (with ``gp.learn_inducing`` the learnt ones, so
-    the optimisation of the inducing inputs goes on across rounds). ``lookahead``: steps of the
+    the optimisation of the inducing inputs goes on across rounds). ``dagger_select``
+    (:data:`DAGGER_SELECT`): which of DAgger's models becomes the GPC: ``last`` (the final refit),
+    or ``validation``: the one, of the first fit and every refit, whose GPC alone collides least
+    (then: lowest median GPC/MPC total-cost ratio) on *validation environments*: the training
+    environments' (robot, obstacle) pairs in the slightly modified scenario
+    :func:`gpcjax.scenarios.modified` with seed ``validation_seed`` — new geometry from training
+    pairs only, so a choice made there never sees a held-out environment. ``lookahead``: steps of the
     look-ahead supervisor (:func:`lookahead_supervisor_policy`), evaluated beside the paper's
     rule (0: not evaluated); ``lookahead_cost``: what it checks ahead (:data:`LOOKAHEAD_COSTS`):
     the ``running`` cost ``J_x + J_c`` or the ``collision`` term ``J_c`` alone (the default, chosen
@@ -90,6 +97,8 @@ class GPCParams:
     dagger_steps: int = 50
     dagger_keep: str = "until_collision"
     dagger_inducing: str = "kmeans"
+    dagger_select: str = "last"
+    validation_seed: int = 1000
     test_fraction: float = 0.2
     timing_envs: int = 3
     timing_steps: int = 100

@@ -6,10 +6,10 @@ from __future__ import annotations
 import hashlib
 import json
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import asdict, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -116,6 +116,7 @@ def dagger_material(rp, dataset_key: str, rows: Any, cfg, feat, gp_params: GPCPa
     return {
         **fit_material(dataset_key, rows, cfg, feat),
         "dagger": [gp_params.dagger_rounds, gp_params.dagger_steps, gp_params.dagger_keep, gp_params.dagger_inducing],
+        "select": [gp_params.dagger_select, gp_params.validation_seed if gp_params.dagger_select != "last" else None],
         "mpc": rp.mpc._asdict(),
         "robot": rp.robot._asdict(),
         "cost": rp.cost._asdict(),
@@ -147,6 +148,87 @@ def fit_gp(
     return cached_model(cache_dir, material, X.shape[1], build, log, refresh)
 
 
+class Validation(NamedTuple):
+    """Validation environments (:func:`validation_set`): ``envs`` (E rows) and the MPC's
+    closed-loop total cost on each, ``mpc_total_cost`` (E,), the ratios' denominator."""
+
+    envs: scenarios.Envs
+    mpc_total_cost: np.ndarray
+
+
+def validation_set(rp, ds: dataset.Dataset, train: np.ndarray, seed: int, log=print) -> Validation:
+    """The training environments' (robot, obstacle) pairs in the slightly modified scenario
+    :func:`gpcjax.scenarios.modified` ``(seed)``, with the MPC's closed loops on them (a cached data
+    set of the same robot, cost and MPC): new geometry built from training pairs only."""
+    from gpcjax.experiments.pipeline import dataset_spec
+
+    spec = replace(dataset_spec(rp), modified_seed=int(seed))
+    log(f"validation environments: the {len(train)} training pairs, modified scenario seed {seed} ({spec.key})")
+    vds = dataset.generate(spec, rp.cache_dir / "datasets", chunk_steps=rp.chunk_steps, watchdog=rp.watchdog)
+    rows = np.nonzero(np.isin(vds.env_id, ds.env_id[train]))[0]
+    return Validation(scenarios.take(spec.make_envs(), rows), np.asarray(vds.total_cost[rows]))
+
+
+def gpc_alone_score(rp, model: gpfit.GPModel, feat: features.FeatureSpec, val: Validation) -> dict[str, float]:
+    """The GPC alone (mean) on ``val``: ``collisions``, median and p90 of its total cost over the
+    MPC's (``cost_ratio_median``, ``cost_ratio_p90``)."""
+    ctrl = make_controller(rp, model, feat)
+    rec = sim.rollout(gpc.gpc_policy(False), ctrl, val.envs, rp.robot, rp.cost, sim_params(rp, feat))
+    s = sim.summarize(rec, rp.scenario.collision_radius)
+    ratio = np.asarray(s["total_cost"]) / val.mpc_total_cost
+    return {
+        "collisions": int(np.sum(s["collision"])),
+        "cost_ratio_median": float(np.median(ratio)),
+        "cost_ratio_p90": float(np.percentile(ratio, 90)),
+    }
+
+
+def selection_key(score: dict[str, float]) -> tuple[int, float]:
+    """How ``gpc.dagger_select=validation`` ranks models: fewest collisions, then lowest median."""
+    return score["collisions"], score["cost_ratio_median"]
+
+
+def dagger_iterates(
+    rp,
+    model: gpfit.GPModel,
+    X: np.ndarray,
+    Y: np.ndarray,
+    F: np.ndarray,
+    train_envs: scenarios.Envs,
+    fit_cfg: gpfit.FitConfig,
+    feat: features.FeatureSpec,
+    gp_params: GPCParams,
+    log=print,
+) -> Iterator[tuple[gpfit.GPModel, dict[str, Any], gpfit.FitReport | None]]:
+    """DAgger from the first fit ``model`` (fitted on ``X, Y`` with focus rows ``F``): yields
+    ``(model, metrics, report)`` for the first fit (``report`` None) and after each of the
+    ``gp_params.dagger_rounds`` rounds: the GPC drives on ``train_envs`` with the MPC labelling
+    in its shadow (:func:`aggregate`), the states join the data and the GP is refitted with
+    ``gp_params.dagger_steps`` ML-II steps from the previous hyperparameters (and with
+    ``gpc.dagger_inducing=previous`` its inducing inputs). ``metrics``: the rounds so far'
+    ``dagger_<r>_train_collisions`` / ``_train_cost`` and ``seconds`` (rounds only)."""
+    out: dict[str, Any] = {"seconds": 0.0}
+    yield model, dict(out), None
+    refit_cfg = replace(fit_cfg, steps=gp_params.dagger_steps)
+    warm_inducing = fit_cfg.kind == "sgpr" and gp_params.dagger_inducing == "previous"
+    R = gp_params.dagger_rounds
+    for r in range(1, R + 1):
+        t0 = time.perf_counter()
+        Xa, Ya, summ, da = aggregate(rp, make_controller(rp, model, feat), train_envs, gp_params.dagger_keep)
+        Fa = da < fit_cfg.focus_radius  # as dataset.focus_rows, from the same distances
+        X, Y, F = np.concatenate([X, Xa]), np.concatenate([Y, Ya]), np.concatenate([F, Fa])
+        out[f"dagger_{r}_train_collisions"] = int(summ["collision"].sum())
+        out[f"dagger_{r}_train_cost"] = float(summ["total_cost"].sum())
+        log(
+            f"DAgger round {r}/{R}: GPC on {train_envs.n_envs} training envs ({out[f'dagger_{r}_train_collisions']} "
+            f"collisions), {len(Xa)} states labelled by the MPC; refitting on {len(X)} points"
+        )
+        Z0 = gpfit.inducing_raw(model) if warm_inducing else None
+        model, rep = gpfit.fit(X, Y, refit_cfg, init=model.predictor.raw, focus=F, init_inducing=Z0)
+        out["seconds"] += time.perf_counter() - t0
+        yield model, dict(out), rep
+
+
 def train_gpc(
     rp,
     ds: dataset.Dataset,
@@ -159,9 +241,12 @@ def train_gpc(
     log=print,
 ) -> tuple[gpfit.GPModel, dict]:
     """The GPC's GP: fitted on the MPC data of the ``train`` rows, then ``gp_params.dagger_rounds``
-    rounds of DAgger on those environments (:func:`aggregate`), each refit starting from the
-    previous hyperparameters (and with ``gpc.dagger_inducing=previous`` its inducing inputs).
-    The first fit and the final model are cached."""
+    rounds of DAgger on those environments (:func:`dagger_iterates`). The GPC is the final refit,
+    or with ``gpc.dagger_select=validation`` the model of the first fit and the refits whose GPC
+    alone collides least (then: lowest median cost ratio) on the validation environments
+    (:func:`validation_set`; metrics ``dagger_val_collisions``, ``dagger_val_cost_ratio_median``
+    per model, ``dagger_selected``: its index, 0 = the first fit). The first fit and the GPC's
+    model are cached."""
     Xtr, Ytr = dataset.training_arrays(ds, feat, train)
     Ftr = dataset.focus_rows(ds, fit_cfg.focus_radius, train)
     refresh = rp.refresh_cache
@@ -171,28 +256,32 @@ def train_gpc(
         return model, {**gp_metrics, "dagger_rounds": 0}
 
     def build():
-        nonlocal model
-        X, Y, F = Xtr, Ytr, Ftr
-        out: dict[str, Any] = {}
-        seconds = gp_metrics["seconds"]
-        refit_cfg = replace(fit_cfg, steps=gp_params.dagger_steps)
-        warm_inducing = fit_cfg.kind == "sgpr" and gp_params.dagger_inducing == "previous"
-        train_envs = scenarios.take(envs_all, train)
-        for r in range(1, R + 1):
-            t0 = time.perf_counter()
-            Xa, Ya, summ, da = aggregate(rp, make_controller(rp, model, feat), train_envs, gp_params.dagger_keep)
-            Fa = da < fit_cfg.focus_radius  # as dataset.focus_rows, from the same distances
-            X, Y, F = np.concatenate([X, Xa]), np.concatenate([Y, Ya]), np.concatenate([F, Fa])
-            out[f"dagger_{r}_train_collisions"] = int(summ["collision"].sum())
-            out[f"dagger_{r}_train_cost"] = float(summ["total_cost"].sum())
-            log(
-                f"DAgger round {r}/{R}: GPC on {len(train)} training envs ({out[f'dagger_{r}_train_collisions']} "
-                f"collisions), {len(Xa)} states labelled by the MPC; refitting on {len(X)} points"
-            )
-            Z0 = gpfit.inducing_raw(model) if warm_inducing else None
-            model, rep = gpfit.fit(X, Y, refit_cfg, init=model.predictor.raw, focus=F, init_inducing=Z0)
-            seconds += time.perf_counter() - t0
-        return model, {**fit_metrics(refit_cfg, rep), "seconds": seconds, "dagger_rounds": R, **out}
+        val = None
+        if gp_params.dagger_select == "validation":
+            val = validation_set(rp, ds, train, gp_params.validation_seed, log)
+        steps = dagger_iterates(
+            rp, model, Xtr, Ytr, Ftr, scenarios.take(envs_all, train), fit_cfg, feat, gp_params, log
+        )
+        scores, best, last = [], None, None
+        for i, last in enumerate(steps):
+            if val is not None:
+                scores.append(gpc_alone_score(rp, last[0], feat, val))
+                log(
+                    f"DAgger model {i}/{R} on {val.envs.n_envs} validation envs: {scores[-1]['collisions']} "
+                    f"collisions, median cost ratio {scores[-1]['cost_ratio_median']:.3f}"
+                )
+                if best is None or selection_key(scores[-1]) < selection_key(scores[best[0]]):
+                    best = (i, last[0])
+        m, out, rep = last
+        metrics = {**fit_metrics(replace(fit_cfg, steps=gp_params.dagger_steps), rep), **out, "dagger_rounds": R}
+        metrics["seconds"] += gp_metrics["seconds"]
+        if val is None:
+            return m, metrics
+        metrics["dagger_val_collisions"] = [v["collisions"] for v in scores]
+        metrics["dagger_val_cost_ratio_median"] = [v["cost_ratio_median"] for v in scores]
+        metrics["dagger_selected"] = best[0]
+        log(f"DAgger: model {best[0]} of 0..{R} selected on the validation environments")
+        return best[1], metrics
 
     material = dagger_material(rp, dataset_key, train, fit_cfg, feat, gp_params)
     return cached_model(rp.cache_dir, material, Xtr.shape[1], build, log, refresh)

@@ -1,0 +1,181 @@
+"""Which of DAgger's models should be the GPC? Selection on validation environments (issue 9, session 15).
+
+``python benchmarks/dagger_select.py [--seeds 0,1,2] [--splits env,trajectory] [--rounds 4]
+[--select-seed 1000] [--judge-seed 2000] [--cache-dir runs/cache] [--out FILE] [OVERRIDE ...]``
+
+For each seed and split: the pipeline's first fit and DAgger rounds
+(:func:`gpcjax.experiments.closed_loop.dagger_iterates`, the same code as ``python -m gpcjax``), and
+every model of the sequence (0 = the first fit, r = after round r) as the GPC alone, mean only, on
+
+* the training environments themselves (where DAgger collected its data; model r < R's rollout
+  here is DAgger round r + 1's);
+* **select**: validation environments, the training (robot, obstacle) pairs in the modified
+  scenario :func:`gpcjax.scenarios.modified` with ``--select-seed`` — what ``gpc.dagger_select=
+  validation`` chooses on (:func:`gpcjax.experiments.closed_loop.selection_key`: fewest collisions,
+  then lowest median ratio);
+* **judge**: a second, independent set of the same kind (``--judge-seed``): where the rule
+  "select on the first set" is compared with "take the last model" — a choice scored on the set it
+  was made on would be flattered by the selection itself;
+* the held-out environments (reported only: no choice here looks at them).
+
+Every cell: GPC / MPC total-cost ratio median / p90 / collisions. ``OVERRIDE``: Hydra overrides of
+the pipeline's config (e.g. ``gp.steps=100``). Writes ``--out`` (default
+``benchmarks/results/dagger_select.md``) after each seed and split, so a long run shows its progress.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+import gpcjax  # noqa: F401  (float64)
+from gpcjax import dataset, scenarios
+from gpcjax.cli import enable_compilation_cache
+from gpcjax.config import parse
+from gpcjax.experiments import closed_loop, pipeline
+from gpcjax.runio import write_text
+
+RESULTS = Path(__file__).resolve().parent / "results"
+SETS = ("training", "select", "judge", "held out")
+
+
+def composed(overrides: list[str]) -> dict:
+    """The pipeline's Hydra config (a plain dict) with ``overrides``."""
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    from gpcjax.cli import CONF_DIR
+
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        return OmegaConf.to_container(compose(config_name="config", overrides=overrides), resolve=True)
+
+
+def cell(s: dict) -> str:
+    return f"{s['cost_ratio_median']:.3f} / {s['cost_ratio_p90']:.2f} / {s['collisions']}"
+
+
+def one(rp, split: str, rounds: int, select_seed: int, judge_seed: int) -> list[dict]:
+    """Scores of every DAgger model of one seed and split on the four sets (:data:`SETS`)."""
+    envs = pipeline.build_envs(rp)
+    ds = dataset.generate(pipeline.dataset_spec(rp), rp.cache_dir / "datasets", progress=False)
+    train, test = closed_loop.split_rows(ds, rp.scenario, split, rp.gpc.test_fraction, rp.seed)
+    sets = {
+        "training": closed_loop.Validation(scenarios.take(envs, train), ds.total_cost[train]),
+        "select": closed_loop.validation_set(rp, ds, train, select_seed),
+        "judge": closed_loop.validation_set(rp, ds, train, judge_seed),
+        "held out": closed_loop.Validation(scenarios.take(envs, test), ds.total_cost[test]),
+    }
+    feat, cfg = rp.features, rp.gp
+    X, Y = dataset.training_arrays(ds, feat, train)
+    F = dataset.focus_rows(ds, cfg.focus_radius, train)
+    key = pipeline.dataset_spec(rp).key
+    model, _ = closed_loop.fit_gp(rp.cache_dir, key, X, Y, cfg, feat, train, print, False, F)
+    gp_params = replace(rp.gpc, dagger_rounds=rounds)
+    rows = []
+    steps = closed_loop.dagger_iterates(rp, model, X, Y, F, sets["training"].envs, cfg, feat, gp_params)
+    for i, (m, out, _) in enumerate(steps):
+        t0 = time.perf_counter()
+        row = {"model": i, **{s: closed_loop.gpc_alone_score(rp, m, feat, sets[s]) for s in SETS}}
+        if i:  # DAgger round i drove model i - 1 on the training environments: the same closed loop
+            rows[-1]["dagger_round_collisions"] = out[f"dagger_{i}_train_collisions"]
+        print(
+            f"seed {rp.seed} {split} model {i}: "
+            + ", ".join(f"{s} {cell(row[s])}" for s in SETS)
+            + f" ({time.perf_counter() - t0:.0f} s)",
+            flush=True,
+        )
+        rows.append(row)
+    return rows
+
+
+def chosen(rows: list[dict], upto: int) -> int:
+    """The model ``gpc.dagger_select=validation`` takes among models 0..``upto``."""
+    return min(range(upto + 1), key=lambda i: closed_loop.selection_key(rows[i]["select"]))
+
+
+def tables(results: dict, rounds: int, header: list[str]) -> list[str]:
+    lines = [
+        *header,
+        "",
+        "## Every model",
+        "",
+        "| seed | split | model | " + " | ".join(SETS) + " | its DAgger round's collisions |",
+        "|---|---|---|" + "---|" * (len(SETS) + 1),
+    ]
+    for (seed, split), rows in results.items():
+        for r in rows:
+            rc = r.get("dagger_round_collisions", "—")
+            lines.append(f"| {seed} | {split} | {r['model']} | " + " | ".join(cell(r[s]) for s in SETS) + f" | {rc} |")
+    lines += [
+        "",
+        "## The rule against the last model, per number of rounds R",
+        "",
+        "Chosen: the model `selection_key` picks on the *select* set among 0..R; scored on the *judge* set "
+        "(and held out, reported only).",
+        "",
+        "| R | seed | split | chosen | judge: last | judge: chosen | held out: last | held out: chosen |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for R in range(1, rounds + 1):
+        tot = {"last": [0, []], "chosen": [0, []]}
+        for (seed, split), rows in results.items():
+            c = chosen(rows, R)
+            lines.append(
+                f"| {R} | {seed} | {split} | {c} | {cell(rows[R]['judge'])} | {cell(rows[c]['judge'])} | "
+                f"{cell(rows[R]['held out'])} | {cell(rows[c]['held out'])} |"
+            )
+            for k, i in (("last", R), ("chosen", c)):
+                tot[k][0] += rows[i]["judge"]["collisions"]
+                tot[k][1].append(rows[i]["judge"]["cost_ratio_median"])
+        if results:
+            lines.append(
+                f"| {R} | all | | | {tot['last'][0]} coll., median of medians "
+                f"{np.median(tot['last'][1]):.3f} | {tot['chosen'][0]} coll., "
+                f"{np.median(tot['chosen'][1]):.3f} | | |"
+            )
+    return lines
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", default="0,1,2")
+    ap.add_argument("--splits", default="env,trajectory")
+    ap.add_argument("--rounds", type=int, default=4)
+    ap.add_argument("--select-seed", type=int, default=1000)
+    ap.add_argument("--judge-seed", type=int, default=2000)
+    ap.add_argument("--cache-dir", default="runs/cache")
+    ap.add_argument("--out", type=Path, default=RESULTS / "dagger_select.md")
+    ap.add_argument("overrides", nargs="*")
+    a = ap.parse_args(argv)
+    cache = Path(a.cache_dir).resolve()
+    enable_compilation_cache(cache / "jax")
+    cmd = "python benchmarks/dagger_select.py " + " ".join(argv if argv is not None else __import__("sys").argv[1:])
+    header = [
+        "# Which DAgger model is the GPC? (`benchmarks/dagger_select.py`)",
+        "",
+        f"`{cmd}`",
+        "",
+        "Machine: this 2-core CPU. Cells: GPC alone / MPC total-cost ratio median / p90 / collisions. Sets: "
+        "*training* = the DAgger environments; *select* / *judge* = the training pairs in the modified scenario "
+        f"(seeds {a.select_seed} / {a.judge_seed}); *held out* = the split's test environments (reported only).",
+    ]
+    results: dict = {}
+    t0 = time.perf_counter()
+    for seed in (int(s) for s in a.seeds.split(",")):
+        for split in a.splits.split(","):
+            rp = parse(composed([f"seed={seed}", "figures=false", f"cache_dir={cache}", *a.overrides]))
+            results[(seed, split)] = one(rp, split, a.rounds, a.select_seed, a.judge_seed)
+            write_text(
+                a.out,
+                "\n".join(tables(results, a.rounds, header) + ["", f"Wall so far: {time.perf_counter() - t0:.0f} s."])
+                + "\n",
+            )
+    print("\n".join(tables(results, a.rounds, header)))
+
+
+if __name__ == "__main__":
+    main()
