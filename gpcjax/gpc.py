@@ -71,7 +71,10 @@ class GPCParams:
     (then: lowest median GPC/MPC total-cost ratio) on *validation environments*: the training
     environments' (robot, obstacle) pairs in the slightly modified scenario
     :func:`gpcjax.scenarios.modified` with seed ``validation_seed`` — new geometry from training
-    pairs only, so a choice made there never sees a held-out environment. ``lookahead``: steps of the
+    pairs only, so a choice made there never sees a held-out environment. The defaults, 4 rounds and
+    ``validation``, were chosen on a second, independent set of such environments over seeds 0–2 and
+    both splits (``benchmarks/results/dagger_select_env.md`` / ``_trajectory.md``: 11 collisions in all
+    there, 3 rounds and the last model 19). ``lookahead``: steps of the
     look-ahead supervisor (:func:`lookahead_supervisor_policy`), evaluated beside the paper's
     rule (0: not evaluated); ``lookahead_cost``: what it checks ahead (:data:`LOOKAHEAD_COSTS`):
     the ``running`` cost ``J_x + J_c`` or the ``collision`` term ``J_c`` alone (the default, chosen
@@ -93,11 +96,11 @@ class GPCParams:
     variance_rank: int = 32
     split: str = "env"
     second_split: str | None = "trajectory"
-    dagger_rounds: int = 3
+    dagger_rounds: int = 4
     dagger_steps: int = 50
     dagger_keep: str = "until_collision"
     dagger_inducing: str = "kmeans"
-    dagger_select: str = "last"
+    dagger_select: str = "validation"
     validation_seed: int = 1000
     test_fraction: float = 0.2
     timing_envs: int = 3

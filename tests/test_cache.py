@@ -31,6 +31,10 @@ def test_every_ingredient_changes_the_key():
         "DAgger steps": CL.dagger_material(rp, "ds1", [0, 1, 2], CFG, FEAT, replace(gp, dagger_steps=20)),
         "DAgger keep": CL.dagger_material(rp, "ds1", [0, 1, 2], CFG, FEAT, replace(gp, dagger_keep="all")),
         "DAgger inducing": CL.dagger_material(rp, "ds1", [0, 1, 2], CFG, FEAT, replace(gp, dagger_inducing="previous")),
+        "DAgger select": CL.dagger_material(rp, "ds1", [0, 1, 2], CFG, FEAT, replace(gp, dagger_select="validation")),
+        "validation seed": CL.dagger_material(
+            rp, "ds1", [0, 1, 2], CFG, FEAT, replace(gp, dagger_select="validation", validation_seed=7)
+        ),
         "labelling MPC": CL.dagger_material(
             replace(rp, mpc=rp.mpc._replace(horizon=12)), "ds1", [0, 1, 2], CFG, FEAT, gp
         ),

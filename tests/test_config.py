@@ -42,6 +42,7 @@ def test_soft_cost_changes_only_the_collision_steepness():
         ("gpc.switch_quantile=1.5", r"gpc.switch_quantile: must be in \(0, 1\) or null"),
         ("gpc.dagger_keep=some", "gpc.dagger_keep: must be one of"),
         ("gpc.dagger_inducing=some", "gpc.dagger_inducing: must be one of"),
+        ("gpc.dagger_select=best", "gpc.dagger_select: must be one of"),
         ("gpc.lookahead_cost=tracking", "gpc.lookahead_cost: must be one of"),
         ("gpc.alpha=0.5", "gpc.alpha: 0.5 has no effect while gpc.switch_quantile=0.91"),
     ],

@@ -100,3 +100,29 @@ def test_splits_are_disjoint_and_the_trajectory_split_holds_out_whole_curves(see
             held = np.unique(robot[test])
             assert held.size == 2 and not np.isin(robot[train], held).any()
             assert np.isin(robot, held).sum() == test.size  # every environment of a held-out curve
+
+
+@pytest.mark.slow
+def test_dagger_select_validation_returns_the_model_that_scores_best_there(smoke_cache, smoke_run):
+    from gpcjax import dataset, scenarios
+    from gpcjax.config import parse
+    from gpcjax.experiments import closed_loop as CL
+    from gpcjax.experiments import pipeline
+
+    over = ["experiment=smoke", f"cache_dir={smoke_cache}", "gpc.dagger_select=validation", "gpc.dagger_rounds=2"]
+    rp = parse(composed(*over))
+    envs = pipeline.build_envs(rp)
+    ds = dataset.generate(pipeline.dataset_spec(rp), rp.cache_dir / "datasets", progress=False)
+    train, test = CL.split_rows(ds, rp.scenario, rp.gpc.split, rp.gpc.test_fraction, rp.seed)
+    model, m = CL.train_gpc(rp, ds, envs, train, rp.gp, rp.features, rp.gpc, pipeline.dataset_spec(rp).key)
+    # the validation environments: the training pairs only, in new geometry
+    val = CL.validation_set(rp, ds, train, rp.gpc.validation_seed)
+    assert sorted(np.asarray(val.envs.env_id).tolist()) == sorted(ds.env_id[train].tolist())
+    assert not set(np.asarray(val.envs.env_id).tolist()) & set(ds.env_id[test].tolist())
+    same = scenarios.take(envs, train)
+    assert np.abs(np.asarray(val.envs.ref[:, :60, :2]) - np.asarray(same.ref[:, :60, :2])).max() > 0.01
+    # one score per model (first fit + 2 refits); the returned model, rescored independently, is their best
+    keys = list(zip(m["dagger_val_collisions"], m["dagger_val_cost_ratio_median"], strict=True))
+    assert len(keys) == 3 and keys[m["dagger_selected"]] == min(keys)
+    s = CL.gpc_alone_score(rp, model, rp.features, val)
+    assert (s["collisions"], s["cost_ratio_median"]) == min(keys)

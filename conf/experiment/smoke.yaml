@@ -25,6 +25,8 @@ gpc:
                           #   and a full-size quantile (0.9 measured: alpha ~ -1.4 here) hands it the
                           #   trajectory split's encounter (look-ahead ratio median 1.77; alpha = 0: 1.23)
   dagger_rounds: 1
+  dagger_select: last     # with 4 training environments a choice on 4 validation ones is a coin toss;
+                          #   tests/test_experiments.py covers gpc.dagger_select=validation at this size
   dagger_steps: 10
   test_fraction: 0.34
   timing_envs: 1

@@ -9,11 +9,11 @@ std_gate: null      # optional: back to the MPC where the GP's predictive std (N
 variance: exact     # the controller's variance path: exact | float32 | lowrank (gate, records)
 variance_rank: 32   # rank of W for variance=lowrank
 split: env          # env | trajectory (no test reference curve in training)
-dagger_rounds: 3    # DAgger: GPC drives on the training envs, the MPC labels its states, refit
+dagger_rounds: 4    # DAgger: GPC drives on the training envs, the MPC labels its states, refit
 dagger_steps: 50    # ML-II steps of each refit, from the previous round's hyperparameters
 dagger_keep: until_collision   # until_collision: label each DAgger rollout up to its first collision only | all
 dagger_inducing: kmeans   # where each refit's inducing inputs start: kmeans (anew) | previous (the last model's)
-dagger_select: last       # which DAgger model is the GPC: last (the final refit) | validation (fewest collisions,
+dagger_select: validation # which DAgger model is the GPC: last (the final refit) | validation (fewest collisions,
                           #   then lowest median cost ratio, of the GPC alone on validation environments)
 validation_seed: 1000     # validation environments: the training pairs in scenarios.modified(seed=this)
 second_split: trajectory   # also evaluated and reported (gp_<split>, closed_loop_<split>); null: skip
