@@ -82,6 +82,10 @@ ROWS: dict[str, list[str]] = {
     # inputs per torque overfit 6,000 points (seed 0's first fit: bound per point -0.46 on its subset, -0.94 on
     # all 28,800 training states; 100 steps on 12,000: -0.58 and -0.68; benchmarks/results/budgets.md)
     "subset12k": ["gp.steps=100", "gp.hyper_subset=12000"],
+    # the default since session 15: a fourth DAgger round, and the GPC the model of the first fit and the four
+    # refits whose GPC alone collides least on validation environments (the training pairs in a modified
+    # scenario); chosen on a second validation set (benchmarks/results/dagger_select_*.md). Previous default: learnz
+    "dagger4_select": ["gpc.dagger_rounds=4", "gpc.dagger_select=validation"],
 }
 
 # provenance of finished rows whose runs predate a column (their cells stay empty, never filled in)

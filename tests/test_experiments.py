@@ -126,3 +126,6 @@ def test_dagger_select_validation_returns_the_model_that_scores_best_there(smoke
     assert len(keys) == 3 and keys[m["dagger_selected"]] == min(keys)
     s = CL.gpc_alone_score(rp, model, rp.features, val)
     assert (s["collisions"], s["cost_ratio_median"]) == min(keys)
+    # the fit metrics are the chosen model's: the first fit saw the MPC data only, every refit more
+    n_first = len(train) * rp.scenario.n_steps
+    assert (m["n_train"] == n_first) == (m["dagger_selected"] == 0) and m["n_train"] >= n_first

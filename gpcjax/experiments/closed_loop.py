@@ -262,26 +262,30 @@ def train_gpc(
         steps = dagger_iterates(
             rp, model, Xtr, Ytr, Ftr, scenarios.take(envs_all, train), fit_cfg, feat, gp_params, log
         )
-        scores, best, last = [], None, None
-        for i, last in enumerate(steps):
+        models, scores = [], []
+        for i, (m, out, rep) in enumerate(steps):
+            models.append((m, out, rep))
             if val is not None:
-                scores.append(gpc_alone_score(rp, last[0], feat, val))
+                scores.append(gpc_alone_score(rp, m, feat, val))
                 log(
                     f"DAgger model {i}/{R} on {val.envs.n_envs} validation envs: {scores[-1]['collisions']} "
                     f"collisions, median cost ratio {scores[-1]['cost_ratio_median']:.3f}"
                 )
-                if best is None or selection_key(scores[-1]) < selection_key(scores[best[0]]):
-                    best = (i, last[0])
-        m, out, rep = last
-        metrics = {**fit_metrics(replace(fit_cfg, steps=gp_params.dagger_steps), rep), **out, "dagger_rounds": R}
-        metrics["seconds"] += gp_metrics["seconds"]
-        if val is None:
-            return m, metrics
-        metrics["dagger_val_collisions"] = [v["collisions"] for v in scores]
-        metrics["dagger_val_cost_ratio_median"] = [v["cost_ratio_median"] for v in scores]
-        metrics["dagger_selected"] = best[0]
-        log(f"DAgger: model {best[0]} of 0..{R} selected on the validation environments")
-        return best[1], metrics
+        c = min(range(R + 1), key=lambda i: selection_key(scores[i])) if val is not None else R
+        model_c, out, rep_c = models[c][0], models[-1][1], models[c][2]  # out: every round's metrics
+        # the fit metrics (n_train, objective, ...) are the chosen model's; seconds: all of DAgger's
+        fit_c = (
+            {k: v for k, v in gp_metrics.items() if k != "reused"}
+            if c == 0
+            else fit_metrics(replace(fit_cfg, steps=gp_params.dagger_steps), rep_c)
+        )
+        metrics = {**fit_c, **out, "seconds": gp_metrics["seconds"] + out["seconds"], "dagger_rounds": R}
+        if val is not None:
+            metrics["dagger_val_collisions"] = [v["collisions"] for v in scores]
+            metrics["dagger_val_cost_ratio_median"] = [v["cost_ratio_median"] for v in scores]
+            metrics["dagger_selected"] = c
+            log(f"DAgger: model {c} of 0..{R} selected on the validation environments")
+        return model_c, metrics
 
     material = dagger_material(rp, dataset_key, train, fit_cfg, feat, gp_params)
     return cached_model(rp.cache_dir, material, Xtr.shape[1], build, log, refresh)
