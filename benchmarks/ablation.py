@@ -149,7 +149,8 @@ NOTES = {
     "-0.96 / -0.93 and -0.96 / -0.95 to -0.46 / -0.43 and -0.49 / -0.52 (the two torques; the env split's jobs of "
     "seeds 0 and 1, which ran side by side); a 50-step first fit of seed 0 learns a noise of 0.21 of the label "
     "variance instead of 0.36 and keeps 0.77 of the MPC's encounter torques in sample instead of 0.63. "
-    "The previous default: row `frozen_z`",
+    "The previous default: row `frozen_z`. The default from session 13 to 14 (3 DAgger rounds, the last model); "
+    "since session 15 row `dagger4_select`",
     "dagger_prev": "session 13: sweep jobs at commit cb44cd8, two at a time on the 2 cores (seed 0 reused its first "
     "fits from the standalone default run). Not adopted, on the training environments' DAgger collisions: env split "
     "12-1-4, 14-2-5, 20-6-2 (summed 17 / 21 / 28, median 21; `learnz`: 18), last round 4 [2-5] (`learnz`: 4 [0-7]); "
@@ -170,6 +171,16 @@ NOTES = {
     "in closed loop. Held out (not used): env 1.074 / 1.056 / 1.140, p90 1.38 / 1.71 / 1.59, collisions 1 / 1 / 1; "
     "trajectory 1.175 / 1.109 / 1.189, collisions 1 / 0 / 2; the paper's supervisor 1.0253 on seed 0's trajectory "
     "split (over the 1.02 target), 0 collisions",
+    "dagger4_select": "session 15: seed 0 is the standalone default run at commit 9f0dad9 (linked), seeds 1 and 2 "
+    "sweep jobs at the same commit, side by side on the 2 cores. Adopted as the default on a second, independent set "
+    "of validation environments (`dagger_select_env.md`, `dagger_select_trajectory.md`: 11 collisions summed over "
+    "the six split-seeds against 19 for 3 rounds / the last model, the previous default `learnz`). Chosen models "
+    "(0 = the first fit): env 4 / 4 / 4, trajectory 3 / 4 / 3. DAgger training collisions per round, env split "
+    "12-1-4-7, 14-4-0-1, 20-4-7-0; trajectory 21-7-2-2, 23-2-6-7, 12-7-0-0; validation collisions of the chosen "
+    "model 0 / 0 / 0 (env), 1 / 1 / 1 (trajectory). Held out (not used): env 1.138 / 1.069 / 1.053, collisions "
+    "0 / 0 / 1; trajectory 1.242 / 1.149 / 1.042, collisions 0 / 0 / 0 (`learnz`: 0 / 1 / 1 and 0 / 2 / 0). At "
+    "that commit the `gp` section's fit metrics (n_train, objective) were the last refit's even where an earlier "
+    "model was chosen (trajectory split of seeds 0 and 2); fixed in 7e26b59",
     "encounter_m1024": "stopped before any seed finished: the first fit alone took 1744 s (4 jobs on 2 cores), "
     "over the default run's 15-minute budget",
 }

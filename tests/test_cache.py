@@ -31,10 +31,8 @@ def test_every_ingredient_changes_the_key():
         "DAgger steps": CL.dagger_material(rp, "ds1", [0, 1, 2], CFG, FEAT, replace(gp, dagger_steps=20)),
         "DAgger keep": CL.dagger_material(rp, "ds1", [0, 1, 2], CFG, FEAT, replace(gp, dagger_keep="all")),
         "DAgger inducing": CL.dagger_material(rp, "ds1", [0, 1, 2], CFG, FEAT, replace(gp, dagger_inducing="previous")),
-        "DAgger select": CL.dagger_material(rp, "ds1", [0, 1, 2], CFG, FEAT, replace(gp, dagger_select="validation")),
-        "validation seed": CL.dagger_material(
-            rp, "ds1", [0, 1, 2], CFG, FEAT, replace(gp, dagger_select="validation", validation_seed=7)
-        ),
+        "DAgger select": CL.dagger_material(rp, "ds1", [0, 1, 2], CFG, FEAT, replace(gp, dagger_select="last")),
+        "validation seed": CL.dagger_material(rp, "ds1", [0, 1, 2], CFG, FEAT, replace(gp, validation_seed=7)),
         "labelling MPC": CL.dagger_material(
             replace(rp, mpc=rp.mpc._replace(horizon=12)), "ds1", [0, 1, 2], CFG, FEAT, gp
         ),
@@ -42,6 +40,9 @@ def test_every_ingredient_changes_the_key():
     keys = {name: CL.cache_key(m) for name, m in variants.items()}
     assert CL.cache_key(base) == CL.cache_key(CL.dagger_material(rp, "ds1", [0, 1, 2], CFG, FEAT, gp))
     assert CL.cache_key(base) not in keys.values() and len(set(keys.values())) == len(keys)
+    # the validation seed is no ingredient of a model that takes the last refit
+    last7 = CL.dagger_material(rp, "ds1", [0, 1, 2], CFG, FEAT, replace(gp, dagger_select="last", validation_seed=7))
+    assert CL.cache_key(last7) == keys["DAgger select"]
     # the first fit's key ignores DAgger settings but not what the fit sees
     f = CL.fit_material("ds1", [0, 1, 2], CFG, FEAT)
     assert CL.cache_key(f) != CL.cache_key(CL.fit_material("ds1", [0, 1, 2], CFG, FEAT._replace(preview=(0, 5))))
