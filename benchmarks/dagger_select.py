@@ -26,6 +26,7 @@ the pipeline's config (e.g. ``gp.steps=100``). Writes ``--out`` (default
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -153,7 +154,7 @@ def main(argv: list[str] | None = None) -> None:
     a = ap.parse_args(argv)
     cache = Path(a.cache_dir).resolve()
     enable_compilation_cache(cache / "jax")
-    cmd = "python benchmarks/dagger_select.py " + " ".join(argv if argv is not None else __import__("sys").argv[1:])
+    cmd = "python benchmarks/dagger_select.py " + " ".join(argv if argv is not None else sys.argv[1:])
     header = [
         "# Which DAgger model is the GPC? (`benchmarks/dagger_select.py`)",
         "",
