@@ -35,24 +35,13 @@ import numpy as np
 
 import gpcjax  # noqa: F401  (float64)
 from gpcjax import dataset, scenarios
-from gpcjax.cli import enable_compilation_cache
+from gpcjax.cli import composed, enable_compilation_cache
 from gpcjax.config import parse
 from gpcjax.experiments import closed_loop, pipeline
 from gpcjax.runio import write_text
 
 RESULTS = Path(__file__).resolve().parent / "results"
 SETS = ("training", "select", "judge", "held out")
-
-
-def composed(overrides: list[str]) -> dict:
-    """The pipeline's Hydra config (a plain dict) with ``overrides``."""
-    from hydra import compose, initialize_config_dir
-    from omegaconf import OmegaConf
-
-    from gpcjax.cli import CONF_DIR
-
-    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-        return OmegaConf.to_container(compose(config_name="config", overrides=overrides), resolve=True)
 
 
 def cell(s: dict) -> str:
@@ -71,16 +60,14 @@ def one(rp, split: str, rounds: int, select_seed: int, judge_seed: int) -> list[
         "held out": closed_loop.Validation(scenarios.take(envs, test), ds.total_cost[test]),
     }
     feat, cfg = rp.features, rp.gp
-    X, Y = dataset.training_arrays(ds, feat, train)
-    F = dataset.focus_rows(ds, cfg.focus_radius, train)
-    key = pipeline.dataset_spec(rp).key
-    model, _ = closed_loop.fit_gp(rp.cache_dir, key, X, Y, cfg, feat, train, print, False, F)
+    model, _, (X, Y, F) = closed_loop.first_fit(rp, ds, train, cfg, feat, pipeline.dataset_spec(rp).key)
     gp_params = replace(rp.gpc, dagger_rounds=rounds)
     rows = []
     steps = closed_loop.dagger_iterates(rp, model, X, Y, F, sets["training"].envs, cfg, feat, gp_params)
     for i, (m, out, _) in enumerate(steps):
         t0 = time.perf_counter()
-        row = {"model": i, **{s: closed_loop.gpc_alone_score(rp, m, feat, sets[s]) for s in SETS}}
+        ctrl = closed_loop.make_controller(rp, m, feat)
+        row = {"model": i, **{s: closed_loop.gpc_alone_score(rp, ctrl, sets[s]) for s in SETS}}
         if i:  # DAgger round i drove model i - 1 on the training environments: the same closed loop
             rows[-1]["dagger_round_collisions"] = out[f"dagger_{i}_train_collisions"]
         print(
@@ -95,7 +82,7 @@ def one(rp, split: str, rounds: int, select_seed: int, judge_seed: int) -> list[
 
 def chosen(rows: list[dict], upto: int) -> int:
     """The model ``gpc.dagger_select=validation`` takes among models 0..``upto``."""
-    return min(range(upto + 1), key=lambda i: closed_loop.selection_key(rows[i]["select"]))
+    return closed_loop.chosen_model([r["select"] for r in rows[: upto + 1]])
 
 
 def tables(results: dict, rounds: int, header: list[str]) -> list[str]:
@@ -168,7 +155,7 @@ def main(argv: list[str] | None = None) -> None:
     t0 = time.perf_counter()
     for seed in (int(s) for s in a.seeds.split(",")):
         for split in a.splits.split(","):
-            rp = parse(composed([f"seed={seed}", "figures=false", f"cache_dir={cache}", *a.overrides]))
+            rp = parse(composed(f"seed={seed}", "figures=false", f"cache_dir={cache}", *a.overrides))
             results[(seed, split)] = one(rp, split, a.rounds, a.select_seed, a.judge_seed)
             write_text(
                 a.out,

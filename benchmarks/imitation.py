@@ -84,12 +84,9 @@ def gpc_alone(
     """``median / p90 / collisions`` of the GPC-alone / MPC total-cost ratio on the data set's ``rows``
     (``envs_all``: the run's environments, ``pipeline.build_envs(rp)``). ``policy`` (default: the
     GPC, mean only) runs with ``ctrl`` as its params; ``spec``: its features (default ``ctrl.spec``)."""
-    spm = closed_loop.sim_params(rp, spec or ctrl.spec)
-    envs = scenarios.take(envs_all, rows)
-    rec = sim.rollout(policy or gpc.gpc_policy(False), ctrl, envs, rp.robot, rp.cost, spm)
-    s = {k: np.asarray(v) for k, v in sim.summarize(rec, rp.scenario.collision_radius).items()}
-    r = s["total_cost"] / ds.total_cost[rows]
-    return f"{np.median(r):.3f} / {np.percentile(r, 90):.2f} / {int(s['collision'].sum())}"
+    val = closed_loop.Validation(scenarios.take(envs_all, rows), ds.total_cost[rows])
+    s = closed_loop.gpc_alone_score(rp, ctrl, val, policy, spec)
+    return f"{s['cost_ratio_median']:.3f} / {s['cost_ratio_p90']:.2f} / {s['collisions']}"
 
 
 def gain(pred: np.ndarray, y: np.ndarray) -> np.ndarray:

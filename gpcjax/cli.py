@@ -17,6 +17,15 @@ from gpcjax.dataset import GenerationStalled
 CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
 
 
+def composed(*overrides: str) -> dict:
+    """The project's Hydra config (a plain dict) with ``overrides``, outside a Hydra app (tests,
+    benchmarks)."""
+    from hydra import compose, initialize_config_dir
+
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        return OmegaConf.to_container(compose(config_name="config", overrides=list(overrides)), resolve=True)
+
+
 def run_from_config(cfg: dict, run_dir: Path) -> dict:
     """Validate ``cfg`` and run its experiment into ``run_dir``."""
     from gpcjax.experiments import paper, pipeline

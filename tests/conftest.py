@@ -21,14 +21,9 @@ def paper_envs():
 
 def composed(*overrides):
     """The Hydra-composed config (a plain dict) with ``overrides``."""
-    from hydra import compose, initialize_config_dir
-    from omegaconf import OmegaConf
+    from gpcjax.cli import composed as compose
 
-    from gpcjax.cli import CONF_DIR
-
-    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-        cfg = compose(config_name="config", overrides=list(overrides))
-    return OmegaConf.to_container(cfg, resolve=True)
+    return compose(*overrides)
 
 
 @pytest.fixture(scope="session")

@@ -124,7 +124,7 @@ def test_dagger_select_validation_returns_the_model_that_scores_best_there(smoke
     # one score per model (first fit + 2 refits); the returned model, rescored independently, is their best
     keys = list(zip(m["dagger_val_collisions"], m["dagger_val_cost_ratio_median"], strict=True))
     assert len(keys) == 3 and keys[m["dagger_selected"]] == min(keys)
-    s = CL.gpc_alone_score(rp, model, rp.features, val)
+    s = CL.gpc_alone_score(rp, CL.make_controller(rp, model, rp.features), val)
     assert (s["collisions"], s["cost_ratio_median"]) == min(keys)
     # the fit metrics are the chosen model's: the first fit saw the MPC data only, every refit more
     n_first = len(train) * rp.scenario.n_steps

@@ -169,11 +169,14 @@ def validation_set(rp, ds: dataset.Dataset, train: np.ndarray, seed: int, log=pr
     return Validation(scenarios.take(spec.make_envs(), rows), np.asarray(vds.total_cost[rows]))
 
 
-def gpc_alone_score(rp, model: gpfit.GPModel, feat: features.FeatureSpec, val: Validation) -> dict[str, float]:
-    """The GPC alone (mean) on ``val``: ``collisions``, median and p90 of its total cost over the
-    MPC's (``cost_ratio_median``, ``cost_ratio_p90``)."""
-    ctrl = make_controller(rp, model, feat)
-    rec = sim.rollout(gpc.gpc_policy(False), ctrl, val.envs, rp.robot, rp.cost, sim_params(rp, feat))
+def gpc_alone_score(
+    rp, ctrl: controller.Controller, val: Validation, policy: sim.Policy | None = None, spec=None
+) -> dict[str, float]:
+    """The GPC ``ctrl`` alone (mean; or ``policy`` with ``ctrl`` as its params and features ``spec``,
+    default ``ctrl.spec``) on ``val``: ``collisions``, median and p90 of its total cost over the MPC's
+    (``cost_ratio_median``, ``cost_ratio_p90``)."""
+    spm = sim_params(rp, spec or ctrl.spec)
+    rec = sim.rollout(policy or gpc.gpc_policy(False), ctrl, val.envs, rp.robot, rp.cost, spm)
     s = sim.summarize(rec, rp.scenario.collision_radius)
     ratio = np.asarray(s["total_cost"]) / val.mpc_total_cost
     return {
@@ -186,6 +189,20 @@ def gpc_alone_score(rp, model: gpfit.GPModel, feat: features.FeatureSpec, val: V
 def selection_key(score: dict[str, float]) -> tuple[int, float]:
     """How ``gpc.dagger_select=validation`` ranks models: fewest collisions, then lowest median."""
     return score["collisions"], score["cost_ratio_median"]
+
+
+def chosen_model(scores: list[dict[str, float]]) -> int:
+    """Index of the model ``gpc.dagger_select=validation`` takes (:func:`selection_key`; the earliest on a tie)."""
+    return min(range(len(scores)), key=lambda i: selection_key(scores[i]))
+
+
+def first_fit(rp, ds: dataset.Dataset, train: np.ndarray, fit_cfg, feat, dataset_key: str, log=print):
+    """The GPC's first fit on the MPC data of the ``train`` rows (cached, :func:`fit_gp`):
+    ``(model, gp metrics, (X, Y, F))`` with the data it saw and its focus rows ``F``."""
+    X, Y = dataset.training_arrays(ds, feat, train)
+    F = dataset.focus_rows(ds, fit_cfg.focus_radius, train)
+    model, gp_metrics = fit_gp(rp.cache_dir, dataset_key, X, Y, fit_cfg, feat, train, log, rp.refresh_cache, F)
+    return model, gp_metrics, (X, Y, F)
 
 
 def dagger_iterates(
@@ -247,10 +264,7 @@ def train_gpc(
     (:func:`validation_set`; metrics ``dagger_val_collisions``, ``dagger_val_cost_ratio_median``
     per model, ``dagger_selected``: its index, 0 = the first fit). The first fit and the GPC's
     model are cached."""
-    Xtr, Ytr = dataset.training_arrays(ds, feat, train)
-    Ftr = dataset.focus_rows(ds, fit_cfg.focus_radius, train)
-    refresh = rp.refresh_cache
-    model, gp_metrics = fit_gp(rp.cache_dir, dataset_key, Xtr, Ytr, fit_cfg, feat, train, log, refresh, Ftr)
+    model, gp_metrics, (Xtr, Ytr, Ftr) = first_fit(rp, ds, train, fit_cfg, feat, dataset_key, log)
     R = gp_params.dagger_rounds
     if R == 0:
         return model, {**gp_metrics, "dagger_rounds": 0}
@@ -266,12 +280,12 @@ def train_gpc(
         for i, (m, out, rep) in enumerate(steps):
             models.append((m, out, rep))
             if val is not None:
-                scores.append(gpc_alone_score(rp, m, feat, val))
+                scores.append(gpc_alone_score(rp, make_controller(rp, m, feat), val))
                 log(
                     f"DAgger model {i}/{R} on {val.envs.n_envs} validation envs: {scores[-1]['collisions']} "
                     f"collisions, median cost ratio {scores[-1]['cost_ratio_median']:.3f}"
                 )
-        c = min(range(R + 1), key=lambda i: selection_key(scores[i])) if val is not None else R
+        c = chosen_model(scores) if val is not None else R
         model_c, out, rep_c = models[c][0], models[-1][1], models[c][2]  # out: every round's metrics
         # the fit metrics (n_train, objective, ...) are the chosen model's; seconds: all of DAgger's
         fit_c = (
@@ -288,7 +302,7 @@ def train_gpc(
         return model_c, metrics
 
     material = dagger_material(rp, dataset_key, train, fit_cfg, feat, gp_params)
-    return cached_model(rp.cache_dir, material, Xtr.shape[1], build, log, refresh)
+    return cached_model(rp.cache_dir, material, Xtr.shape[1], build, log, rp.refresh_cache)
 
 
 def make_controller(rp, model: gpfit.GPModel, feat: features.FeatureSpec, gp_params=None) -> controller.Controller:
