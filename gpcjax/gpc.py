@@ -74,7 +74,11 @@ class GPCParams:
     pairs only, so a choice made there never sees a held-out environment. The defaults, 4 rounds and
     ``validation``, were chosen on a second, independent set of such environments over seeds 0–2 and
     both splits (``benchmarks/results/dagger_select_env.md`` / ``_trajectory.md``: 11 collisions in all
-    there, 3 rounds and the last model 19). ``lookahead``: steps of the
+    there, 3 rounds and the last model 19). ``gains``: output gains of the GPC; with more than one,
+    the GP that DAgger produced (or the first fit) gets the gain, of these, whose GPC alone
+    ``clip(gain · μ)`` does best on the validation environments (the ranking of ``dagger_select``:
+    fewest collisions, then lowest median cost ratio; :func:`gpcjax.gp.fit.with_output_gain`); one
+    value is applied as it is, ``[1.0]`` is the paper's GPC. ``lookahead``: steps of the
     look-ahead supervisor (:func:`lookahead_supervisor_policy`), evaluated beside the paper's
     rule (0: not evaluated); ``lookahead_cost``: what it checks ahead (:data:`LOOKAHEAD_COSTS`):
     the ``running`` cost ``J_x + J_c`` or the ``collision`` term ``J_c`` alone (the default, chosen
@@ -102,6 +106,7 @@ class GPCParams:
     dagger_inducing: str = "kmeans"
     dagger_select: str = "validation"
     validation_seed: int = 1000
+    gains: tuple[float, ...] = (1.0, 1.1, 1.2, 1.3, 1.4, 1.5)
     test_fraction: float = 0.2
     timing_envs: int = 3
     timing_steps: int = 100

@@ -58,6 +58,29 @@ def test_exact_path_equals_the_gp_prediction(fitted):
     assert none is None and np.allclose(tau_m, np.clip(mu[0], -TAU, TAU), atol=1e-9)
 
 
+def test_output_gain_scales_the_decision_and_survives_a_checkpoint(fitted, tmp_path):
+    """``with_output_gain``: the controller of the gained GP decides ``clip(g · μ)`` with the variance
+    ``g² σ²`` of the original GP's prediction, and its checkpoint restores that controller."""
+    g = 1.3
+    model = gpfit.with_output_gain(fitted, g)
+    x, ref, ob = observations(40, 2)
+    F = features.batch(FEAT, jnp.asarray(x), jnp.asarray(ref), jnp.asarray(ob))
+    mu, _, var = (np.asarray(a) for a in gpfit.predict(fitted, F))
+    c = controller.from_model(model, FEAT, TAU)
+    m, v = (np.asarray(a) for a in controller.predict_batch(c, F))
+    np.testing.assert_allclose(m, g * mu, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(v, g**2 * var, rtol=1e-9, atol=1e-12)
+    tau, _ = controller.decide(c, jnp.asarray(x[0]), jnp.asarray(ref[0]), jnp.asarray(ob[0]), False)
+    np.testing.assert_allclose(tau, np.clip(g * mu[0], -TAU, TAU), atol=1e-9)
+    controller.save(model, c, tmp_path / "ckpt")
+    c2, _, _ = controller.restore(tmp_path / "ckpt")
+    np.testing.assert_allclose(np.asarray(controller.predict_batch(c2, F)[0]), m, rtol=0, atol=1e-12)
+    assert gpfit.with_output_gain(fitted, 1.0) is fitted
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(ValueError, match="output gain: must be a finite number > 0"):
+            gpfit.with_output_gain(fitted, bad)
+
+
 def test_raw_unit_metric_holds_for_inputs_far_from_zero():
     """The controller evaluates the ARD distance in raw feature units (``zq + qd·f² − 2 Zq f``), whose
     rounding grows with ``|x_mean / x_std|²``: rows offset by 10³ times their spread (the default

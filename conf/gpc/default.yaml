@@ -16,6 +16,9 @@ dagger_inducing: kmeans   # where each refit's inducing inputs start: kmeans (an
 dagger_select: validation # which DAgger model is the GPC: last (the final refit) | validation (fewest collisions,
                           #   then lowest median cost ratio, of the GPC alone on validation environments)
 validation_seed: 1000     # validation environments: the training pairs in scenarios.modified(seed=this)
+gains: [1.0, 1.1, 1.2, 1.3, 1.4, 1.5]  # the GPC applies clip(gain * mu) with the gain of this list whose GPC
+                          #   alone does best on the validation environments (as dagger_select ranks);
+                          #   one value: that gain; [1.0]: the paper's GPC
 second_split: trajectory   # also evaluated and reported (gp_<split>, closed_loop_<split>); null: skip
 test_fraction: 0.2
 timing_envs: 3      # per-step timing, one environment at a time

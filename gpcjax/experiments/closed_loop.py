@@ -6,7 +6,7 @@ from __future__ import annotations
 import hashlib
 import json
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -262,47 +262,92 @@ def train_gpc(
     or with ``gpc.dagger_select=validation`` the model of the first fit and the refits whose GPC
     alone collides least (then: lowest median cost ratio) on the validation environments
     (:func:`validation_set`; metrics ``dagger_val_collisions``, ``dagger_val_cost_ratio_median``
-    per model, ``dagger_selected``: its index, 0 = the first fit). The first fit and the GPC's
-    model are cached."""
+    per model, ``dagger_selected``: its index, 0 = the first fit). Then its output gain
+    (:func:`choose_gain`, ``gpc.gains``). The first fit and DAgger's model are cached."""
     model, gp_metrics, (Xtr, Ytr, Ftr) = first_fit(rp, ds, train, fit_cfg, feat, dataset_key, log)
+    val: list[Validation] = []  # built once, by the first choice that needs it
+
+    def validation() -> Validation:
+        if not val:
+            val.append(validation_set(rp, ds, train, gp_params.validation_seed, log))
+        return val[0]
+
     R = gp_params.dagger_rounds
     if R == 0:
-        return model, {**gp_metrics, "dagger_rounds": 0}
+        model, metrics = model, {**gp_metrics, "dagger_rounds": 0}
+    else:
 
-    def build():
-        val = None
-        if gp_params.dagger_select == "validation":
-            val = validation_set(rp, ds, train, gp_params.validation_seed, log)
-        steps = dagger_iterates(
-            rp, model, Xtr, Ytr, Ftr, scenarios.take(envs_all, train), fit_cfg, feat, gp_params, log
-        )
-        models, scores = [], []
-        for i, (m, out, rep) in enumerate(steps):
-            models.append((m, out, rep))
-            if val is not None:
-                scores.append(gpc_alone_score(rp, make_controller(rp, m, feat), val))
-                log(
-                    f"DAgger model {i}/{R} on {val.envs.n_envs} validation envs: {scores[-1]['collisions']} "
-                    f"collisions, median cost ratio {scores[-1]['cost_ratio_median']:.3f}"
-                )
-        c = chosen_model(scores) if val is not None else R
-        model_c, out, rep_c = models[c][0], models[-1][1], models[c][2]  # out: every round's metrics
-        # the fit metrics (n_train, objective, ...) are the chosen model's; seconds: all of DAgger's
-        fit_c = (
-            {k: v for k, v in gp_metrics.items() if k != "reused"}
-            if c == 0
-            else fit_metrics(replace(fit_cfg, steps=gp_params.dagger_steps), rep_c)
-        )
-        metrics = {**fit_c, **out, "seconds": gp_metrics["seconds"] + out["seconds"], "dagger_rounds": R}
-        if val is not None:
-            metrics["dagger_val_collisions"] = [v["collisions"] for v in scores]
-            metrics["dagger_val_cost_ratio_median"] = [v["cost_ratio_median"] for v in scores]
-            metrics["dagger_selected"] = c
-            log(f"DAgger: model {c} of 0..{R} selected on the validation environments")
-        return model_c, metrics
+        def build():
+            scored = gp_params.dagger_select == "validation"
+            steps = dagger_iterates(
+                rp, model, Xtr, Ytr, Ftr, scenarios.take(envs_all, train), fit_cfg, feat, gp_params, log
+            )
+            models, scores = [], []
+            for i, (m, out, rep) in enumerate(steps):
+                models.append((m, out, rep))
+                if scored:
+                    scores.append(gpc_alone_score(rp, make_controller(rp, m, feat), validation()))
+                    log(
+                        f"DAgger model {i}/{R} on {validation().envs.n_envs} validation envs: "
+                        f"{scores[-1]['collisions']} collisions, median cost ratio "
+                        f"{scores[-1]['cost_ratio_median']:.3f}"
+                    )
+            c = chosen_model(scores) if scored else R
+            model_c, out, rep_c = models[c][0], models[-1][1], models[c][2]  # out: every round's metrics
+            # the fit metrics (n_train, objective, ...) are the chosen model's; seconds: all of DAgger's
+            fit_c = (
+                {k: v for k, v in gp_metrics.items() if k != "reused"}
+                if c == 0
+                else fit_metrics(replace(fit_cfg, steps=gp_params.dagger_steps), rep_c)
+            )
+            metrics = {**fit_c, **out, "seconds": gp_metrics["seconds"] + out["seconds"], "dagger_rounds": R}
+            if scored:
+                metrics["dagger_val_collisions"] = [v["collisions"] for v in scores]
+                metrics["dagger_val_cost_ratio_median"] = [v["cost_ratio_median"] for v in scores]
+                metrics["dagger_selected"] = c
+                log(f"DAgger: model {c} of 0..{R} selected on the validation environments")
+            return model_c, metrics
 
-    material = dagger_material(rp, dataset_key, train, fit_cfg, feat, gp_params)
-    return cached_model(rp.cache_dir, material, Xtr.shape[1], build, log, rp.refresh_cache)
+        material = dagger_material(rp, dataset_key, train, fit_cfg, feat, gp_params)
+        model, metrics = cached_model(rp.cache_dir, material, Xtr.shape[1], build, log, rp.refresh_cache)
+    gains = gp_params.gains
+    if tuple(gains) == (1.0,):
+        return model, metrics
+    model, gain_metrics = choose_gain(rp, model, feat, gains, validation() if len(gains) > 1 else None, log)
+    return model, {**metrics, **gain_metrics}
+
+
+def choose_gain(
+    rp,
+    model: gpfit.GPModel,
+    feat: features.FeatureSpec,
+    gains: Sequence[float],
+    val: Validation | None,
+    log=print,
+) -> tuple[gpfit.GPModel, dict[str, Any]]:
+    """``model`` with the output gain (:func:`gpcjax.gp.fit.with_output_gain`) of ``gains`` whose
+    GPC alone ``clip(gain · μ)`` ranks best on ``val`` (:func:`chosen_model`: fewest collisions,
+    then lowest median cost ratio; the earliest listed on a tie), or the one gain given (``val``
+    then unused). Metrics: ``gain``, and with several ``gain_val_collisions`` /
+    ``gain_val_cost_ratio_median`` (one per gain, in the order given)."""
+    if len(gains) == 1:
+        return gpfit.with_output_gain(model, float(gains[0])), {"gain": float(gains[0])}
+    if val is None:
+        raise ValueError("choose_gain: several gains need validation environments to choose on")
+    scores = []
+    for g in gains:
+        scores.append(gpc_alone_score(rp, make_controller(rp, gpfit.with_output_gain(model, float(g)), feat), val))
+        log(
+            f"output gain {g:g} on {val.envs.n_envs} validation envs: {scores[-1]['collisions']} collisions, "
+            f"median cost ratio {scores[-1]['cost_ratio_median']:.3f}"
+        )
+    c = chosen_model(scores)
+    log(f"output gain {gains[c]:g} selected on the validation environments")
+    return gpfit.with_output_gain(model, float(gains[c])), {
+        "gain": float(gains[c]),
+        "gain_val_collisions": [v["collisions"] for v in scores],
+        "gain_val_cost_ratio_median": [v["cost_ratio_median"] for v in scores],
+    }
 
 
 def make_controller(rp, model: gpfit.GPModel, feat: features.FeatureSpec, gp_params=None) -> controller.Controller:

@@ -409,6 +409,18 @@ def _predict_batch(model: GPModel, X: Array):
     return jax.vmap(lambda x: predict_point(model, x))(X)
 
 
+def with_output_gain(model: GPModel, gain: float) -> GPModel:
+    """The same GP with its outputs scaled by ``gain`` > 0: mean ``gain · μ``, variances
+    ``gain² σ²`` (the output standardisation ``y_mean``, ``y_std`` times ``gain``), so every
+    controller, checkpoint and export built from it applies the gain. ``gain = 1``: ``model``."""
+    if not (np.isfinite(gain) and gain > 0):
+        raise ValueError(f"output gain: must be a finite number > 0, got {gain!r}")
+    if gain == 1.0:
+        return model
+    sc = model.scaler
+    return model._replace(scaler=sc._replace(y_mean=sc.y_mean * gain, y_std=sc.y_std * gain))
+
+
 def inducing_raw(model: GPModel) -> np.ndarray:
     """The inducing inputs (o, m, d) of an ``sgpr`` model in raw input units."""
     if model.config.kind != "sgpr":
