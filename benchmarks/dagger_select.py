@@ -48,8 +48,8 @@ def cell(s: dict) -> str:
     return f"{s['cost_ratio_median']:.3f} / {s['cost_ratio_p90']:.2f} / {s['collisions']}"
 
 
-def one(rp, split: str, rounds: int, select_seed: int, judge_seed: int) -> list[dict]:
-    """Scores of every DAgger model of one seed and split on the four sets (:data:`SETS`)."""
+def four_sets(rp, split: str, select_seed: int, judge_seed: int):
+    """``(data set, train rows, {set name: Validation})`` of one seed (``rp``) and split (:data:`SETS`)."""
     envs = pipeline.build_envs(rp)
     ds = dataset.generate(pipeline.dataset_spec(rp), rp.cache_dir / "datasets", progress=False)
     train, test = closed_loop.split_rows(ds, rp.scenario, split, rp.gpc.test_fraction, rp.seed)
@@ -59,6 +59,12 @@ def one(rp, split: str, rounds: int, select_seed: int, judge_seed: int) -> list[
         "judge": closed_loop.validation_set(rp, ds, train, judge_seed),
         "held out": closed_loop.Validation(scenarios.take(envs, test), ds.total_cost[test]),
     }
+    return ds, train, sets
+
+
+def one(rp, split: str, rounds: int, select_seed: int, judge_seed: int) -> list[dict]:
+    """Scores of every DAgger model of one seed and split on the four sets (:data:`SETS`)."""
+    ds, train, sets = four_sets(rp, split, select_seed, judge_seed)
     feat, cfg = rp.features, rp.gp
     model, _, (X, Y, F) = closed_loop.first_fit(rp, ds, train, cfg, feat, pipeline.dataset_spec(rp).key)
     gp_params = replace(rp.gpc, dagger_rounds=rounds)

@@ -1,0 +1,137 @@
+"""How strongly should the GPC act? An output gain on DAgger's GP, chosen on validation environments (issue 9).
+
+``python benchmarks/gain.py [--seeds 0,1,2] [--splits env,trajectory] [--gains 1.0,1.1,...]
+[--select-seed 1000] [--judge-seed 2000] [--cache-dir runs/cache] [--out FILE] [OVERRIDE ...]``
+
+For each seed and split: the pipeline's GP (:func:`gpcjax.experiments.closed_loop.train_gpc` with
+``gpc.gains=[1.0]``: the first fit, DAgger and its choice, cached, so a default run's models are
+reused) and the GPC alone ``clip(g · μ)`` (:func:`gpcjax.gp.fit.with_output_gain`) for every gain
+``g`` on the four sets of ``benchmarks/dagger_select.py`` — the training environments, *select*
+(what ``gpc.gains`` chooses on), *judge* (an independent set of the same kind, where the rule
+"choose on select" is compared with ``g = 1``) and the held-out environments (reported only).
+
+Why: the GPC's excess cost over the MPC sits in the return to the reference after the encounter
+(the MPC is already turning back at the closest approach, the GPC about one step to a second
+later), and a GPC that acts more strongly returns sooner. Writes ``--out`` (default
+``benchmarks/results/gain.md``) after each seed and split.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+import gpcjax  # noqa: F401  (float64)
+from gpcjax.cli import composed, enable_compilation_cache
+from gpcjax.config import parse
+from gpcjax.experiments import closed_loop, pipeline
+from gpcjax.gp import fit as gpfit
+from gpcjax.runio import write_text
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from dagger_select import SETS, cell, four_sets  # noqa: E402
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
+
+def one(rp, split: str, gains: list[float], select_seed: int, judge_seed: int) -> list[dict]:
+    """Scores of the GPC alone at each gain on the four sets (:data:`SETS`), one seed and split."""
+    ds, train, sets = four_sets(rp, split, select_seed, judge_seed)
+    envs = pipeline.build_envs(rp)
+    key = pipeline.dataset_spec(rp).key
+    model, _ = closed_loop.train_gpc(rp, ds, envs, train, rp.gp, rp.features, rp.gpc, key)
+    rows = []
+    for g in gains:
+        ctrl = closed_loop.make_controller(rp, gpfit.with_output_gain(model, g), rp.features)
+        rows.append({"gain": g, **{s: closed_loop.gpc_alone_score(rp, ctrl, sets[s]) for s in SETS}})
+        print(f"seed {rp.seed} {split} gain {g:g}: " + ", ".join(f"{s} {cell(rows[-1][s])}" for s in SETS), flush=True)
+    return rows
+
+
+def tables(results: dict, header: list[str]) -> list[str]:
+    lines = [*header, "", "## Every gain", "", "| seed | split | gain | " + " | ".join(SETS) + " |"]
+    lines.append("|---|---|---|" + "---|" * len(SETS))
+    for (seed, split), rows in results.items():
+        lines += [f"| {seed} | {split} | {r['gain']:g} | " + " | ".join(cell(r[s]) for s in SETS) + " |" for r in rows]
+    lines += [
+        "",
+        "## The rule against gain 1",
+        "",
+        "Chosen: the gain `closed_loop.chosen_model` ranks best on the *select* set (fewest collisions, then lowest "
+        "median; as `gpc.gains` chooses). Sums and medians over the seeds and splits below.",
+        "",
+        "| seed | split | chosen gain | " + " | ".join(f"{s}: gain 1 | {s}: chosen" for s in SETS) + " |",
+        "|---|---|---|" + "---|---|" * len(SETS),
+    ]
+    tot = {s: {"one": [0, []], "chosen": [0, []]} for s in SETS}
+    for (seed, split), rows in results.items():
+        c = closed_loop.chosen_model([r["select"] for r in rows])
+        i1 = next(i for i, r in enumerate(rows) if r["gain"] == 1.0)
+        lines.append(
+            f"| {seed} | {split} | {rows[c]['gain']:g} | "
+            + " | ".join(f"{cell(rows[i1][s])} | {cell(rows[c][s])}" for s in SETS)
+            + " |"
+        )
+        for s in SETS:
+            for k, i in (("one", i1), ("chosen", c)):
+                tot[s][k][0] += rows[i][s]["collisions"]
+                tot[s][k][1].append(rows[i][s]["cost_ratio_median"])
+    if results:
+        lines.append(
+            "| all | | | "
+            + " | ".join(
+                f"{tot[s][k][0]} coll., median of medians {np.median(tot[s][k][1]):.3f}"
+                for s in SETS
+                for k in ("one", "chosen")
+            )
+            + " |"
+        )
+    return lines
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", default="0,1,2")
+    ap.add_argument("--splits", default="env,trajectory")
+    ap.add_argument("--gains", default="1.0,1.1,1.2,1.3,1.4,1.5,1.7")
+    ap.add_argument("--select-seed", type=int, default=1000)
+    ap.add_argument("--judge-seed", type=int, default=2000)
+    ap.add_argument("--cache-dir", default="runs/cache")
+    ap.add_argument("--out", type=Path, default=RESULTS / "gain.md")
+    ap.add_argument("overrides", nargs="*")
+    a = ap.parse_args(argv)
+    gains = [float(g) for g in a.gains.split(",")]
+    if 1.0 not in gains:
+        raise SystemExit("--gains: include 1.0 (the reference)")
+    cache = Path(a.cache_dir).resolve()
+    enable_compilation_cache(cache / "jax")
+    cmd = "python benchmarks/gain.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    header = [
+        "# The GPC's output gain (`benchmarks/gain.py`)",
+        "",
+        f"`{cmd}`",
+        "",
+        "Machine: this 2-core CPU. Cells: GPC alone `clip(g μ)` / MPC total-cost ratio median / p90 / collisions. "
+        "Sets: *training* = the DAgger environments; *select* / *judge* = the training pairs in the modified "
+        f"scenario (seeds {a.select_seed} / {a.judge_seed}); *held out* = the split's test environments "
+        "(reported only). The GP: the pipeline's (first fit, DAgger, its choice), with `gpc.gains=[1.0]`.",
+    ]
+    results: dict = {}
+    t0 = time.perf_counter()
+    for seed in (int(s) for s in a.seeds.split(",")):
+        for split in a.splits.split(","):
+            over = [f"seed={seed}", "figures=false", f"cache_dir={cache}", *a.overrides, "gpc.gains=[1.0]"]
+            results[(seed, split)] = one(parse(composed(*over)), split, gains, a.select_seed, a.judge_seed)
+            write_text(
+                a.out,
+                "\n".join(tables(results, header) + ["", f"Wall so far: {time.perf_counter() - t0:.0f} s."]) + "\n",
+            )
+    print("\n".join(tables(results, header)))
+
+
+if __name__ == "__main__":
+    main()
