@@ -21,8 +21,9 @@
    share of *opposite saturated* pairs (both |τ| ≥ 0.5 τ_max, opposite signs), binned by
    distance, beside the same for tracking states.
 3. **Where closed loops fail**: the GPC alone on the held-out environments; its excess running
-   cost over the MPC's closed loop, split into before the meeting (t < t* − 2 s), the encounter
-   window (t* − 2 … t* + 4 s) and after it; the time its path first leaves the MPC's by 0.3 m,
+   cost over the MPC's closed loop, split into before the meeting (t < t* − 2 s), the approach
+   (t* − 2 … t*), the return (t* … t* + 2 s), late (… t* + 4 s) and after; when each controller is
+   farthest from the reference in that window; the time its path first leaves the MPC's by 0.3 m,
    relative to t*; collisions.
 
 Figures go to ``benchmarks/results/imitation/``; the table to ``--out`` (and stdout).
@@ -166,11 +167,24 @@ def closed_loop_failures(rp, ctrl, ds, test) -> dict:
     c_m = ds.cost[test]
     t = ds.time[None, :] - np.asarray(envs.t_meet)[:, None]  # time relative to the meeting
     excess = c_g - c_m
-    win = {"before": t < -2.0, "encounter": (t >= -2.0) & (t <= 4.0), "after": t > 4.0}
+    win = {
+        "before": t < -2.0,
+        "approach": (t >= -2.0) & (t < 0.0),
+        "return": (t >= 0.0) & (t < 2.0),
+        "late": (t >= 2.0) & (t <= 4.0),
+        "after": t > 4.0,
+    }
     total = excess.sum()
     shares = {k: float(excess[m].sum() / total) if total != 0 else float("nan") for k, m in win.items()}
     dev = np.linalg.norm(np.asarray(rec.x)[:, :T, :2] - ds.x[test, :, :2], axis=-1)
     first = np.array([t[i, np.argmax(dev[i] > 0.3)] if (dev[i] > 0.3).any() else np.nan for i in range(len(test))])
+    # when each controller is farthest from the reference within the encounter window (t* − 2 … t* + 4 s)
+    ref = np.asarray(rec.ref)[:, :T, :2]
+    near = (t >= -2.0) & (t <= 4.0)
+    peak = {}
+    for k, x in (("gpc", np.asarray(rec.x)[:, :T, :2]), ("mpc", ds.x[test, :, :2])):
+        off = np.where(near, np.linalg.norm(x - ref, axis=-1), -np.inf)
+        peak[k] = t[np.arange(len(test)), np.argmax(off, axis=1)]
     summ = {k: np.asarray(v) for k, v in sim.summarize(rec, rp.scenario.collision_radius).items()}
     ratio = summ["total_cost"] / ds.total_cost[test]
     return {
@@ -179,6 +193,7 @@ def closed_loop_failures(rp, ctrl, ds, test) -> dict:
         "collisions": int(summ["collision"].sum()),
         "min_distance": float(summ["min_obstacle_distance"].min()),
         "first_departure": first,
+        "peak_deviation_time": peak,
         "t_rel": t,
         "excess": excess,
     }
@@ -265,8 +280,11 @@ def diagnose(run_dir: Path, near_m: float, n_query: int) -> tuple[list[str], dic
         "",
         f"GPC alone on the held-out environments: median cost ratio {np.median(fail['ratio']):.3f}, "
         f"p90 {np.percentile(fail['ratio'], 90):.3f}, {fail['collisions']} collisions "
-        f"(closest {fail['min_distance']:.3f} m). Excess cost before / in / after the encounter window: "
-        f"{sh['before']:.1%} / {sh['encounter']:.1%} / {sh['after']:.1%}. "
+        f"(closest {fail['min_distance']:.3f} m). Excess cost before the encounter window (t < t* − 2 s) / "
+        f"approach (t* − 2 … t*) / return (t* … t* + 2) / late (… t* + 4) / after: {sh['before']:.1%} / "
+        f"{sh['approach']:.1%} / {sh['return']:.1%} / {sh['late']:.1%} / {sh['after']:.1%}. Farthest from the "
+        f"reference in the window at t − t* = median {np.median(fail['peak_deviation_time']['gpc']):.2f} s (GPC) / "
+        f"{np.median(fail['peak_deviation_time']['mpc']):.2f} s (MPC). "
         f"Path leaves the MPC's by 0.3 m at t − t* = median {np.nanmedian(fd):.2f} s "
         f"({int(np.isnan(fd).sum())} of {len(fd)} never).",
         "",
