@@ -30,7 +30,7 @@ SEEDS = (0, 1, 2)
 
 # row name -> overrides (beyond seed); the first row is the paper's purely off-policy GPC
 ROWS: dict[str, list[str]] = {
-    "paper_offpolicy": ["gpc.dagger_rounds=0", "gp.features.encounter=false"],
+    "paper_offpolicy": ["gpc.dagger_rounds=0", "gp.features.encounter=false", "gpc.gains=[1.0]"],
     "baseline": ["gp.features.encounter=false"],  # the defaults before the encounter features
     "encounter": ["gp.features.encounter=true"],  # the default since
     "encounter_linear": ["gp.features.encounter=true", "gp.mean=linear"],
@@ -86,6 +86,10 @@ ROWS: dict[str, list[str]] = {
     # refits whose GPC alone collides least on validation environments (the training pairs in a modified
     # scenario); chosen on a second validation set (benchmarks/results/dagger_select_*.md). Previous default: learnz
     "dagger4_select": ["gpc.dagger_rounds=4", "gpc.dagger_select=validation"],
+    # session 16: the GPC's output gain, of 1.0 ... 1.5, whose GPC alone does best on the validation environments
+    # (the same ranking as the DAgger model's): the GPC returns to the reference sooner after an encounter
+    # (benchmarks/results/gain.md)
+    "gains": ["gpc.gains=[1.0,1.1,1.2,1.3,1.4,1.5]"],
 }
 
 # provenance of finished rows whose runs predate a column (their cells stay empty, never filled in)

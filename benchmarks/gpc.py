@@ -20,7 +20,8 @@ split seed 0), so the GPC rows differ only in how the decision is computed:
 
 The variance error of the approximate paths (predictive std against exact, N·m) is measured on
 every held-out point, and the numpy runtime's torques and variances against the compiled JAX
-decision on the timed observations. Usage: ``python benchmarks/gpc.py [--steps 300] [--slsqp-steps 40]``.
+decision on the timed observations. Usage: ``python benchmarks/gpc.py [--steps 300] [--slsqp-steps 40]
+[--run RUN_DIR]`` (``--run``: time that run's controller, e.g. the default run's, instead of the fit below).
 The data set and the GP fit are generated once (~3 min) and reused from ``runs/cache``.
 """
 
@@ -94,22 +95,30 @@ def main() -> None:
     ap.add_argument("--slsqp-steps", type=int, default=40)
     ap.add_argument("--rank", type=int, default=32)
     ap.add_argument("--out", default="gpc.md", help="file name under benchmarks/results/")
+    ap.add_argument("--run", type=Path, default=None, help="time this run's controller (its gp_checkpoint) instead")
     args = ap.parse_args()
     robot, cp = DDMRParams(), CostParams()
     mp = mpc.MPCParams()
     spec = dataset.DatasetSpec(robot=robot, scenario=scenarios.ScenarioParams(), cost=cp, mpc=mp)
     ds = dataset.generate(spec, CACHE / "datasets", progress=True)
     train, test = split_rows(ds, spec.scenario, "env", 0.2, 0)
-    feat = FeatureSpec()
-    path = CACHE / "benchmarks" / f"gpc_{spec.key}_m512"
-    try:
-        ctrl, model, _ = controller.restore(path)
-        print(f"reusing the controller at {path}")
-    except checkpoint.CheckpointError:
-        Xtr, Ytr = dataset.training_arrays(ds, feat, train)
-        model, _ = gpfit.fit(Xtr, Ytr, gpfit.FitConfig(), progress=True)
-        ctrl = controller.from_model(model, feat, mp.tau_max)
-        controller.save(model, ctrl, path)
+    if args.run is not None:  # a run's controller, on the default data set (its features, its split)
+        ctrl, model, meta = controller.restore(args.run / "gp_checkpoint")
+        feat = ctrl.spec
+        train = np.asarray(meta["metadata"]["train_rows"], int)
+        test = np.setdiff1d(np.arange(ds.n_envs), train)
+        print(f"timing the controller of {args.run}")
+    else:
+        feat = FeatureSpec()
+        path = CACHE / "benchmarks" / f"gpc_{spec.key}_m512"
+        try:
+            ctrl, model, _ = controller.restore(path)
+            print(f"reusing the controller at {path}")
+        except checkpoint.CheckpointError:
+            Xtr, Ytr = dataset.training_arrays(ds, feat, train)
+            model, _ = gpfit.fit(Xtr, Ytr, gpfit.FitConfig(), progress=True)
+            ctrl = controller.from_model(model, feat, mp.tau_max)
+            controller.save(model, ctrl, path)
     paths = {
         "exact": ctrl,
         "float32": controller.from_model(model, feat, mp.tau_max, "float32"),
@@ -217,7 +226,9 @@ def main() -> None:
         f"{'async' if jax.config.read('jax_cpu_enable_async_dispatch') else 'inline'}, one run)",
         "",
         f"Controller: SGPR m = {ctrl.n_support}, d = {ctrl.input_dim}, {ctrl.kernel}, 2 torques, fitted on the "
-        f"{len(train)} training environments of data set `{spec.key}`. Observations: the first {n} steps of "
+        f"{len(train)} training environments of data set `{spec.key}`"
+        + (f" (the controller of `{args.run}`)" if args.run is not None else "")
+        + ". Observations: the first {n} steps of "
         f"held-out environment {int(ds.env_id[r])}; single-call GPC rows: 3 passes interleaved across the rows, "
         "every call waited on. µs per decision. The call floor of this VM differs between processes (measured: "
         "5.6–5.9 or 8.2–8.8 µs, every row scaling with it), so rows compare within one run; the last column is "
