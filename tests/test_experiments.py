@@ -103,60 +103,45 @@ def test_splits_are_disjoint_and_the_trajectory_split_holds_out_whole_curves(see
 
 
 @pytest.mark.slow
-def test_dagger_select_validation_returns_the_model_that_scores_best_there(smoke_cache, smoke_run):
+def test_dagger_select_and_output_gain_return_what_scores_best_on_the_validation_environments(smoke_cache, smoke_run):
     from gpcjax import dataset, scenarios
     from gpcjax.config import parse
     from gpcjax.experiments import closed_loop as CL
     from gpcjax.experiments import pipeline
+    from gpcjax.gp import fit as gpfit
 
     over = ["experiment=smoke", f"cache_dir={smoke_cache}", "gpc.dagger_select=validation", "gpc.dagger_rounds=2"]
-    rp = parse(composed(*over))
+    gains = (0.8, 1.0, 1.25)
+    rp = parse(composed(*over, f"gpc.gains=[{','.join(map(str, gains))}]"))
     envs = pipeline.build_envs(rp)
     ds = dataset.generate(pipeline.dataset_spec(rp), rp.cache_dir / "datasets", progress=False)
     train, test = CL.split_rows(ds, rp.scenario, rp.gpc.split, rp.gpc.test_fraction, rp.seed)
-    model, m = CL.train_gpc(rp, ds, envs, train, rp.gp, rp.features, rp.gpc, pipeline.dataset_spec(rp).key)
+    key = pipeline.dataset_spec(rp).key
+    model, m = CL.train_gpc(rp, ds, envs, train, rp.gp, rp.features, rp.gpc, key)
     # the validation environments: the training pairs only, in new geometry
     val = CL.validation_set(rp, ds, train, rp.gpc.validation_seed)
     assert sorted(np.asarray(val.envs.env_id).tolist()) == sorted(ds.env_id[train].tolist())
     assert not set(np.asarray(val.envs.env_id).tolist()) & set(ds.env_id[test].tolist())
     same = scenarios.take(envs, train)
     assert np.abs(np.asarray(val.envs.ref[:, :60, :2]) - np.asarray(same.ref[:, :60, :2])).max() > 0.01
-    # one score per model (first fit + 2 refits); the returned model, rescored independently, is their best
+    # one score per model (first fit + 2 refits); the chosen one is their best
     keys = list(zip(m["dagger_val_collisions"], m["dagger_val_cost_ratio_median"], strict=True))
     assert len(keys) == 3 and keys[m["dagger_selected"]] == min(keys)
-    s = CL.gpc_alone_score(rp, CL.make_controller(rp, model, rp.features), val)
-    assert (s["collisions"], s["cost_ratio_median"]) == min(keys)
-    # the fit metrics are the chosen model's: the first fit saw the MPC data only, every refit more
-    n_first = len(train) * rp.scenario.n_steps
-    assert (m["n_train"] == n_first) == (m["dagger_selected"] == 0) and m["n_train"] >= n_first
-
-
-@pytest.mark.slow
-def test_output_gain_is_the_one_that_scores_best_on_the_validation_environments(smoke_cache, smoke_run):
-    from gpcjax import dataset
-    from gpcjax.config import parse
-    from gpcjax.experiments import closed_loop as CL
-    from gpcjax.experiments import pipeline
-    from gpcjax.gp import fit as gpfit
-
-    base = ["experiment=smoke", f"cache_dir={smoke_cache}"]
-    rp1 = parse(composed(*base))  # gains [1.0]: DAgger's model as it is
-    rp = parse(composed(*base, "gpc.gains=[0.8,1.0,1.25]"))
-    envs = pipeline.build_envs(rp)
-    ds = dataset.generate(pipeline.dataset_spec(rp), rp.cache_dir / "datasets", progress=False)
-    train, _ = CL.split_rows(ds, rp.scenario, rp.gpc.split, rp.gpc.test_fraction, rp.seed)
-    key = pipeline.dataset_spec(rp).key
+    # then one score per gain of that model (at gain 1 its own score again); the chosen gain is their best
+    gkeys = list(zip(m["gain_val_collisions"], m["gain_val_cost_ratio_median"], strict=True))
+    assert len(gkeys) == 3 and gkeys[1] == min(keys) and m["gain"] == gains[gkeys.index(min(gkeys))]
+    # the returned GP is DAgger's choice (cached, so gains [1.0] returns it as it is) with its outputs times the
+    # gain; rescored independently it scores the best of the gains
+    rp1 = parse(composed(*over, "gpc.gains=[1.0]"))
     plain, m1 = CL.train_gpc(rp1, ds, envs, train, rp1.gp, rp1.features, rp1.gpc, key)
-    model, m = CL.train_gpc(rp, ds, envs, train, rp.gp, rp.features, rp.gpc, key)
-    assert "gain" not in m1
-    keys = list(zip(m["gain_val_collisions"], m["gain_val_cost_ratio_median"], strict=True))
-    assert len(keys) == 3 and m["gain"] == (0.8, 1.0, 1.25)[keys.index(min(keys))]
-    # the returned GP is DAgger's with its outputs times the gain; rescored, it is the best of the three
+    assert "gain" not in m1 and m1["dagger_selected"] == m["dagger_selected"]
     X = dataset.training_arrays(ds, rp.features, train[:1])[0][:50]
     mu1, v1, _ = (np.asarray(a) for a in gpfit.predict(plain, X))
     mu, v, _ = (np.asarray(a) for a in gpfit.predict(model, X))
     np.testing.assert_allclose(mu, m["gain"] * mu1, rtol=1e-12, atol=1e-15)
     np.testing.assert_allclose(v, m["gain"] ** 2 * v1, rtol=1e-12, atol=1e-18)
-    val = CL.validation_set(rp, ds, train, rp.gpc.validation_seed)
     s = CL.gpc_alone_score(rp, CL.make_controller(rp, model, rp.features), val)
-    assert (s["collisions"], s["cost_ratio_median"]) == min(keys)
+    assert (s["collisions"], s["cost_ratio_median"]) == min(gkeys)
+    # the fit metrics are the chosen model's: the first fit saw the MPC data only, every refit more
+    n_first = len(train) * rp.scenario.n_steps
+    assert (m["n_train"] == n_first) == (m["dagger_selected"] == 0) and m["n_train"] >= n_first
