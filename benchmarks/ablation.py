@@ -185,6 +185,14 @@ NOTES = {
     "0 / 0 / 1; trajectory 1.242 / 1.149 / 1.042, collisions 0 / 0 / 0 (`learnz`: 0 / 1 / 1 and 0 / 2 / 0). At "
     "that commit the `gp` section's fit metrics (n_train, objective) were the last refit's even where an earlier "
     "model was chosen (trajectory split of seeds 0 and 2); fixed in 7e26b59",
+    "gains": "session 16: seed 0 is the standalone default run at commit 27afcda (linked), seeds 1 and 2 sweep jobs "
+    "at the same commit, side by side on the 2 cores. The models are `dagger4_select`'s to the digit (the DAgger "
+    "rows of every seed and split repeat: first fit, rounds, validation scores, choice); then the output gain chosen "
+    "on the validation environments: env 1.3 / 1.3 / 1.5, trajectory 1.0 / 1.5 / 1.5 (seeds 0 / 1 / 2). Adopted as "
+    "the default on the independent judge set of `benchmarks/results/gain.md` (medians of medians 1.061 vs 1.084, "
+    "collisions 12 vs 11 summed over the six; on the training environments 13 vs 7). Held out (not used): env "
+    "1.115 / 1.042 / 0.995 (was 1.138 / 1.069 / 1.053), p90 1.86 / 1.41 / 1.56 (2.03 / 1.48 / 1.73), collisions "
+    "0 / 0 / 1 (the same); trajectory 1.242 / 1.151 / 1.016 (1.242 / 1.149 / 1.042), collisions 0 / 0 / 0",
     "encounter_m1024": "stopped before any seed finished: the first fit alone took 1744 s (4 jobs on 2 cores), "
     "over the default run's 15-minute budget",
 }

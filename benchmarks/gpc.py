@@ -228,7 +228,7 @@ def main() -> None:
         f"Controller: SGPR m = {ctrl.n_support}, d = {ctrl.input_dim}, {ctrl.kernel}, 2 torques, fitted on the "
         f"{len(train)} training environments of data set `{spec.key}`"
         + (f" (the controller of `{args.run}`)" if args.run is not None else "")
-        + ". Observations: the first {n} steps of "
+        + f". Observations: the first {n} steps of "
         f"held-out environment {int(ds.env_id[r])}; single-call GPC rows: 3 passes interleaved across the rows, "
         "every call waited on. µs per decision. The call floor of this VM differs between processes (measured: "
         "5.6–5.9 or 8.2–8.8 µs, every row scaling with it), so rows compare within one run; the last column is "
