@@ -49,7 +49,8 @@ def cell(s: dict) -> str:
 
 
 def four_sets(rp, split: str, select_seed: int, judge_seed: int):
-    """``(data set, train rows, {set name: Validation})`` of one seed (``rp``) and split (:data:`SETS`)."""
+    """``(data set, environments, train rows, {set name: Validation})`` of one seed (``rp``) and split
+    (:data:`SETS`)."""
     envs = pipeline.build_envs(rp)
     ds = dataset.generate(pipeline.dataset_spec(rp), rp.cache_dir / "datasets", progress=False)
     train, test = closed_loop.split_rows(ds, rp.scenario, split, rp.gpc.test_fraction, rp.seed)
@@ -59,12 +60,12 @@ def four_sets(rp, split: str, select_seed: int, judge_seed: int):
         "judge": closed_loop.validation_set(rp, ds, train, judge_seed),
         "held out": closed_loop.Validation(scenarios.take(envs, test), ds.total_cost[test]),
     }
-    return ds, train, sets
+    return ds, envs, train, sets
 
 
 def one(rp, split: str, rounds: int, select_seed: int, judge_seed: int) -> list[dict]:
     """Scores of every DAgger model of one seed and split on the four sets (:data:`SETS`)."""
-    ds, train, sets = four_sets(rp, split, select_seed, judge_seed)
+    ds, _, train, sets = four_sets(rp, split, select_seed, judge_seed)
     feat, cfg = rp.features, rp.gp
     model, _, (X, Y, F) = closed_loop.first_fit(rp, ds, train, cfg, feat, pipeline.dataset_spec(rp).key)
     gp_params = replace(rp.gpc, dagger_rounds=rounds)
@@ -134,41 +135,60 @@ def tables(results: dict, rounds: int, header: list[str]) -> list[str]:
     return lines
 
 
-def main(argv: list[str] | None = None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def set_arguments(ap: argparse.ArgumentParser, out: Path) -> None:
+    """The options of a benchmark over seeds, splits and the four sets (this one, ``gain.py``)."""
     ap.add_argument("--seeds", default="0,1,2")
     ap.add_argument("--splits", default="env,trajectory")
-    ap.add_argument("--rounds", type=int, default=4)
     ap.add_argument("--select-seed", type=int, default=1000)
     ap.add_argument("--judge-seed", type=int, default=2000)
     ap.add_argument("--cache-dir", default="runs/cache")
-    ap.add_argument("--out", type=Path, default=RESULTS / "dagger_select.md")
+    ap.add_argument("--out", type=Path, default=out)
     ap.add_argument("overrides", nargs="*")
-    a = ap.parse_args(argv)
+
+
+def sets_note(a: argparse.Namespace) -> str:
+    """The header sentence naming the four sets."""
+    return (
+        "Sets: *training* = the DAgger environments; *select* / *judge* = the training pairs in the modified "
+        f"scenario (seeds {a.select_seed} / {a.judge_seed}); *held out* = the split's test environments "
+        "(reported only)."
+    )
+
+
+def over_seeds_and_splits(a: argparse.Namespace, score, render, extra: tuple[str, ...] = ()) -> None:
+    """``score(rp, split)`` for every seed and split of ``a`` (the pipeline's config with ``a.overrides``, then
+    ``extra``), ``render(results)`` written to ``a.out`` after each (a long run shows its progress), then printed."""
     cache = Path(a.cache_dir).resolve()
     enable_compilation_cache(cache / "jax")
+    results: dict = {}
+    t0 = time.perf_counter()
+    for seed in (int(s) for s in a.seeds.split(",")):
+        for split in a.splits.split(","):
+            rp = parse(composed(f"seed={seed}", "figures=false", f"cache_dir={cache}", *a.overrides, *extra))
+            results[(seed, split)] = score(rp, split)
+            wall = f"Wall so far: {time.perf_counter() - t0:.0f} s."
+            write_text(a.out, "\n".join([*render(results), "", wall]) + "\n")
+    print("\n".join(render(results)))
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    set_arguments(ap, RESULTS / "dagger_select.md")
+    ap.add_argument("--rounds", type=int, default=4)
+    a = ap.parse_args(argv)
     cmd = "python benchmarks/dagger_select.py " + " ".join(argv if argv is not None else sys.argv[1:])
     header = [
         "# Which DAgger model is the GPC? (`benchmarks/dagger_select.py`)",
         "",
         f"`{cmd}`",
         "",
-        "Machine: this 2-core CPU. Cells: GPC alone / MPC total-cost ratio median / p90 / collisions. Sets: "
-        "*training* = the DAgger environments; *select* / *judge* = the training pairs in the modified scenario "
-        f"(seeds {a.select_seed} / {a.judge_seed}); *held out* = the split's test environments (reported only).",
+        "Machine: this 2-core CPU. Cells: GPC alone / MPC total-cost ratio median / p90 / collisions. " + sets_note(a),
     ]
-    results: dict = {}
-    t0 = time.perf_counter()
-    for seed in (int(s) for s in a.seeds.split(",")):
-        for split in a.splits.split(","):
-            rp = parse(composed(f"seed={seed}", "figures=false", f"cache_dir={cache}", *a.overrides))
-            results[(seed, split)] = one(rp, split, a.rounds, a.select_seed, a.judge_seed)
-            write_text(
-                a.out,
-                "\n".join(tables(results, a.rounds, header) + ["", f"Wall so far: {time.perf_counter() - t0:.0f} s."])
-                + "\n",
-            )
-    print("\n".join(tables(results, a.rounds, header)))
+    over_seeds_and_splits(
+        a,
+        lambda rp, split: one(rp, split, a.rounds, a.select_seed, a.judge_seed),
+        lambda results: tables(results, a.rounds, header),
+    )
 
 
 if __name__ == "__main__":

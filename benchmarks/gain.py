@@ -20,28 +20,23 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 
 import gpcjax  # noqa: F401  (float64)
-from gpcjax.cli import composed, enable_compilation_cache
-from gpcjax.config import parse
 from gpcjax.experiments import closed_loop, pipeline
 from gpcjax.gp import fit as gpfit
-from gpcjax.runio import write_text
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from dagger_select import SETS, cell, four_sets  # noqa: E402
+from dagger_select import SETS, cell, four_sets, over_seeds_and_splits, set_arguments, sets_note  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
 
 def one(rp, split: str, gains: list[float], select_seed: int, judge_seed: int) -> list[dict]:
     """Scores of the GPC alone at each gain on the four sets (:data:`SETS`), one seed and split."""
-    ds, train, sets = four_sets(rp, split, select_seed, judge_seed)
-    envs = pipeline.build_envs(rp)
+    ds, envs, train, sets = four_sets(rp, split, select_seed, judge_seed)
     key = pipeline.dataset_spec(rp).key
     model, _ = closed_loop.train_gpc(rp, ds, envs, train, rp.gp, rp.features, rp.gpc, key)
     rows = []
@@ -95,20 +90,12 @@ def tables(results: dict, header: list[str]) -> list[str]:
 
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seeds", default="0,1,2")
-    ap.add_argument("--splits", default="env,trajectory")
+    set_arguments(ap, RESULTS / "gain.md")
     ap.add_argument("--gains", default="1.0,1.1,1.2,1.3,1.4,1.5,1.7")
-    ap.add_argument("--select-seed", type=int, default=1000)
-    ap.add_argument("--judge-seed", type=int, default=2000)
-    ap.add_argument("--cache-dir", default="runs/cache")
-    ap.add_argument("--out", type=Path, default=RESULTS / "gain.md")
-    ap.add_argument("overrides", nargs="*")
     a = ap.parse_args(argv)
     gains = [float(g) for g in a.gains.split(",")]
     if 1.0 not in gains:
         raise SystemExit("--gains: include 1.0 (the reference)")
-    cache = Path(a.cache_dir).resolve()
-    enable_compilation_cache(cache / "jax")
     cmd = "python benchmarks/gain.py " + " ".join(argv if argv is not None else sys.argv[1:])
     header = [
         "# The GPC's output gain (`benchmarks/gain.py`)",
@@ -116,21 +103,15 @@ def main(argv: list[str] | None = None) -> None:
         f"`{cmd}`",
         "",
         "Machine: this 2-core CPU. Cells: GPC alone `clip(g μ)` / MPC total-cost ratio median / p90 / collisions. "
-        "Sets: *training* = the DAgger environments; *select* / *judge* = the training pairs in the modified "
-        f"scenario (seeds {a.select_seed} / {a.judge_seed}); *held out* = the split's test environments "
-        "(reported only). The GP: the pipeline's (first fit, DAgger, its choice), with `gpc.gains=[1.0]`.",
+        + sets_note(a)
+        + " The GP: the pipeline's (first fit, DAgger, its choice), with `gpc.gains=[1.0]`.",
     ]
-    results: dict = {}
-    t0 = time.perf_counter()
-    for seed in (int(s) for s in a.seeds.split(",")):
-        for split in a.splits.split(","):
-            over = [f"seed={seed}", "figures=false", f"cache_dir={cache}", *a.overrides, "gpc.gains=[1.0]"]
-            results[(seed, split)] = one(parse(composed(*over)), split, gains, a.select_seed, a.judge_seed)
-            write_text(
-                a.out,
-                "\n".join(tables(results, header) + ["", f"Wall so far: {time.perf_counter() - t0:.0f} s."]) + "\n",
-            )
-    print("\n".join(tables(results, header)))
+    over_seeds_and_splits(
+        a,
+        lambda rp, split: one(rp, split, gains, a.select_seed, a.judge_seed),
+        lambda results: tables(results, header),
+        extra=("gpc.gains=[1.0]",),
+    )
 
 
 if __name__ == "__main__":
