@@ -19,6 +19,7 @@ validation_seed: 1000     # validation environments: the training pairs in scena
 gains: [1.0, 1.1, 1.2, 1.3, 1.4, 1.5]  # the GPC applies clip(gain * mu) with the gain of this list whose GPC
                           #   alone does best on the validation environments (as dagger_select ranks);
                           #   one value: that gain; [1.0]: the paper's GPC
+dagger_gain: 1.0          # the output gain of DAgger's rollouts and of its model scores (1: the GP's mean)
 second_split: trajectory   # also evaluated and reported (gp_<split>, closed_loop_<split>); null: skip
 test_fraction: 0.2
 timing_envs: 3      # per-step timing, one environment at a time

@@ -116,6 +116,7 @@ def dagger_material(rp, dataset_key: str, rows: Any, cfg, feat, gp_params: GPCPa
     return {
         **fit_material(dataset_key, rows, cfg, feat),
         "dagger": [gp_params.dagger_rounds, gp_params.dagger_steps, gp_params.dagger_keep, gp_params.dagger_inducing],
+        "dagger_gain": gp_params.dagger_gain,
         "select": [gp_params.dagger_select, gp_params.validation_seed if gp_params.dagger_select != "last" else None],
         "mpc": rp.mpc._asdict(),
         "robot": rp.robot._asdict(),
@@ -219,8 +220,9 @@ def dagger_iterates(
 ) -> Iterator[tuple[gpfit.GPModel, dict[str, Any], gpfit.FitReport | None]]:
     """DAgger from the first fit ``model`` (fitted on ``X, Y`` with focus rows ``F``): yields
     ``(model, metrics, report)`` for the first fit (``report`` None) and after each of the
-    ``gp_params.dagger_rounds`` rounds: the GPC drives on ``train_envs`` with the MPC labelling
-    in its shadow (:func:`aggregate`), the states join the data and the GP is refitted with
+    ``gp_params.dagger_rounds`` rounds: the GPC (at the output gain ``gp_params.dagger_gain``)
+    drives on ``train_envs`` with the MPC labelling in its shadow (:func:`aggregate`), the states
+    join the data and the GP is refitted with
     ``gp_params.dagger_steps`` ML-II steps from the previous hyperparameters (and with
     ``gpc.dagger_inducing=previous`` its inducing inputs). ``metrics``: the rounds so far'
     ``dagger_<r>_train_collisions`` / ``_train_cost`` and ``seconds`` (rounds only)."""
@@ -231,7 +233,8 @@ def dagger_iterates(
     R = gp_params.dagger_rounds
     for r in range(1, R + 1):
         t0 = time.perf_counter()
-        Xa, Ya, summ, da = aggregate(rp, make_controller(rp, model, feat), train_envs, gp_params.dagger_keep)
+        ctrl = make_controller(rp, gpfit.with_output_gain(model, gp_params.dagger_gain), feat)
+        Xa, Ya, summ, da = aggregate(rp, ctrl, train_envs, gp_params.dagger_keep)
         Fa = da < fit_cfg.focus_radius  # as dataset.focus_rows, from the same distances
         X, Y, F = np.concatenate([X, Xa]), np.concatenate([Y, Ya]), np.concatenate([F, Fa])
         out[f"dagger_{r}_train_collisions"] = int(summ["collision"].sum())
@@ -286,7 +289,8 @@ def train_gpc(
             for i, (m, out, rep) in enumerate(steps):
                 models.append((m, out, rep))
                 if scored:
-                    scores.append(gpc_alone_score(rp, make_controller(rp, m, feat), validation()))
+                    gained = gpfit.with_output_gain(m, gp_params.dagger_gain)
+                    scores.append(gpc_alone_score(rp, make_controller(rp, gained, feat), validation()))
                     log(
                         f"DAgger model {i}/{R} on {validation().envs.n_envs} validation envs: "
                         f"{scores[-1]['collisions']} collisions, median cost ratio "
