@@ -71,7 +71,7 @@ def one(rp, split: str, rounds: int, select_seed: int, judge_seed: int) -> list[
     gp_params = replace(rp.gpc, dagger_rounds=rounds)
     rows = []
     steps = closed_loop.dagger_iterates(rp, model, X, Y, F, sets["training"].envs, cfg, feat, gp_params)
-    for i, (m, out, _) in enumerate(steps):
+    for i, (m, out, _, _) in enumerate(steps):
         t0 = time.perf_counter()
         ctrl = closed_loop.make_controller(rp, m, feat)
         row = {"model": i, **{s: closed_loop.gpc_alone_score(rp, ctrl, sets[s]) for s in SETS}}

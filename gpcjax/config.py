@@ -280,6 +280,7 @@ def parse_gpc(section: Mapping[str, Any] | None):
             "dagger_select": one_of(*DAGGER_SELECT),
             "gains": lambda v: None if v and min(v) > 0 else "needs one or more gains > 0",
             "dagger_gain": lambda v: None if v > 0 else "must be > 0",
+            "final_extra_inducing": nonnegative,
             "lookahead_cost": one_of(*LOOKAHEAD_COSTS),
             "second_split": lambda v: None if v in (None, "env", "trajectory") else "must be env, trajectory or null",
         },

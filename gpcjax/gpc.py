@@ -80,7 +80,11 @@ class GPCParams:
     fewest collisions, then lowest median cost ratio; :func:`gpcjax.gp.fit.with_output_gain`); one
     value is applied as it is, ``[1.0]`` is the paper's GPC. ``dagger_gain``: the output gain at
     which DAgger's GPC drives its rollouts and at which ``dagger_select`` scores its models (the
-    MPC then labels the states a *gained* controller visits; 1: the plain mean). ``lookahead``: steps of the
+    MPC then labels the states a *gained* controller visits; 1: the plain mean).
+    ``final_extra_inducing``: after DAgger's choice (before the gain), the chosen ``sgpr`` model's
+    posterior is recomputed on all the data it was trained on through its inducing inputs plus this
+    many k-means ones, at its hyperparameters (:func:`gpcjax.gp.fit.with_extra_inducing`; 0: not).
+    ``lookahead``: steps of the
     look-ahead supervisor (:func:`lookahead_supervisor_policy`), evaluated beside the paper's
     rule (0: not evaluated); ``lookahead_cost``: what it checks ahead (:data:`LOOKAHEAD_COSTS`):
     the ``running`` cost ``J_x + J_c`` or the ``collision`` term ``J_c`` alone (the default, chosen
@@ -110,6 +114,7 @@ class GPCParams:
     validation_seed: int = 1000
     gains: tuple[float, ...] = (1.0, 1.1, 1.2, 1.3, 1.4, 1.5)
     dagger_gain: float = 1.0
+    final_extra_inducing: int = 0
     test_fraction: float = 0.2
     timing_envs: int = 3
     timing_steps: int = 100

@@ -32,6 +32,7 @@ def test_every_ingredient_changes_the_key():
         "DAgger keep": CL.dagger_material(rp, "ds1", [0, 1, 2], CFG, FEAT, replace(gp, dagger_keep="all")),
         "DAgger inducing": CL.dagger_material(rp, "ds1", [0, 1, 2], CFG, FEAT, replace(gp, dagger_inducing="previous")),
         "DAgger select": CL.dagger_material(rp, "ds1", [0, 1, 2], CFG, FEAT, replace(gp, dagger_select="last")),
+        "final posterior": CL.dagger_material(rp, "ds1", [0, 1, 2], CFG, FEAT, replace(gp, final_extra_inducing=256)),
         "DAgger gain": CL.dagger_material(rp, "ds1", [0, 1, 2], CFG, FEAT, replace(gp, dagger_gain=1.4)),
         "validation seed": CL.dagger_material(rp, "ds1", [0, 1, 2], CFG, FEAT, replace(gp, validation_seed=7)),
         "labelling MPC": CL.dagger_material(

@@ -47,6 +47,7 @@ def test_soft_cost_changes_only_the_collision_steepness():
         ("gpc.gains=[1.0,0]", "gpc.gains: needs one or more gains > 0"),
         ("gpc.gains=[1.0,fast]", r"gpc.gains\[1\]: expected a number"),
         ("gpc.dagger_gain=0", "gpc.dagger_gain: must be > 0"),
+        ("gpc.final_extra_inducing=-1", "gpc.final_extra_inducing: must be"),
         ("gpc.lookahead_cost=tracking", "gpc.lookahead_cost: must be one of"),
         ("gpc.alpha=0.5", "gpc.alpha: 0.5 has no effect while gpc.switch_quantile=0.91"),
     ],

@@ -145,3 +145,9 @@ def test_dagger_select_and_output_gain_return_what_scores_best_on_the_validation
     # the fit metrics are the chosen model's: the first fit saw the MPC data only, every refit more
     n_first = len(train) * rp.scenario.n_steps
     assert (m["n_train"] == n_first) == (m["dagger_selected"] == 0) and m["n_train"] >= n_first
+    # the final posterior through more inducing inputs: the same DAgger choice, its learnt inducing inputs kept
+    rpx = parse(composed(*over, "gpc.gains=[1.0]", "gpc.final_extra_inducing=16"))
+    more, mx = CL.train_gpc(rpx, ds, envs, train, rpx.gp, rpx.features, rpx.gpc, key)
+    assert mx["dagger_selected"] == m1["dagger_selected"] and mx["n_inducing"] == rp.gp.n_inducing + 16
+    np.testing.assert_array_equal(more.predictor.support[:, : rp.gp.n_inducing], plain.predictor.support)
+    np.testing.assert_array_equal(more.predictor.raw.lengthscale, plain.predictor.raw.lengthscale)

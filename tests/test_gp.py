@@ -334,3 +334,28 @@ def test_fit_bits_do_not_depend_on_inherited_blas_thread_settings():
     assert plain[1] == loky_like[1] == gpcjax.BLAS_THREADS
     assert plain[0] == loky_like[0]
     assert probe(GPCJAX_BLAS_THREADS="1", PROBE_THREADS_ONLY="1")[1] == 1  # the knob is honoured
+
+
+def test_extra_inducing_inputs_raise_the_bound_and_bring_the_mean_to_the_exact_gp():
+    """A posterior recomputed through more inducing inputs at fixed hyperparameters: Titsias' bound
+    rises (nested inducing sets) and the mean approaches the exact GP's at those hyperparameters."""
+    X, y = data(n=80, noise=0.05)
+    Y = np.stack([y, np.cos(2 * X[:, 1])], 1)
+    model, _ = F.fit(X, Y, F.FitConfig(n_inducing=4, steps=30, hyper_subset=None, learn_inducing=True), False)
+    more = F.with_extra_inducing(model, X, Y, 60)
+    assert more.predictor.support.shape == (2, 64, 3) and more.config.n_inducing == 64
+    np.testing.assert_array_equal(more.predictor.support[:, :4], model.predictor.support)  # the learnt ones kept
+    assert F.with_extra_inducing(model, X, Y, 0) is model
+    sc = model.scaler
+    Xs, Ys = (jnp.asarray(X) - sc.x_mean) / sc.x_std, (jnp.asarray(Y) - sc.y_mean) / sc.y_std
+    Xt = jnp.asarray(np.random.default_rng(3).uniform(-2, 2, (25, 3)))
+    errs = {}
+    for j in range(2):
+        raw = jax.tree.map(lambda a, j=j: a[j], model.predictor.raw)
+        b4, b64 = (float(M.sgpr_elbo("rbf", raw, m.predictor.support[j], Xs, Ys[:, j])) for m in (model, more))
+        assert b64 > b4, (j, b4, b64)
+        ref = M.exact_posterior("rbf", raw, Xs, Ys[:, j], (Xt - sc.x_mean) / sc.x_std)[0] * sc.y_std[j] + sc.y_mean[j]
+        errs[j] = [float(jnp.abs(F.predict(m, Xt)[0][:, j] - ref).max()) for m in (model, more)]
+    assert all(e64 < 0.1 * e4 for e4, e64 in errs.values()), errs
+    with pytest.raises(ValueError, match="a 'exact' GP has none"):
+        F.with_extra_inducing(F.fit(X[:30], Y[:30], F.FitConfig(kind="exact", steps=1), progress=False)[0], X, Y, 5)

@@ -117,6 +117,7 @@ def dagger_material(rp, dataset_key: str, rows: Any, cfg, feat, gp_params: GPCPa
         **fit_material(dataset_key, rows, cfg, feat),
         "dagger": [gp_params.dagger_rounds, gp_params.dagger_steps, gp_params.dagger_keep, gp_params.dagger_inducing],
         "dagger_gain": gp_params.dagger_gain,
+        "final_extra_inducing": gp_params.final_extra_inducing,
         "select": [gp_params.dagger_select, gp_params.validation_seed if gp_params.dagger_select != "last" else None],
         "mpc": rp.mpc._asdict(),
         "robot": rp.robot._asdict(),
@@ -217,9 +218,10 @@ def dagger_iterates(
     feat: features.FeatureSpec,
     gp_params: GPCParams,
     log=print,
-) -> Iterator[tuple[gpfit.GPModel, dict[str, Any], gpfit.FitReport | None]]:
+) -> Iterator[tuple[gpfit.GPModel, dict[str, Any], gpfit.FitReport | None, tuple[np.ndarray, np.ndarray]]]:
     """DAgger from the first fit ``model`` (fitted on ``X, Y`` with focus rows ``F``): yields
-    ``(model, metrics, report)`` for the first fit (``report`` None) and after each of the
+    ``(model, metrics, report, (X, Y))`` (``X, Y``: the data it was fitted on) for the first fit
+    (``report`` None) and after each of the
     ``gp_params.dagger_rounds`` rounds: the GPC (at the output gain ``gp_params.dagger_gain``)
     drives on ``train_envs`` with the MPC labelling in its shadow (:func:`aggregate`), the states
     join the data and the GP is refitted with
@@ -227,7 +229,7 @@ def dagger_iterates(
     ``gpc.dagger_inducing=previous`` its inducing inputs). ``metrics``: the rounds so far'
     ``dagger_<r>_train_collisions`` / ``_train_cost`` and ``seconds`` (rounds only)."""
     out: dict[str, Any] = {"seconds": 0.0}
-    yield model, dict(out), None
+    yield model, dict(out), None, (X, Y)
     refit_cfg = replace(fit_cfg, steps=gp_params.dagger_steps)
     warm_inducing = fit_cfg.kind == "sgpr" and gp_params.dagger_inducing == "previous"
     R = gp_params.dagger_rounds
@@ -246,7 +248,7 @@ def dagger_iterates(
         Z0 = gpfit.inducing_raw(model) if warm_inducing else None
         model, rep = gpfit.fit(X, Y, refit_cfg, init=model.predictor.raw, focus=F, init_inducing=Z0)
         out["seconds"] += time.perf_counter() - t0
-        yield model, dict(out), rep
+        yield model, dict(out), rep, (X, Y)
 
 
 def train_gpc(
@@ -276,8 +278,12 @@ def train_gpc(
         return val[0]
 
     R = gp_params.dagger_rounds
+    extra = gp_params.final_extra_inducing
     if R == 0:
         model, metrics = model, {**gp_metrics, "dagger_rounds": 0}
+        if extra:
+            model = gpfit.with_extra_inducing(model, Xtr, Ytr, extra, fit_cfg.seed)
+            metrics["n_inducing"] = model.config.n_inducing
     else:
 
         def build():
@@ -286,8 +292,8 @@ def train_gpc(
                 rp, model, Xtr, Ytr, Ftr, scenarios.take(envs_all, train), fit_cfg, feat, gp_params, log
             )
             models, scores = [], []
-            for i, (m, out, rep) in enumerate(steps):
-                models.append((m, out, rep))
+            for i, (m, out, rep, data) in enumerate(steps):
+                models.append((m, out, rep, data))
                 if scored:
                     gained = gpfit.with_output_gain(m, gp_params.dagger_gain)
                     scores.append(gpc_alone_score(rp, make_controller(rp, gained, feat), validation()))
@@ -298,6 +304,11 @@ def train_gpc(
                     )
             c = chosen_model(scores) if scored else R
             model_c, out, rep_c = models[c][0], models[-1][1], models[c][2]  # out: every round's metrics
+            if extra:
+                t0 = time.perf_counter()
+                model_c = gpfit.with_extra_inducing(model_c, *models[c][3], extra, fit_cfg.seed)
+                out = {**out, "seconds": out["seconds"] + time.perf_counter() - t0}
+                log(f"final posterior: {extra} more k-means inducing inputs ({model_c.config.n_inducing} in all)")
             # the fit metrics (n_train, objective, ...) are the chosen model's; seconds: all of DAgger's
             fit_c = (
                 {k: v for k, v in gp_metrics.items() if k != "reused"}
@@ -305,6 +316,8 @@ def train_gpc(
                 else fit_metrics(replace(fit_cfg, steps=gp_params.dagger_steps), rep_c)
             )
             metrics = {**fit_c, **out, "seconds": gp_metrics["seconds"] + out["seconds"], "dagger_rounds": R}
+            if extra:
+                metrics["n_inducing"] = model_c.config.n_inducing
             if scored:
                 metrics["dagger_val_collisions"] = [v["collisions"] for v in scores]
                 metrics["dagger_val_cost_ratio_median"] = [v["cost_ratio_median"] for v in scores]

@@ -421,6 +421,38 @@ def with_output_gain(model: GPModel, gain: float) -> GPModel:
     return model._replace(scaler=sc._replace(y_mean=sc.y_mean * gain, y_std=sc.y_std * gain))
 
 
+def with_extra_inducing(model: GPModel, X: np.ndarray, Y: np.ndarray, extra: int, seed: int = 0) -> GPModel:
+    """The ``sgpr`` ``model``'s posterior recomputed on ``X, Y`` (n, d), (n, o) — the data it was
+    trained on — through its m inducing inputs plus ``extra`` more, placed by k-means among the
+    rows (the same for every output), at its hyperparameters, scaler and prior mean (no ML-II).
+
+    More inducing inputs at fixed hyperparameters bring the SGPR posterior towards the exact GP's
+    (Titsias' bound can only rise when inducing inputs are added): the mean is less smoothed
+    where the data are dense. ``extra = 0``: ``model``. The model then has m + ``extra`` support
+    points (a decision costs ~(m + extra) / m as much)."""
+    if extra == 0:
+        return model
+    if model.config.kind != "sgpr":
+        raise ValueError(f"extra inducing inputs: a {model.config.kind!r} GP has none (gp.kind=sgpr)")
+    if not (isinstance(extra, int | np.integer) and extra > 0):
+        raise ValueError(f"extra inducing inputs: must be an integer >= 0, got {extra!r}")
+    check_training_data(X, Y)
+    sc = model.scaler
+    Xs = (jnp.asarray(X) - sc.x_mean) / sc.x_std
+    Ys = (jnp.asarray(Y) - sc.y_mean) / sc.y_std
+    if model.mean is not None:  # the GP models the residual of the linear law (as in fit)
+        Ys = Ys - (Xs @ model.mean[:, :-1].T + model.mean[:, -1])
+    Zx = jax.jit(kmeans, static_argnums=(1, 2))(Xs, int(extra), seed)
+    cfg = dataclasses.replace(model.config, n_inducing=model.config.n_inducing + int(extra))
+    preds = []
+    for j in range(Ys.shape[1]):
+        raw_j = jax.tree.map(lambda a, j=j: a[j], model.predictor.raw)
+        Z = jnp.concatenate([model.predictor.support[j], Zx])
+        preds.append(_predictor(cfg, raw_j, Z, Xs, Ys[:, j]))
+    pred = jax.block_until_ready(jax.tree.map(lambda *a: jnp.stack(a), *preds))
+    return model._replace(config=cfg, predictor=pred)
+
+
 def inducing_raw(model: GPModel) -> np.ndarray:
     """The inducing inputs (o, m, d) of an ``sgpr`` model in raw input units."""
     if model.config.kind != "sgpr":
