@@ -221,10 +221,9 @@ def dagger_iterates(
 ) -> Iterator[tuple[gpfit.GPModel, dict[str, Any], gpfit.FitReport | None, tuple[np.ndarray, np.ndarray]]]:
     """DAgger from the first fit ``model`` (fitted on ``X, Y`` with focus rows ``F``): yields
     ``(model, metrics, report, (X, Y))`` (``X, Y``: the data it was fitted on) for the first fit
-    (``report`` None) and after each of the
-    ``gp_params.dagger_rounds`` rounds: the GPC (at the output gain ``gp_params.dagger_gain``)
-    drives on ``train_envs`` with the MPC labelling in its shadow (:func:`aggregate`), the states
-    join the data and the GP is refitted with
+    (``report`` None) and after each of the ``gp_params.dagger_rounds`` rounds: the GPC (at the
+    output gain ``gp_params.dagger_gain``) drives on ``train_envs`` with the MPC labelling in its
+    shadow (:func:`aggregate`), the states join the data and the GP is refitted with
     ``gp_params.dagger_steps`` ML-II steps from the previous hyperparameters (and with
     ``gpc.dagger_inducing=previous`` its inducing inputs). ``metrics``: the rounds so far'
     ``dagger_<r>_train_collisions`` / ``_train_cost`` and ``seconds`` (rounds only)."""
