@@ -278,11 +278,20 @@ def train_gpc(
 
     R = gp_params.dagger_rounds
     extra = gp_params.final_extra_inducing
+
+    def final_posterior(m: gpfit.GPModel, X: np.ndarray, Y: np.ndarray, metrics: dict) -> gpfit.GPModel:
+        """``m`` through ``extra`` more inducing inputs on its data ``X, Y`` (metrics: the total m, seconds)."""
+        t0 = time.perf_counter()
+        m = gpfit.with_extra_inducing(m, X, Y, extra, fit_cfg.seed)
+        metrics["n_inducing"] = m.config.n_inducing
+        metrics["seconds"] = metrics.get("seconds", 0.0) + time.perf_counter() - t0
+        log(f"final posterior: {extra} more k-means inducing inputs ({m.config.n_inducing} in all)")
+        return m
+
     if R == 0:
         model, metrics = model, {**gp_metrics, "dagger_rounds": 0}
         if extra:
-            model = gpfit.with_extra_inducing(model, Xtr, Ytr, extra, fit_cfg.seed)
-            metrics["n_inducing"] = model.config.n_inducing
+            model = final_posterior(model, Xtr, Ytr, metrics)
     else:
 
         def build():
@@ -292,7 +301,7 @@ def train_gpc(
             )
             models, scores = [], []
             for i, (m, out, rep, data) in enumerate(steps):
-                models.append((m, out, rep, data))
+                models.append((m, out, rep, data if extra else None))  # the data only for the final posterior
                 if scored:
                     gained = gpfit.with_output_gain(m, gp_params.dagger_gain)
                     scores.append(gpc_alone_score(rp, make_controller(rp, gained, feat), validation()))
@@ -302,12 +311,9 @@ def train_gpc(
                         f"{scores[-1]['cost_ratio_median']:.3f}"
                     )
             c = chosen_model(scores) if scored else R
-            model_c, out, rep_c = models[c][0], models[-1][1], models[c][2]  # out: every round's metrics
+            model_c, out, rep_c = models[c][0], dict(models[-1][1]), models[c][2]  # out: every round's metrics
             if extra:
-                t0 = time.perf_counter()
-                model_c = gpfit.with_extra_inducing(model_c, *models[c][3], extra, fit_cfg.seed)
-                out = {**out, "seconds": out["seconds"] + time.perf_counter() - t0}
-                log(f"final posterior: {extra} more k-means inducing inputs ({model_c.config.n_inducing} in all)")
+                model_c = final_posterior(model_c, *models[c][3], out)
             # the fit metrics (n_train, objective, ...) are the chosen model's; seconds: all of DAgger's
             fit_c = (
                 {k: v for k, v in gp_metrics.items() if k != "reused"}
@@ -315,8 +321,6 @@ def train_gpc(
                 else fit_metrics(replace(fit_cfg, steps=gp_params.dagger_steps), rep_c)
             )
             metrics = {**fit_c, **out, "seconds": gp_metrics["seconds"] + out["seconds"], "dagger_rounds": R}
-            if extra:
-                metrics["n_inducing"] = model_c.config.n_inducing
             if scored:
                 metrics["dagger_val_collisions"] = [v["collisions"] for v in scores]
                 metrics["dagger_val_cost_ratio_median"] = [v["cost_ratio_median"] for v in scores]
