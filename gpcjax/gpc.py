@@ -81,9 +81,11 @@ class GPCParams:
     value is applied as it is, ``[1.0]`` is the paper's GPC. ``dagger_gain``: the output gain at
     which DAgger's GPC drives its rollouts and at which ``dagger_select`` scores its models (the
     MPC then labels the states a *gained* controller visits; 1: the plain mean).
-    ``final_extra_inducing``: after DAgger's choice (before the gain), the chosen ``sgpr`` model's
-    posterior is recomputed on all the data it was trained on through its inducing inputs plus this
-    many k-means ones, at its hyperparameters (:func:`gpcjax.gp.fit.with_extra_inducing`; 0: not).
+    ``final_extra_inducing``: each ``sgpr`` model of DAgger (the first fit and every refit; with
+    ``dagger_select=last`` the last alone) has its posterior recomputed on all the data it was
+    trained on through its inducing inputs plus this many k-means ones, at its hyperparameters
+    (:func:`gpcjax.gp.fit.with_extra_inducing`; 0: not), *before* ``dagger_select`` scores it — the
+    choice scores the model that drives; then the gain.
     ``lookahead``: steps of the
     look-ahead supervisor (:func:`lookahead_supervisor_policy`), evaluated beside the paper's
     rule (0: not evaluated); ``lookahead_cost``: what it checks ahead (:data:`LOOKAHEAD_COSTS`):

@@ -4,6 +4,7 @@ They share the session's smoke cache, so the data set and the pipeline's GP fit 
 (the fit cache is itself checked: ``table3``, ``timing`` and ``showcase`` must not refit).
 """
 
+import itertools
 import json
 from pathlib import Path
 
@@ -145,9 +146,19 @@ def test_dagger_select_and_output_gain_return_what_scores_best_on_the_validation
     # the fit metrics are the chosen model's: the first fit saw the MPC data only, every refit more
     n_first = len(train) * rp.scenario.n_steps
     assert (m["n_train"] == n_first) == (m["dagger_selected"] == 0) and m["n_train"] >= n_first
-    # the final posterior through more inducing inputs: the same DAgger choice, its learnt inducing inputs kept
+    # every DAgger model through more inducing inputs before the choice: the chosen one is the best of those
+    # scores, rescored it scores its own, and it is DAgger model c's posterior on c's data (learnt inputs kept)
     rpx = parse(composed(*over, "gpc.gains=[1.0]", "gpc.final_extra_inducing=16"))
     more, mx = CL.train_gpc(rpx, ds, envs, train, rpx.gp, rpx.features, rpx.gpc, key)
-    assert mx["dagger_selected"] == m1["dagger_selected"] and mx["n_inducing"] == rp.gp.n_inducing + 16
-    np.testing.assert_array_equal(more.predictor.support[:, : rp.gp.n_inducing], plain.predictor.support)
-    np.testing.assert_array_equal(more.predictor.raw.lengthscale, plain.predictor.raw.lengthscale)
+    xkeys = list(zip(mx["dagger_val_collisions"], mx["dagger_val_cost_ratio_median"], strict=True))
+    c = mx["dagger_selected"]
+    assert len(xkeys) == 3 and xkeys[c] == min(xkeys) and mx["n_inducing"] == rp.gp.n_inducing + 16
+    s = CL.gpc_alone_score(rp, CL.make_controller(rp, more, rp.features), val)
+    assert (s["collisions"], s["cost_ratio_median"]) == xkeys[c]
+    first, _, (X0, Y0, F0) = CL.first_fit(rp1, ds, train, rp1.gp, rp1.features, key)
+    steps = CL.dagger_iterates(rp1, first, X0, Y0, F0, same, rp1.gp, rp1.features, rp1.gpc)
+    mc, _, _, (Xc, Yc) = next(itertools.islice(steps, c, None))
+    np.testing.assert_array_equal(more.predictor.support[:, : rp.gp.n_inducing], mc.predictor.support)
+    np.testing.assert_array_equal(more.predictor.raw.lengthscale, mc.predictor.raw.lengthscale)
+    ref = gpfit.with_extra_inducing(mc, Xc, Yc, 16, rp1.gp.seed)
+    np.testing.assert_allclose(gpfit.predict(more, X)[0], gpfit.predict(ref, X)[0], rtol=1e-12, atol=1e-12)

@@ -266,7 +266,9 @@ def train_gpc(
     or with ``gpc.dagger_select=validation`` the model of the first fit and the refits whose GPC
     alone collides least (then: lowest median cost ratio) on the validation environments
     (:func:`validation_set`; metrics ``dagger_val_collisions``, ``dagger_val_cost_ratio_median``
-    per model, ``dagger_selected``: its index, 0 = the first fit). Then its output gain
+    per model, ``dagger_selected``: its index, 0 = the first fit). With ``gpc.final_extra_inducing``
+    each model is scored (and the chosen one returned) through its posterior with that many more
+    inducing inputs (:func:`gpcjax.gp.fit.with_extra_inducing`). Then its output gain
     (:func:`choose_gain`, ``gpc.gains``). The first fit and DAgger's model are cached."""
     model, gp_metrics, (Xtr, Ytr, Ftr) = first_fit(rp, ds, train, fit_cfg, feat, dataset_key, log)
     val: list[Validation] = []  # built once, by the first choice that needs it
@@ -299,9 +301,11 @@ def train_gpc(
             steps = dagger_iterates(
                 rp, model, Xtr, Ytr, Ftr, scenarios.take(envs_all, train), fit_cfg, feat, gp_params, log
             )
-            models, scores = [], []
+            models, scores, post = [], [], {"seconds": 0.0}
             for i, (m, out, rep, data) in enumerate(steps):
-                models.append((m, out, rep, data if extra else None))  # the data only for the final posterior
+                if extra and (scored or i == R):  # the choice scores the model that would drive
+                    m = final_posterior(m, *data, post)
+                models.append((m, out, rep))
                 if scored:
                     gained = gpfit.with_output_gain(m, gp_params.dagger_gain)
                     scores.append(gpc_alone_score(rp, make_controller(rp, gained, feat), validation()))
@@ -312,8 +316,7 @@ def train_gpc(
                     )
             c = chosen_model(scores) if scored else R
             model_c, out, rep_c = models[c][0], dict(models[-1][1]), models[c][2]  # out: every round's metrics
-            if extra:
-                model_c = final_posterior(model_c, *models[c][3], out)
+            out["seconds"] += post["seconds"]
             # the fit metrics (n_train, objective, ...) are the chosen model's; seconds: all of DAgger's
             fit_c = (
                 {k: v for k, v in gp_metrics.items() if k != "reused"}
@@ -321,6 +324,8 @@ def train_gpc(
                 else fit_metrics(replace(fit_cfg, steps=gp_params.dagger_steps), rep_c)
             )
             metrics = {**fit_c, **out, "seconds": gp_metrics["seconds"] + out["seconds"], "dagger_rounds": R}
+            if extra:
+                metrics["n_inducing"] = post["n_inducing"]
             if scored:
                 metrics["dagger_val_collisions"] = [v["collisions"] for v in scores]
                 metrics["dagger_val_cost_ratio_median"] = [v["cost_ratio_median"] for v in scores]
