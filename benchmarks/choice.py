@@ -1,0 +1,153 @@
+"""Which (DAgger model, output gain) should drive, chosen on how many validation environments? (issue 9)
+
+``python benchmarks/choice.py [--seeds 0,1,2] [--splits env,trajectory] [--gains 1.0,1.1,...]
+[--select-seed 1000] [--select2-seed 3000] [--judge-seed 2000] [--rounds 4] [--cache-dir runs/cache]
+[--out FILE] [OVERRIDE ...]``
+
+For each seed and split: the pipeline's first fit and DAgger rounds
+(:func:`gpcjax.experiments.closed_loop.dagger_iterates`, the same code as ``python -m gpcjax``) and every
+(model, gain) pair (``clip(g · μ)``, :func:`gpcjax.gp.fit.with_output_gain`) as the GPC alone on
+
+* **select**: the validation environments of ``gpc.validation_seed`` (what the pipeline chooses on);
+* **pooled**: select together with a second set of the same kind (``--select2-seed``): 144 environments
+  instead of 72, since the collision counts a choice ranks by are small and noisy;
+* **judge**: an independent third set (``--judge-seed``), where the rules are compared;
+* the held-out environments (reported only).
+
+Rules, each choosing by :func:`gpcjax.experiments.closed_loop.selection_key` (fewest collisions, then
+lowest median ratio; the earliest on a tie): ``sequential/select`` — the pipeline's today: the model at
+gain 1 on select, then its gain on select; ``sequential/pooled`` — the same on the pooled set;
+``joint/select`` and ``joint/pooled`` — the best of every (model, gain) pair at once. Writes ``--out``
+(default ``benchmarks/results/choice.md``) after each seed and split.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import jax
+import numpy as np
+
+import gpcjax  # noqa: F401  (float64)
+from gpcjax.experiments import closed_loop, pipeline
+from gpcjax.gp import fit as gpfit
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from dagger_select import cell, four_sets, over_seeds_and_splits, set_arguments  # noqa: E402
+
+RESULTS = Path(__file__).resolve().parent / "results"
+SETS = ("select", "pooled", "judge", "held out")
+RULES = ("sequential/select", "sequential/pooled", "joint/select", "joint/pooled")
+
+
+def pooled(a: closed_loop.Validation, b: closed_loop.Validation) -> closed_loop.Validation:
+    """The two validation sets as one."""
+    envs = jax.tree.map(lambda x, y: np.concatenate([np.asarray(x), np.asarray(y)]), a.envs, b.envs)
+    return closed_loop.Validation(envs, np.concatenate([a.mpc_total_cost, b.mpc_total_cost]))
+
+
+def one(rp, split: str, gains: list[float], rounds: int, seeds: tuple[int, int, int]) -> list[dict]:
+    """Scores of every (model, gain) pair on :data:`SETS`, one seed and split."""
+    select_seed, select2_seed, judge_seed = seeds
+    ds, _, train, four = four_sets(rp, split, select_seed, judge_seed)
+    second = closed_loop.validation_set(rp, ds, train, select2_seed)
+    sets = {"select": four["select"], "pooled": pooled(four["select"], second), "judge": four["judge"]}
+    sets["held out"] = four["held out"]
+    feat, cfg = rp.features, rp.gp
+    model, _, (X, Y, F) = closed_loop.first_fit(rp, ds, train, cfg, feat, pipeline.dataset_spec(rp).key)
+    gp_params = replace(rp.gpc, dagger_rounds=rounds)
+    rows = []
+    steps = closed_loop.dagger_iterates(rp, model, X, Y, F, four["training"].envs, cfg, feat, gp_params)
+    for i, (m, _, _, _) in enumerate(steps):
+        for g in gains:
+            ctrl = closed_loop.make_controller(rp, gpfit.with_output_gain(m, g), feat)
+            row = {"model": i, "gain": g, **{s: closed_loop.gpc_alone_score(rp, ctrl, sets[s]) for s in SETS}}
+            print(f"seed {rp.seed} {split} model {i} gain {g:g}: " + ", ".join(f"{s} {cell(row[s])}" for s in SETS))
+            rows.append(row)
+    return rows
+
+
+def choose(rows: list[dict], rule: str) -> dict:
+    """The row ``rule`` (:data:`RULES`) takes."""
+    how, on = rule.split("/")
+    best = lambda rs: min(rs, key=lambda r: closed_loop.selection_key(r[on]))  # noqa: E731  (earliest on a tie)
+    if how == "joint":
+        return best(rows)
+    model = best([r for r in rows if r["gain"] == 1.0])["model"]
+    return best([r for r in rows if r["model"] == model])
+
+
+def tables(results: dict, header: list[str]) -> list[str]:
+    lines = [*header, "", "## Every (model, gain)", "", "| seed | split | model | gain | " + " | ".join(SETS) + " |"]
+    lines.append("|---|---|---|---|" + "---|" * len(SETS))
+    for (seed, split), rows in results.items():
+        lines += [
+            f"| {seed} | {split} | {r['model']} | {r['gain']:g} | " + " | ".join(cell(r[s]) for s in SETS) + " |"
+            for r in rows
+        ]
+    lines += ["", "## The rules on the judge set", "", "| seed | split | " + " | ".join(RULES) + " |"]
+    lines.append("|---|---|" + "---|" * len(RULES))
+    tot = {k: [0, [], [], []] for k in RULES}
+    for (seed, split), rows in results.items():
+        picks = {k: choose(rows, k) for k in RULES}
+        lines.append(
+            f"| {seed} | {split} | "
+            + " | ".join(f"model {p['model']} gain {p['gain']:g}: {cell(p['judge'])}" for p in picks.values())
+            + " |"
+        )
+        for k, p in picks.items():
+            tot[k][0] += p["judge"]["collisions"]
+            tot[k][1].append(p["judge"]["cost_ratio_median"])
+            tot[k][2].append(p["judge"]["cost_ratio_p90"])
+            tot[k][3].append(p["held out"])
+    if results:
+        lines.append(
+            "| all | | "
+            + " | ".join(
+                f"{t[0]} coll., median of medians {np.median(t[1]):.3f}, median p90 {np.median(t[2]):.2f}"
+                for t in tot.values()
+            )
+            + " |"
+        )
+        lines += ["", "Held out (reported only, the rules' picks):", ""]
+        lines += [f"- {k}: " + "; ".join(cell(h) for h in t[3]) for k, t in tot.items()]
+    return lines
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    set_arguments(ap, RESULTS / "choice.md")
+    ap.add_argument("--select2-seed", type=int, default=3000)
+    ap.add_argument("--gains", default="1.0,1.1,1.2,1.3,1.4,1.5")
+    ap.add_argument("--rounds", type=int, default=4)
+    a = ap.parse_args(argv)
+    gains = [float(g) for g in a.gains.split(",")]
+    if 1.0 not in gains:
+        raise SystemExit("--gains: include 1.0 (the sequential rules choose the model at gain 1)")
+    seeds = (a.select_seed, a.select2_seed, a.judge_seed)
+    if len(set(seeds)) < 3:
+        raise SystemExit(f"--select-seed, --select2-seed, --judge-seed: three different seeds, got {seeds}")
+    cmd = "python benchmarks/choice.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    header = [
+        "# Choosing the GPC's (DAgger model, gain) (`benchmarks/choice.py`)",
+        "",
+        f"`{cmd}`",
+        "",
+        "Machine: this 2-core CPU. Cells: GPC alone `clip(g μ)` / MPC total-cost ratio median / p90 / collisions. "
+        f"Sets: *select* = the training pairs in the modified scenario (seed {a.select_seed}); *pooled* = select "
+        f"and a second such set (seed {a.select2_seed}), 144 environments; *judge* = a third (seed {a.judge_seed}); "
+        "*held out* = the split's test environments (reported only).",
+    ]
+    over_seeds_and_splits(
+        a,
+        lambda rp, split: one(rp, split, gains, a.rounds, seeds),
+        lambda results: tables(results, header),
+        extra=("gpc.gains=[1.0]",),
+    )
+
+
+if __name__ == "__main__":
+    main()
