@@ -28,7 +28,6 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
-import jax
 import numpy as np
 
 import gpcjax  # noqa: F401  (float64)
@@ -45,7 +44,7 @@ RULES = ("sequential/select", "sequential/pooled", "joint/select", "joint/pooled
 
 def pooled(a: closed_loop.Validation, b: closed_loop.Validation) -> closed_loop.Validation:
     """The two validation sets as one."""
-    envs = jax.tree.map(lambda x, y: np.concatenate([np.asarray(x), np.asarray(y)]), a.envs, b.envs)
+    envs = closed_loop.concat_envs(a.envs, b.envs)
     return closed_loop.Validation(envs, np.concatenate([a.mpc_total_cost, b.mpc_total_cost]))
 
 

@@ -281,10 +281,16 @@ def parse_gpc(section: Mapping[str, Any] | None):
             "gains": lambda v: None if v and min(v) > 0 else "needs one or more gains > 0",
             "dagger_gain": lambda v: None if v > 0 else "must be > 0",
             "final_extra_inducing": nonnegative,
+            "augment_seeds": lambda v: None if len(set(v)) == len(v) else "the seeds must differ",
             "lookahead_cost": one_of(*LOOKAHEAD_COSTS),
             "second_split": lambda v: None if v in (None, "env", "trajectory") else "must be env, trajectory or null",
         },
     )
+    if p.validation_seed in p.augment_seeds:
+        raise ConfigError(
+            f"gpc.augment_seeds: {list(p.augment_seeds)} contains gpc.validation_seed={p.validation_seed}: the "
+            "validation environments would be training data"
+        )
     if p.switch_quantile is not None and p.alpha != 0:
         raise ConfigError(
             f"gpc.alpha: {p.alpha!r} has no effect while gpc.switch_quantile={p.switch_quantile!r} sets α; "

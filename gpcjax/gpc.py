@@ -85,7 +85,11 @@ class GPCParams:
     ``dagger_select=last`` the last alone) has its posterior recomputed on all the data it was
     trained on through its inducing inputs plus this many k-means ones, at its hyperparameters
     (:func:`gpcjax.gp.fit.with_extra_inducing`; 0: not), *before* ``dagger_select`` scores it — the
-    choice scores the model that drives; then the gain.
+    choice scores the model that drives; then the gain. ``augment_seeds``: more MPC demonstrations —
+    for each seed, the MPC's closed loops on the training pairs in :func:`gpcjax.scenarios.modified`
+    with that seed (new geometry from training pairs only) join the first fit's data, and DAgger
+    drives there as well as on the training environments (its ``dagger_<r>_train_*`` metrics count
+    both); none may be ``validation_seed`` (``()``: the training environments alone).
     ``lookahead``: steps of the
     look-ahead supervisor (:func:`lookahead_supervisor_policy`), evaluated beside the paper's
     rule (0: not evaluated); ``lookahead_cost``: what it checks ahead (:data:`LOOKAHEAD_COSTS`):
@@ -117,6 +121,7 @@ class GPCParams:
     gains: tuple[float, ...] = (1.0, 1.1, 1.2, 1.3, 1.4, 1.5)
     dagger_gain: float = 1.0
     final_extra_inducing: int = 0
+    augment_seeds: tuple[int, ...] = ()
     test_fraction: float = 0.2
     timing_envs: int = 3
     timing_steps: int = 100

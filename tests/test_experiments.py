@@ -104,6 +104,45 @@ def test_splits_are_disjoint_and_the_trajectory_split_holds_out_whole_curves(see
 
 
 @pytest.mark.slow
+def test_augmented_demonstrations_join_the_first_fit_and_dagger(smoke_cache, smoke_run):
+    from dataclasses import replace
+
+    from gpcjax import dataset, gpc, scenarios, sim
+    from gpcjax.config import parse
+    from gpcjax.experiments import closed_loop as CL
+    from gpcjax.experiments import pipeline
+
+    rp = parse(composed("experiment=smoke", f"cache_dir={smoke_cache}", "gpc.augment_seeds=[10000]"))
+    ds = dataset.generate(pipeline.dataset_spec(rp), rp.cache_dir / "datasets", progress=False)
+    train, test = CL.split_rows(ds, rp.scenario, rp.gpc.split, rp.gpc.test_fraction, rp.seed)
+    (demo,) = CL.demonstrations(rp, ds, train, rp.gpc.augment_seeds)
+    # the training pairs, and only those, in new geometry
+    assert sorted(np.asarray(demo.envs.env_id).tolist()) == sorted(ds.env_id[train].tolist())
+    envs = pipeline.build_envs(rp)
+    same = scenarios.select(envs, np.asarray(demo.envs.env_id).tolist(), rp.scenario)
+    assert np.abs(np.asarray(demo.envs.ref[:, :60, :2]) - np.asarray(same.ref[:, :60, :2])).max() > 0.01
+    # the first fit sees both data sets' rows; without demonstrations its own rows and a different cache entry
+    key = pipeline.dataset_spec(rp).key
+    first, m, (X, Y, _) = CL.first_fit(rp, ds, train, rp.gp, rp.features, key, demos=[demo])
+    X0, Y0 = dataset.training_arrays(ds, rp.features, train)
+    Xd, Yd = dataset.training_arrays(demo.ds, rp.features, demo.rows)
+    np.testing.assert_array_equal(X, np.concatenate([X0, Xd]))
+    np.testing.assert_array_equal(Y, np.concatenate([Y0, Yd]))
+    assert m["n_train"] == len(X0) + len(Xd) and CL.data_key(key, [demo]) != key
+    # DAgger's first round: the first fit driving on the training environments and the demonstrations'
+    one = replace(rp.gpc, dagger_rounds=1, dagger_select="last", gains=(1.0,))
+    _, mm = CL.train_gpc(rp, ds, envs, train, rp.gp, rp.features, one, key)
+    ctrl = CL.make_controller(rp, first, rp.features)
+
+    def cost(e):
+        rec = sim.rollout(gpc.gpc_policy(False), ctrl, e, rp.robot, rp.cost, CL.sim_params(rp, ctrl.spec))
+        return float(np.sum(sim.summarize(rec, rp.scenario.collision_radius)["total_cost"]))
+
+    both, alone = cost(CL.concat_envs(scenarios.take(envs, train), demo.envs)), cost(scenarios.take(envs, train))
+    assert mm["dagger_1_train_cost"] == pytest.approx(both, rel=1e-9) and both > 1.5 * alone
+
+
+@pytest.mark.slow
 def test_dagger_select_and_output_gain_return_what_scores_best_on_the_validation_environments(smoke_cache, smoke_run):
     from gpcjax import dataset, scenarios
     from gpcjax.config import parse

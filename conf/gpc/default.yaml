@@ -22,6 +22,8 @@ gains: [1.0, 1.1, 1.2, 1.3, 1.4, 1.5]  # the GPC applies clip(gain * mu) with th
 dagger_gain: 1.0          # the output gain of DAgger's rollouts and of its model scores (1: the GP's mean)
 final_extra_inducing: 0   # each DAgger model's SGPR posterior on all its data through its m inducing inputs
                           #   + this many k-means ones, same hyperparameters, before dagger_select scores it (0: off)
+augment_seeds: []         # more MPC demonstrations: the training pairs in scenarios.modified(seed) per seed join
+                          #   the first fit's data and DAgger's environments (not validation_seed)
 second_split: trajectory   # also evaluated and reported (gp_<split>, closed_loop_<split>); null: skip
 test_fraction: 0.2
 timing_envs: 3      # per-step timing, one environment at a time

@@ -158,17 +158,48 @@ class Validation(NamedTuple):
     mpc_total_cost: np.ndarray
 
 
-def validation_set(rp, ds: dataset.Dataset, train: np.ndarray, seed: int, log=print) -> Validation:
+class Demonstrations(NamedTuple):
+    """The MPC's closed loops on the training pairs in a modified scenario (:func:`modified_pairs`):
+    its data set ``ds``, the rows of the training pairs there, their environments and the data set's key."""
+
+    ds: dataset.Dataset
+    rows: np.ndarray
+    envs: scenarios.Envs
+    key: str
+
+
+def modified_pairs(rp, ds: dataset.Dataset, train: np.ndarray, seed: int, what: str, log=print) -> Demonstrations:
     """The training environments' (robot, obstacle) pairs in the slightly modified scenario
     :func:`gpcjax.scenarios.modified` ``(seed)``, with the MPC's closed loops on them (a cached data
     set of the same robot, cost and MPC): new geometry built from training pairs only."""
     from gpcjax.experiments.pipeline import dataset_spec
 
     spec = replace(dataset_spec(rp), modified_seed=int(seed))
-    log(f"validation environments: the {len(train)} training pairs, modified scenario seed {seed} ({spec.key})")
-    vds = dataset.generate(spec, rp.cache_dir / "datasets", chunk_steps=rp.chunk_steps, watchdog=rp.watchdog)
-    rows = np.nonzero(np.isin(vds.env_id, ds.env_id[train]))[0]
-    return Validation(scenarios.take(spec.make_envs(), rows), np.asarray(vds.total_cost[rows]))
+    log(f"{what}: the {len(train)} training pairs, modified scenario seed {seed} ({spec.key})")
+    mds = dataset.generate(spec, rp.cache_dir / "datasets", chunk_steps=rp.chunk_steps, watchdog=rp.watchdog)
+    rows = np.nonzero(np.isin(mds.env_id, ds.env_id[train]))[0]
+    return Demonstrations(mds, rows, scenarios.take(spec.make_envs(), rows), spec.key)
+
+
+def validation_set(rp, ds: dataset.Dataset, train: np.ndarray, seed: int, log=print) -> Validation:
+    """Validation environments: :func:`modified_pairs` ``(seed)`` and the MPC's total cost on each."""
+    v = modified_pairs(rp, ds, train, seed, "validation environments", log)
+    return Validation(v.envs, np.asarray(v.ds.total_cost[v.rows]))
+
+
+def demonstrations(rp, ds: dataset.Dataset, train: np.ndarray, seeds, log=print) -> list[Demonstrations]:
+    """More MPC demonstrations for training (``gpc.augment_seeds``): :func:`modified_pairs` per seed."""
+    return [modified_pairs(rp, ds, train, s, "augmented demonstrations", log) for s in seeds]
+
+
+def concat_envs(*envs: scenarios.Envs) -> scenarios.Envs:
+    """Batches of environments as one (rows in the order given)."""
+    return jax.tree.map(lambda *a: np.concatenate([np.asarray(x) for x in a]), *envs)
+
+
+def data_key(dataset_key: str, demos) -> str:
+    """The key of the training data: the data set's, and each augmenting data set's after a ``+``."""
+    return "+".join([dataset_key, *(d.key for d in demos)])
 
 
 def gpc_alone_score(
@@ -198,12 +229,15 @@ def chosen_model(scores: list[dict[str, float]]) -> int:
     return min(range(len(scores)), key=lambda i: selection_key(scores[i]))
 
 
-def first_fit(rp, ds: dataset.Dataset, train: np.ndarray, fit_cfg, feat, dataset_key: str, log=print):
-    """The GPC's first fit on the MPC data of the ``train`` rows (cached, :func:`fit_gp`):
-    ``(model, gp metrics, (X, Y, F))`` with the data it saw and its focus rows ``F``."""
-    X, Y = dataset.training_arrays(ds, feat, train)
-    F = dataset.focus_rows(ds, fit_cfg.focus_radius, train)
-    model, gp_metrics = fit_gp(rp.cache_dir, dataset_key, X, Y, fit_cfg, feat, train, log, rp.refresh_cache, F)
+def first_fit(rp, ds: dataset.Dataset, train: np.ndarray, fit_cfg, feat, dataset_key: str, log=print, demos=()):
+    """The GPC's first fit on the MPC data of the ``train`` rows, and of every :class:`Demonstrations`
+    of ``demos`` (cached, :func:`fit_gp`): ``(model, gp metrics, (X, Y, F))`` with the data it saw
+    and its focus rows ``F``."""
+    parts = [(ds, train), *((d.ds, d.rows) for d in demos)]
+    X, Y = (np.concatenate(a) for a in zip(*(dataset.training_arrays(d, feat, r) for d, r in parts), strict=True))
+    F = np.concatenate([dataset.focus_rows(d, fit_cfg.focus_radius, r) for d, r in parts])
+    key = data_key(dataset_key, demos)
+    model, gp_metrics = fit_gp(rp.cache_dir, key, X, Y, fit_cfg, feat, train, log, rp.refresh_cache, F)
     return model, gp_metrics, (X, Y, F)
 
 
@@ -269,8 +303,12 @@ def train_gpc(
     per model, ``dagger_selected``: its index, 0 = the first fit). With ``gpc.final_extra_inducing``
     each model is scored (and the chosen one returned) through its posterior with that many more
     inducing inputs (:func:`gpcjax.gp.fit.with_extra_inducing`). Then its output gain
-    (:func:`choose_gain`, ``gpc.gains``). The first fit and DAgger's model are cached."""
-    model, gp_metrics, (Xtr, Ytr, Ftr) = first_fit(rp, ds, train, fit_cfg, feat, dataset_key, log)
+    (:func:`choose_gain`, ``gpc.gains``). With ``gpc.augment_seeds`` the MPC's closed loops on the training
+    pairs in those modified scenarios (:func:`demonstrations`) join the first fit's data and DAgger's
+    environments. The first fit and DAgger's model are cached."""
+    demos = demonstrations(rp, ds, train, gp_params.augment_seeds, log)
+    model, gp_metrics, (Xtr, Ytr, Ftr) = first_fit(rp, ds, train, fit_cfg, feat, dataset_key, log, demos)
+    dagger_envs = concat_envs(scenarios.take(envs_all, train), *(d.envs for d in demos))
     val: list[Validation] = []  # built once, by the first choice that needs it
 
     def validation() -> Validation:
@@ -298,9 +336,7 @@ def train_gpc(
 
         def build():
             scored = gp_params.dagger_select == "validation"
-            steps = dagger_iterates(
-                rp, model, Xtr, Ytr, Ftr, scenarios.take(envs_all, train), fit_cfg, feat, gp_params, log
-            )
+            steps = dagger_iterates(rp, model, Xtr, Ytr, Ftr, dagger_envs, fit_cfg, feat, gp_params, log)
             models, scores, post = [], [], {"seconds": 0.0}
             for i, (m, out, rep, data) in enumerate(steps):
                 if extra and (scored or i == R):  # the choice scores the model that would drive
@@ -333,7 +369,7 @@ def train_gpc(
                 log(f"DAgger: model {c} of 0..{R} selected on the validation environments")
             return model_c, metrics
 
-        material = dagger_material(rp, dataset_key, train, fit_cfg, feat, gp_params)
+        material = dagger_material(rp, data_key(dataset_key, demos), train, fit_cfg, feat, gp_params)
         model, metrics = cached_model(rp.cache_dir, material, Xtr.shape[1], build, log, rp.refresh_cache)
     gains = gp_params.gains
     if tuple(gains) == (1.0,):
