@@ -193,7 +193,9 @@ def demonstrations(rp, ds: dataset.Dataset, train: np.ndarray, seeds, log=print)
 
 
 def concat_envs(*envs: scenarios.Envs) -> scenarios.Envs:
-    """Batches of environments as one (rows in the order given)."""
+    """Batches of environments as one (rows in the order given; one batch: itself)."""
+    if len(envs) == 1:
+        return envs[0]
     return jax.tree.map(lambda *a: np.concatenate([np.asarray(x) for x in a]), *envs)
 
 
