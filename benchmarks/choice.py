@@ -25,17 +25,16 @@ from __future__ import annotations
 
 import argparse
 import sys
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 import gpcjax  # noqa: F401  (float64)
-from gpcjax.experiments import closed_loop, pipeline
+from gpcjax.experiments import closed_loop
 from gpcjax.gp import fit as gpfit
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from dagger_select import cell, four_sets, over_seeds_and_splits, set_arguments  # noqa: E402
+from dagger_select import cell, dagger_sequence, four_sets, over_seeds_and_splits, set_arguments  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
 SETS = ("select", "pooled", "judge", "held out")
@@ -55,12 +54,9 @@ def one(rp, split: str, gains: list[float], rounds: int, seeds: tuple[int, int, 
     second = closed_loop.validation_set(rp, ds, train, select2_seed)
     sets = {"select": four["select"], "pooled": pooled(four["select"], second), "judge": four["judge"]}
     sets["held out"] = four["held out"]
-    feat, cfg = rp.features, rp.gp
-    model, _, (X, Y, F) = closed_loop.first_fit(rp, ds, train, cfg, feat, pipeline.dataset_spec(rp).key)
-    gp_params = replace(rp.gpc, dagger_rounds=rounds)
+    feat = rp.features
     rows = []
-    steps = closed_loop.dagger_iterates(rp, model, X, Y, F, four["training"].envs, cfg, feat, gp_params)
-    for i, (m, _, _, _) in enumerate(steps):
+    for i, (m, _, _, _) in enumerate(dagger_sequence(rp, ds, train, four, rounds)):
         for g in gains:
             ctrl = closed_loop.make_controller(rp, gpfit.with_output_gain(m, g), feat)
             row = {"model": i, "gain": g, **{s: closed_loop.gpc_alone_score(rp, ctrl, sets[s]) for s in SETS}}

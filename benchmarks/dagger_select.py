@@ -63,15 +63,21 @@ def four_sets(rp, split: str, select_seed: int, judge_seed: int):
     return ds, envs, train, sets
 
 
-def one(rp, split: str, rounds: int, select_seed: int, judge_seed: int) -> list[dict]:
-    """Scores of every DAgger model of one seed and split on the four sets (:data:`SETS`)."""
-    ds, _, train, sets = four_sets(rp, split, select_seed, judge_seed)
+def dagger_sequence(rp, ds, train, sets: dict, rounds: int):
+    """The pipeline's first fit on the ``train`` rows and ``rounds`` DAgger rounds on ``sets["training"]``
+    (:func:`gpcjax.experiments.closed_loop.dagger_iterates`: an iterator over the models)."""
     feat, cfg = rp.features, rp.gp
     model, _, (X, Y, F) = closed_loop.first_fit(rp, ds, train, cfg, feat, pipeline.dataset_spec(rp).key)
     gp_params = replace(rp.gpc, dagger_rounds=rounds)
+    return closed_loop.dagger_iterates(rp, model, X, Y, F, sets["training"].envs, cfg, feat, gp_params)
+
+
+def one(rp, split: str, rounds: int, select_seed: int, judge_seed: int) -> list[dict]:
+    """Scores of every DAgger model of one seed and split on the four sets (:data:`SETS`)."""
+    ds, _, train, sets = four_sets(rp, split, select_seed, judge_seed)
+    feat = rp.features
     rows = []
-    steps = closed_loop.dagger_iterates(rp, model, X, Y, F, sets["training"].envs, cfg, feat, gp_params)
-    for i, (m, out, _, _) in enumerate(steps):
+    for i, (m, out, _, _) in enumerate(dagger_sequence(rp, ds, train, sets, rounds)):
         t0 = time.perf_counter()
         ctrl = closed_loop.make_controller(rp, m, feat)
         row = {"model": i, **{s: closed_loop.gpc_alone_score(rp, ctrl, sets[s]) for s in SETS}}
