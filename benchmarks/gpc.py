@@ -10,7 +10,9 @@ split seed 0), so the GPC rows differ only in how the decision is computed:
   in, or packed into one: ``compile_decide(..., packed=True)``, from device or numpy arrays); mean +
   variance by each path (exact float64, float32, low rank r), each compiled for the controller
   (:func:`gpcjax.controller.compile_decide`, what ``experiment=timing`` and the default run time);
-  against it the same decision jitted with the controller as an argument, and as a policy
+  the approximate float32 mean (:func:`gpcjax.controller.with_float32_mean`: kernel vector and
+  ``kᵀw`` in float32, alone and with the low-rank variance; its torque error against float64 on
+  every held-out point is reported); against it the same decision jitted with the controller as an argument, and as a policy
   through ``gpcjax.gpc.gpc_policy``; the mean-only decision once more with numpy arrays in and the
   torque back as numpy (a robot's loop: the JAX rows above pass device arrays made in advance);
   and the dispatch floor: a trivial compiled call on the same three arrays;
@@ -126,6 +128,11 @@ def main() -> None:
     }
     Xte, _ = dataset.training_arrays(ds, feat, test)
     var_err = {k: controller.variance_error(c, ctrl, Xte) for k, c in paths.items() if k != "exact"}
+    f32 = controller.with_float32_mean(ctrl)  # the approximate mean path, alone and with the low-rank variance
+    f32_lr = controller.with_float32_mean(paths[f"lowrank r={args.rank}"])
+    mean_err = np.abs(
+        np.asarray(controller.predict_batch(f32, Xte)[0]) - np.asarray(controller.predict_batch(ctrl, Xte)[0])
+    )
 
     r = int(test[0])
     n = min(args.steps, ds.n_steps)
@@ -155,6 +162,12 @@ def main() -> None:
     comp_pk = time.perf_counter() - t0
     packed_obs = ([jax.device_put(controller.pack_observation(*o)) for o in zip(*obs_np)],)
     single.append(("GPC JAX, mean only (compile_decide, packed: one array in)", f_pk, packed_obs, comp_pk))
+    for label, c, wv in (("mean only", f32, False), (f"mean + variance lowrank r={args.rank}", f32_lr, True)):
+        t0 = time.perf_counter()
+        f = controller.compile_decide(c, wv, R, packed=True)
+        single.append(
+            (f"GPC JAX, float32 mean: {label} (compile_decide, packed)", f, packed_obs, time.perf_counter() - t0)
+        )
     f_np = single[0][1]
     single.append(  # a robot's loop on the packed entry: pack the numpy observation, numpy torque out
         (
@@ -203,6 +216,7 @@ def main() -> None:
     for label, c, with_var in (
         ("mean only", ctrl, False),
         (f"mean + variance lowrank r={args.rank}", paths[f"lowrank r={args.rank}"], True),
+        ("float32 mean only", f32, False),
     ):
         f, comp = compiled(c, with_var)
         ms, _ = time_decider(f, env, robot, spm, n)
@@ -254,6 +268,12 @@ def main() -> None:
     ]
     for k, e in var_err.items():
         lines.append(f"| {k} | {e['std_err_max']:.3g} | {e['std_err_median']:.3g} | {e['std_err_rel_max']:.3g} |")
+    lines += [
+        "",
+        f"float32 mean (`controller.with_float32_mean`) against the float64 one, torque before clipping (N·m) on all "
+        f"{len(Xte)} held-out points: max abs error {mean_err.max():.3g}, median {np.median(mean_err):.3g} "
+        f"(τ_max = {mp.tau_max:g}).",
+    ]
     lines += [
         "",
         f"numpy runtime against the JAX controller (`compile_decide`) on the same {n} observations, largest "

@@ -207,11 +207,24 @@ def _lowrank_factor(model: GPModel, kp: kernels.KernelParams, W: np.ndarray, ran
 
 
 def kernel_vector(c: Controller, f: Array) -> Array:
-    """``k(x)`` (o, m) at one raw feature vector ``f`` (d,)."""
+    """``k(x)`` (o, m) at one raw feature vector ``f`` (d,), in the precision of the support points
+    ``c.Zq`` (float64; float32 after :func:`with_float32_mean`)."""
     o, m = c.zq.shape
+    f = f.astype(c.Zq.dtype)
     r2 = jnp.maximum(c.zq + (c.qd @ (f * f))[:, None] - 2.0 * (c.Zq @ f).reshape(o, m), 0.0)
     prof = kernels.profile(c.kernel)
-    return jax.vmap(lambda v, al, r: prof(kernels.KernelParams(None, v, al), r))(c.prior, c.alpha, r2)
+    prior, alpha = c.prior.astype(r2.dtype), c.alpha.astype(r2.dtype)
+    return jax.vmap(lambda v, al, r: prof(kernels.KernelParams(None, v, al), r))(prior, alpha, r2)
+
+
+def with_float32_mean(c: Controller) -> Controller:
+    """``c`` with its kernel vector and mean ``kᵀw`` computed in float32 (``Zq``, ``zq``, ``qd``, ``w``
+    stored so): half the memory the decision reads, for a deployment that accepts a torque error of
+    float32 rounding (measured by ``benchmarks/gpc.py`` against ``c`` on held-out states). An
+    approximate path: the pipeline's closed loops use ``c`` itself. The variance path is ``c``'s,
+    fed the float32 kernel vector. Not exported to the numpy runtime (:func:`export_npz`)."""
+    f32 = {k: jnp.asarray(getattr(c, k), dtype=jnp.float32) for k in ("Zq", "zq", "qd", "w")}
+    return dataclasses.replace(c, **f32)
 
 
 def _quad(c: Controller, k: Array) -> Array:
@@ -226,7 +239,7 @@ def predict(c: Controller, f: Array, with_variance: bool = True) -> tuple[Array,
     """Mean torque (o,) before clipping and, if asked, the predictive variance with noise (o,),
     in N·m and (N·m)², at one raw feature vector ``f`` (d,)."""
     k = kernel_vector(c, f)
-    mean = jnp.sum(k * c.w, axis=-1)
+    mean = jnp.sum(k * c.w, axis=-1).astype(f.dtype)
     if c.lin is not None:
         mean = mean + c.lin[:, :-1] @ f + c.lin[:, -1]
     mean = mean * c.y_std + c.y_mean
@@ -433,6 +446,11 @@ def restore(path: Path, rank: int = 32, variance: str | None = None) -> tuple[Co
 def export_npz(c: Controller, path: Path) -> Path:
     """Write ``c`` to one ``.npz`` for :mod:`gpcjax.runtime` (numpy only; written atomically)."""
     import io
+
+    if c.Zq.dtype != np.float64:
+        raise ValueError(
+            "export_npz: the numpy runtime evaluates the float64 controller; export it, not its float32 mean"
+        )
 
     arrays = {k: np.asarray(getattr(c, k)) for k in _DATA if getattr(c, k) is not None}
     arrays["meta"] = np.array(json.dumps({"format": NPZ_FORMAT, **metadata(c)}))

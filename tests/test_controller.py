@@ -187,6 +187,35 @@ def test_approximate_variance_paths(fitted):
         )
 
 
+def test_float32_mean_is_float32_rounding_of_the_exact_one(fitted, tmp_path):
+    """``with_float32_mean``: the decision's kernel vector and ``kᵀw`` in float32. Its mean differs
+    from the float64 one by float32 rounding of the sum, bounded by ~(d + 10) eps32 · Σ|wᵢ kᵢ| (in
+    N·m, times the output scale), and not by less than float64 rounding (it is a float32 path); the
+    variance path is unchanged; jit equals eager; the numpy runtime refuses it."""
+    exact = controller.from_model(fitted, FEAT, TAU)
+    c32 = controller.with_float32_mean(exact)
+    assert c32.Zq.dtype == jnp.float32 and c32.w.dtype == jnp.float32 and c32.y_std.dtype == jnp.float64
+    x, ref, ob = observations(100, 5)
+    F = jnp.asarray(features.batch(FEAT, jnp.asarray(x), jnp.asarray(ref), jnp.asarray(ob)))
+    m64, v64 = (np.asarray(a) for a in controller.predict_batch(exact, F))
+    m32, v32 = (np.asarray(a) for a in controller.predict_batch(c32, F))
+    assert m32.dtype == np.float64
+    k = np.asarray(jax.vmap(lambda f: controller.kernel_vector(exact, f))(F))  # (n, o, m), float64
+    scale = np.sum(np.abs(k * np.asarray(exact.w)), axis=-1) * np.asarray(exact.y_std)  # (n, o)
+    err = np.abs(m32 - m64)
+    eps32 = np.finfo(np.float32).eps
+    assert np.all(err <= (FEAT.dim + 10) * eps32 * scale + 1e-12)
+    assert err.max() > 1e-12  # really float32 arithmetic
+    np.testing.assert_allclose(v32, v64, rtol=1e-4)
+    tau_j, _ = jax.jit(lambda x, r, o: controller.decide(c32, x, r, o, False))(x[0], ref[0], ob[0])
+    tau_e, _ = controller.decide(c32, jnp.asarray(x[0]), jnp.asarray(ref[0]), jnp.asarray(ob[0]), False)
+    bound = (FEAT.dim + 10) * eps32 * scale[0] + 1e-12  # jit, eager and vmap round differently: each within it
+    for tau in (tau_j, tau_e):
+        assert np.all(np.abs(np.asarray(tau) - np.clip(m64[0], -TAU, TAU)) <= bound)
+    with pytest.raises(ValueError, match="export_npz: the numpy runtime evaluates the float64 controller"):
+        controller.export_npz(c32, tmp_path / "c.npz")
+
+
 def test_bad_input_is_named(fitted):
     with pytest.raises(ValueError, match="variance: must be one of"):
         controller.from_model(fitted, FEAT, TAU, "cheap")
