@@ -12,10 +12,10 @@ split seed 0), so the GPC rows differ only in how the decision is computed:
   (:func:`gpcjax.controller.compile_decide`, what ``experiment=timing`` and the default run time);
   the approximate float32 mean (:func:`gpcjax.controller.with_float32_mean`: kernel vector and
   ``kᵀw`` in float32, alone and with the low-rank variance; its torque error against float64 on
-  every held-out point is reported); against it the same decision jitted with the controller as an argument, and as a policy
-  through ``gpcjax.gpc.gpc_policy``; the mean-only decision once more with numpy arrays in and the
-  torque back as numpy (a robot's loop: the JAX rows above pass device arrays made in advance);
-  and the dispatch floor: a trivial compiled call on the same three arrays;
+  every held-out point is reported); against it the same decision jitted with the controller as an
+  argument, and as a policy through ``gpcjax.gpc.gpc_policy``; the mean-only decision once more
+  with numpy arrays in and the torque back as numpy (a robot's loop: the JAX rows above pass device
+  arrays made in advance); and the dispatch floor: a trivial compiled call on the same three arrays;
 * the numpy-only runtime (:mod:`gpcjax.runtime`): mean only and mean + exact variance;
 * our batched JAX MPC at its default (Gauss–Newton, 8 iterations), at 3 and at 20 iterations, and the
   paper's SLSQP MPC, stepped along their own closed loops (``gpcjax.experiments.timing``).

@@ -431,9 +431,10 @@ def table3(rp: RunParams, run_dir: Path) -> dict:
 def timing_paths(rp: RunParams, model, rows: list, spm, n: int, run_dir: Path) -> dict[str, float]:
     """Per-step ms (mean, median, std) of every way to compute a GPC decision, each along its own
     closed loop in the environments ``rows``: the compiled JAX decision with each variance path
-    (``gpc_var_<path>_step_ms_*``), the numpy-only runtime mean only and with exact variance
-    (``numpy_step_ms_*``, ``numpy_var_exact_step_ms_*``), and our MPC at 3 iterations
-    (``mpc_iters3_step_ms_*``) beside its default."""
+    (``gpc_var_<path>_step_ms_*``), the approximate float32 mean alone
+    (:func:`gpcjax.controller.with_float32_mean`, ``gpc_f32mean_step_ms_*``), the numpy-only runtime
+    mean only and with exact variance (``numpy_step_ms_*``, ``numpy_var_exact_step_ms_*``), and our
+    MPC at 3 iterations (``mpc_iters3_step_ms_*``) beside its default."""
     from gpcjax.runtime import NumpyController
 
     out: dict[str, float] = {}
@@ -449,6 +450,8 @@ def timing_paths(rp: RunParams, model, rows: list, spm, n: int, run_dir: Path) -
     for v, c in ctrls.items():
         dec = controller.compile_decide(c, True, spm.preview + 1)
         put(f"gpc_var_{v}", np.concatenate([timing.time_decider(dec, e, rp.robot, spm, n)[0] for e in rows]))
+    dec = controller.compile_decide(controller.with_float32_mean(ctrls["exact"]), False, spm.preview + 1)
+    put("gpc_f32mean", np.concatenate([timing.time_decider(dec, e, rp.robot, spm, n)[0] for e in rows]))
     npc = NumpyController.load(controller.export_npz(ctrls["exact"], run_dir / "gpc_controller.npz"))
     for name, var in (("numpy", False), ("numpy_var_exact", True)):
         dec = lambda x, r, o, var=var: npc.decide(x, r, o, var)  # noqa: E731
@@ -559,6 +562,7 @@ def timing_exp(rp: RunParams, run_dir: Path) -> dict:
                 for label, key in (
                     ("MPC (JAX), 3 iterations", "mpc_iters3"),
                     *((f"GPC JAX, mean + variance {v}", f"gpc_var_{v}") for v in controller.VARIANCE_PATHS),
+                    ("GPC JAX, float32 mean only (approximate)", "gpc_f32mean"),
                     ("GPC numpy runtime, mean only", "numpy"),
                     ("GPC numpy runtime, mean + exact variance", "numpy_var_exact"),
                 )
