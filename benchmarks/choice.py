@@ -34,23 +34,17 @@ from gpcjax.experiments import closed_loop
 from gpcjax.gp import fit as gpfit
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from dagger_select import cell, dagger_sequence, four_sets, over_seeds_and_splits, set_arguments  # noqa: E402
+from dagger_select import cell, dagger_sequence, four_sets, over_seeds_and_splits, pooled, set_arguments  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
 SETS = ("select", "pooled", "judge", "held out")
 RULES = ("sequential/select", "sequential/pooled", "joint/select", "joint/pooled")
 
 
-def pooled(a: closed_loop.Validation, b: closed_loop.Validation) -> closed_loop.Validation:
-    """The two validation sets as one."""
-    envs = closed_loop.concat_envs(a.envs, b.envs)
-    return closed_loop.Validation(envs, np.concatenate([a.mpc_total_cost, b.mpc_total_cost]))
-
-
-def one(rp, split: str, gains: list[float], rounds: int, seeds: tuple[int, int, int]) -> list[dict]:
+def one(rp, split: str, gains: list[float], rounds: int, seeds: tuple[int, int, tuple[int, ...]]) -> list[dict]:
     """Scores of every (model, gain) pair on :data:`SETS`, one seed and split."""
-    select_seed, select2_seed, judge_seed = seeds
-    ds, _, train, four = four_sets(rp, split, select_seed, judge_seed)
+    select_seed, select2_seed, judge_seeds = seeds
+    ds, _, train, four = four_sets(rp, split, select_seed, judge_seeds)
     second = closed_loop.validation_set(rp, ds, train, select2_seed)
     sets = {"select": four["select"], "pooled": pooled(four["select"], second), "judge": four["judge"]}
     sets["held out"] = four["held out"]
@@ -123,8 +117,9 @@ def main(argv: list[str] | None = None) -> None:
     if 1.0 not in gains:
         raise SystemExit("--gains: include 1.0 (the sequential rules choose the model at gain 1)")
     seeds = (a.select_seed, a.select2_seed, a.judge_seed)
-    if len(set(seeds)) < 3:
-        raise SystemExit(f"--select-seed, --select2-seed, --judge-seed: three different seeds, got {seeds}")
+    flat = (a.select_seed, a.select2_seed, *a.judge_seed)
+    if len(set(flat)) < len(flat):
+        raise SystemExit(f"--select-seed, --select2-seed, --judge-seed: different seeds, got {flat}")
     cmd = "python benchmarks/choice.py " + " ".join(argv if argv is not None else sys.argv[1:])
     header = [
         "# Choosing the GPC's (DAgger model, gain) (`benchmarks/choice.py`)",
@@ -133,7 +128,8 @@ def main(argv: list[str] | None = None) -> None:
         "",
         "Machine: this 2-core CPU. Cells: GPC alone `clip(g μ)` / MPC total-cost ratio median / p90 / collisions. "
         f"Sets: *select* = the training pairs in the modified scenario (seed {a.select_seed}); *pooled* = select "
-        f"and a second such set (seed {a.select2_seed}), 144 environments; *judge* = a third (seed {a.judge_seed}); "
+        f"and a second such set (seed {a.select2_seed}), 144 environments; *judge* = a third "
+        f"(seed {'+'.join(map(str, a.judge_seed))}); "
         "*held out* = the split's test environments (reported only).",
     ]
     over_seeds_and_splits(

@@ -13,9 +13,9 @@ every model of the sequence (0 = the first fit, r = after round r) as the GPC al
   scenario :func:`gpcjax.scenarios.modified` with ``--select-seed`` — what ``gpc.dagger_select=
   validation`` chooses on (:func:`gpcjax.experiments.closed_loop.selection_key`: fewest collisions,
   then lowest median ratio);
-* **judge**: a second, independent set of the same kind (``--judge-seed``): where the rule
-  "select on the first set" is compared with "take the last model" — a choice scored on the set it
-  was made on would be flattered by the selection itself;
+* **judge**: a second, independent set of the same kind (``--judge-seed``; several seeds separated
+  by commas pool their sets): where the rule "select on the first set" is compared with "take the
+  last model" — a choice scored on the set it was made on would be flattered by the selection itself;
 * the held-out environments (reported only: no choice here looks at them).
 
 Every cell: GPC / MPC total-cost ratio median / p90 / collisions. ``OVERRIDE``: Hydra overrides of
@@ -48,16 +48,36 @@ def cell(s: dict) -> str:
     return f"{s['cost_ratio_median']:.3f} / {s['cost_ratio_p90']:.2f} / {s['collisions']}"
 
 
-def four_sets(rp, split: str, select_seed: int, judge_seed: int):
+def seed_list(v: str) -> tuple[int, ...]:
+    """``--judge-seed``'s value: one seed, or several separated by commas (their sets pooled)."""
+    try:
+        seeds = tuple(int(s) for s in v.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"want integer seeds separated by commas, got {v!r}") from None
+    if len(set(seeds)) != len(seeds):
+        raise argparse.ArgumentTypeError(f"the seeds must differ, got {v!r}")
+    return seeds
+
+
+def pooled(*sets: closed_loop.Validation) -> closed_loop.Validation:
+    """Validation sets as one (one set: itself)."""
+    if len(sets) == 1:
+        return sets[0]
+    envs = closed_loop.concat_envs(*(s.envs for s in sets))
+    return closed_loop.Validation(envs, np.concatenate([s.mpc_total_cost for s in sets]))
+
+
+def four_sets(rp, split: str, select_seed: int, judge_seeds: tuple[int, ...]):
     """``(data set, environments, train rows, {set name: Validation})`` of one seed (``rp``) and split
-    (:data:`SETS`)."""
+    (:data:`SETS`); *judge* pools the validation sets of every seed of ``judge_seeds``: with ~2
+    collisions in 72 environments a judge set of one seed cannot tell a halved collision rate from chance."""
     envs = pipeline.build_envs(rp)
     ds = dataset.generate(pipeline.dataset_spec(rp), rp.cache_dir / "datasets", progress=False)
     train, test = closed_loop.split_rows(ds, rp.scenario, split, rp.gpc.test_fraction, rp.seed)
     sets = {
         "training": closed_loop.Validation(scenarios.take(envs, train), ds.total_cost[train]),
         "select": closed_loop.validation_set(rp, ds, train, select_seed),
-        "judge": closed_loop.validation_set(rp, ds, train, judge_seed),
+        "judge": pooled(*(closed_loop.validation_set(rp, ds, train, s) for s in judge_seeds)),
         "held out": closed_loop.Validation(scenarios.take(envs, test), ds.total_cost[test]),
     }
     return ds, envs, train, sets
@@ -72,9 +92,9 @@ def dagger_sequence(rp, ds, train, sets: dict, rounds: int):
     return closed_loop.dagger_iterates(rp, model, X, Y, F, sets["training"].envs, cfg, feat, gp_params)
 
 
-def one(rp, split: str, rounds: int, select_seed: int, judge_seed: int) -> list[dict]:
+def one(rp, split: str, rounds: int, select_seed: int, judge_seeds: tuple[int, ...]) -> list[dict]:
     """Scores of every DAgger model of one seed and split on the four sets (:data:`SETS`)."""
-    ds, _, train, sets = four_sets(rp, split, select_seed, judge_seed)
+    ds, _, train, sets = four_sets(rp, split, select_seed, judge_seeds)
     feat = rp.features
     rows = []
     for i, (m, out, _, _) in enumerate(dagger_sequence(rp, ds, train, sets, rounds)):
@@ -146,7 +166,9 @@ def set_arguments(ap: argparse.ArgumentParser, out: Path) -> None:
     ap.add_argument("--seeds", default="0,1,2")
     ap.add_argument("--splits", default="env,trajectory")
     ap.add_argument("--select-seed", type=int, default=1000)
-    ap.add_argument("--judge-seed", type=int, default=2000)
+    ap.add_argument(
+        "--judge-seed", type=seed_list, default=(2000,), help="one seed or several, comma-separated: their sets pooled"
+    )
     ap.add_argument("--cache-dir", default="runs/cache")
     ap.add_argument("--out", type=Path, default=out)
     ap.add_argument("overrides", nargs="*")
@@ -156,8 +178,8 @@ def sets_note(a: argparse.Namespace) -> str:
     """The header sentence naming the four sets."""
     return (
         "Sets: *training* = the DAgger environments; *select* / *judge* = the training pairs in the modified "
-        f"scenario (seeds {a.select_seed} / {a.judge_seed}); *held out* = the split's test environments "
-        "(reported only)."
+        f"scenario (seeds {a.select_seed} / {'+'.join(map(str, a.judge_seed))}); *held out* = the split's test "
+        "environments (reported only)."
     )
 
 
