@@ -34,7 +34,15 @@ from gpcjax.experiments import closed_loop
 from gpcjax.gp import fit as gpfit
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from dagger_select import cell, dagger_sequence, four_sets, over_seeds_and_splits, pooled, set_arguments  # noqa: E402
+from dagger_select import (  # noqa: E402
+    cell,
+    dagger_sequence,
+    four_sets,
+    header,
+    over_seeds_and_splits,
+    pooled,
+    set_arguments,
+)
 
 RESULTS = Path(__file__).resolve().parent / "results"
 SETS = ("select", "pooled", "judge", "held out")
@@ -69,8 +77,8 @@ def choose(rows: list[dict], rule: str) -> dict:
     return best([r for r in rows if r["model"] == model])
 
 
-def tables(results: dict, header: list[str]) -> list[str]:
-    lines = [*header, "", "## Every (model, gain)", "", "| seed | split | model | gain | " + " | ".join(SETS) + " |"]
+def tables(results: dict, head: list[str]) -> list[str]:
+    lines = [*head, "", "## Every (model, gain)", "", "| seed | split | model | gain | " + " | ".join(SETS) + " |"]
     lines.append("|---|---|---|---|" + "---|" * len(SETS))
     for (seed, split), rows in results.items():
         lines += [
@@ -120,22 +128,18 @@ def main(argv: list[str] | None = None) -> None:
     flat = (a.select_seed, a.select2_seed, *a.judge_seed)
     if len(set(flat)) < len(flat):
         raise SystemExit(f"--select-seed, --select2-seed, --judge-seed: different seeds, got {flat}")
-    cmd = "python benchmarks/choice.py " + " ".join(argv if argv is not None else sys.argv[1:])
-    header = [
-        "# Choosing the GPC's (DAgger model, gain) (`benchmarks/choice.py`)",
-        "",
-        f"`{cmd}`",
-        "",
-        "Machine: this 2-core CPU. Cells: GPC alone `clip(g μ)` / MPC total-cost ratio median / p90 / collisions. "
+    note = (
+        "Cells: GPC alone `clip(g μ)` / MPC total-cost ratio median / p90 / collisions. "
         f"Sets: *select* = the training pairs in the modified scenario (seed {a.select_seed}); *pooled* = select "
         f"and a second such set (seed {a.select2_seed}), 144 environments; *judge* = a third "
         f"(seed {'+'.join(map(str, a.judge_seed))}); "
-        "*held out* = the split's test environments (reported only).",
-    ]
+        "*held out* = the split's test environments (reported only)."
+    )
+    head = header("choice.py", "Choosing the GPC's (DAgger model, gain)", note, argv)
     over_seeds_and_splits(
         a,
         lambda rp, split: one(rp, split, gains, a.rounds, seeds),
-        lambda results: tables(results, header),
+        lambda results: tables(results, head),
         extra=("gpc.gains=[1.0]",),
     )
 

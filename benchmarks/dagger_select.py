@@ -118,9 +118,9 @@ def chosen(rows: list[dict], upto: int) -> int:
     return closed_loop.chosen_model([r["select"] for r in rows[: upto + 1]])
 
 
-def tables(results: dict, rounds: int, header: list[str]) -> list[str]:
+def tables(results: dict, rounds: int, head: list[str]) -> list[str]:
     lines = [
-        *header,
+        *head,
         "",
         "## Every model",
         "",
@@ -183,6 +183,13 @@ def sets_note(a: argparse.Namespace) -> str:
     )
 
 
+def header(script: str, title: str, note: str, argv: list[str] | None) -> list[str]:
+    """A results file's first lines: ``# title (`benchmarks/<script>`)``, the command that wrote it (``argv``;
+    default the process's arguments) and ``Machine: this 2-core CPU. <note>``."""
+    cmd = f"python benchmarks/{script} " + " ".join(argv if argv is not None else sys.argv[1:])
+    return [f"# {title} (`benchmarks/{script}`)", "", f"`{cmd}`", "", "Machine: this 2-core CPU. " + note]
+
+
 def over_seeds_and_splits(a: argparse.Namespace, score, render, extra: tuple[str, ...] = ()) -> None:
     """``score(rp, split)`` for every seed and split of ``a`` (the pipeline's config with ``a.overrides``, then
     ``extra``), ``render(results)`` written to ``a.out`` after each (a long run shows its progress), then printed."""
@@ -204,18 +211,12 @@ def main(argv: list[str] | None = None) -> None:
     set_arguments(ap, RESULTS / "dagger_select.md")
     ap.add_argument("--rounds", type=int, default=4)
     a = ap.parse_args(argv)
-    cmd = "python benchmarks/dagger_select.py " + " ".join(argv if argv is not None else sys.argv[1:])
-    header = [
-        "# Which DAgger model is the GPC? (`benchmarks/dagger_select.py`)",
-        "",
-        f"`{cmd}`",
-        "",
-        "Machine: this 2-core CPU. Cells: GPC alone / MPC total-cost ratio median / p90 / collisions. " + sets_note(a),
-    ]
+    note = "Cells: GPC alone / MPC total-cost ratio median / p90 / collisions. " + sets_note(a)
+    head = header("dagger_select.py", "Which DAgger model is the GPC?", note, argv)
     over_seeds_and_splits(
         a,
         lambda rp, split: one(rp, split, a.rounds, a.select_seed, a.judge_seed),
-        lambda results: tables(results, a.rounds, header),
+        lambda results: tables(results, a.rounds, head),
     )
 
 

@@ -33,7 +33,7 @@ from gpcjax.gp import fit as gpfit
 from gpcjax.sim import Policy
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from dagger_select import cell, dagger_sequence, four_sets, over_seeds_and_splits, set_arguments  # noqa: E402
+from dagger_select import cell, dagger_sequence, four_sets, header, over_seeds_and_splits, set_arguments  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
 SCORED = ("select", "judge", "held out")
@@ -86,9 +86,9 @@ def one(rp, split: str, a: argparse.Namespace) -> dict:
     return out
 
 
-def tables(results: dict, header: list[str]) -> list[str]:
+def tables(results: dict, head: list[str]) -> list[str]:
     lines = [
-        *header,
+        *head,
         "",
         "| seed | split | GPC | chosen gain | " + " | ".join(SCORED) + " |",
         "|---|---|---|---|---|---|---|",
@@ -120,17 +120,13 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--gains", default="1.0,1.1,1.2,1.3,1.4,1.5")
     ap.add_argument("--rounds", type=int, default=4)
     a = ap.parse_args(argv)
-    cmd = "python benchmarks/ensemble.py " + " ".join(argv if argv is not None else sys.argv[1:])
-    header = [
-        "# The GPC as the average of DAgger models (`benchmarks/ensemble.py`)",
-        "",
-        f"`{cmd}`",
-        "",
-        "Machine: this 2-core CPU. Cells: GPC alone / MPC total-cost ratio median / p90 / collisions. The gain of "
-        "each GPC chosen on *select* (fewest collisions, then median); *pipeline*: the model the pipeline picks "
-        "(at gain 1 on select), then its gain.",
-    ]
-    over_seeds_and_splits(a, lambda rp, split: one(rp, split, a), lambda results: tables(results, header))
+    note = (
+        "Cells: GPC alone / MPC total-cost ratio median / p90 / collisions. The gain of each GPC chosen on *select* "
+        "(fewest collisions, then median); *pipeline*: the model the pipeline picks (at gain 1 on select), then its "
+        "gain."
+    )
+    head = header("ensemble.py", "The GPC as the average of DAgger models", note, argv)
+    over_seeds_and_splits(a, lambda rp, split: one(rp, split, a), lambda results: tables(results, head))
 
 
 if __name__ == "__main__":

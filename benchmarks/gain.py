@@ -37,7 +37,7 @@ from gpcjax.gp import fit as gpfit
 from gpcjax.sim import Policy
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from dagger_select import SETS, cell, four_sets, over_seeds_and_splits, set_arguments, sets_note  # noqa: E402
+from dagger_select import SETS, cell, four_sets, header, over_seeds_and_splits, set_arguments, sets_note  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
@@ -84,8 +84,8 @@ def one(rp, split: str, gains: list[float], return_gains: list[float] | None, se
     return rows
 
 
-def tables(results: dict, header: list[str]) -> list[str]:
-    lines = [*header, "", "## Every gain", "", "| seed | split | gain | " + " | ".join(SETS) + " |"]
+def tables(results: dict, head: list[str]) -> list[str]:
+    lines = [*head, "", "## Every gain", "", "| seed | split | gain | " + " | ".join(SETS) + " |"]
     lines.append("|---|---|---|" + "---|" * len(SETS))
     for (seed, split), rows in results.items():
         lines += [f"| {seed} | {split} | {r['gain']} | " + " | ".join(cell(r[s]) for s in SETS) + " |" for r in rows]
@@ -135,22 +135,18 @@ def main(argv: list[str] | None = None) -> None:
     return_gains = None if a.return_gains is None else [float(g) for g in a.return_gains.split(",")]
     if 1.0 not in gains or (return_gains is not None and 1.0 not in return_gains):
         raise SystemExit("--gains, --return-gains: include 1.0 (the reference)")
-    cmd = "python benchmarks/gain.py " + " ".join(argv if argv is not None else sys.argv[1:])
-    header = [
-        "# The GPC's output gain (`benchmarks/gain.py`)",
-        "",
-        f"`{cmd}`",
-        "",
-        "Machine: this 2-core CPU. Cells: GPC alone `clip(g μ)` / MPC total-cost ratio median / p90 / collisions"
+    note = (
+        "Cells: GPC alone `clip(g μ)` / MPC total-cost ratio median / p90 / collisions"
         + ("" if return_gains is None else " (gain g_a/g_s: g_a on the approach, g_s on the return)")
         + ". "
         + sets_note(a)
-        + " The GP: the pipeline's (first fit, DAgger, its choice), with `gpc.gains=[1.0]`.",
-    ]
+        + " The GP: the pipeline's (first fit, DAgger, its choice), with `gpc.gains=[1.0]`."
+    )
+    head = header("gain.py", "The GPC's output gain", note, argv)
     over_seeds_and_splits(
         a,
         lambda rp, split: one(rp, split, gains, return_gains, a.select_seed, a.judge_seed),
-        lambda results: tables(results, header),
+        lambda results: tables(results, head),
         extra=("gpc.gains=[1.0]",),
     )
 
