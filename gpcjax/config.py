@@ -283,6 +283,9 @@ def parse_gpc(section: Mapping[str, Any] | None):
             "final_extra_inducing": nonnegative,
             "augment_seeds": lambda v: None if len(set(v)) == len(v) else "the seeds must differ",
             "lookahead_cost": one_of(*LOOKAHEAD_COSTS),
+            "barrier_radius": lambda v: None if v is None or v > 0 else "must be > 0 or null (the cost's r_th)",
+            "barrier_offset": nonnegative,
+            "barrier_gamma": positive,
             "second_split": lambda v: None if v in (None, "env", "trajectory") else "must be env, trajectory or null",
         },
     )
@@ -290,6 +293,11 @@ def parse_gpc(section: Mapping[str, Any] | None):
         raise ConfigError(
             f"gpc.augment_seeds: {list(p.augment_seeds)} contains gpc.validation_seed={p.validation_seed}: the "
             "validation environments would be training data"
+        )
+    if p.barrier_radius is not None and p.barrier_offset >= p.barrier_radius:
+        raise ConfigError(
+            f"gpc.barrier_offset: {p.barrier_offset!r} must be below gpc.barrier_radius={p.barrier_radius!r} "
+            "(the axle is kept R - l from the obstacle)"
         )
     if p.switch_quantile is not None and p.alpha != 0:
         raise ConfigError(

@@ -100,7 +100,11 @@ class GPCParams:
     least 0.9 for seeds 0–2, ``benchmarks/results/supervisors_quantile.md``; ``None``: α =
     ``alpha``, the paper's rule as stated), α is not taken from ``alpha`` but derived from the
     training data (:func:`switch_alpha`): the threshold ``μ_m − α σ_m`` becomes the
-    ``switch_quantile``-quantile of the MPC's running costs there.
+    ``switch_quantile``-quantile of the MPC's running costs there. ``barrier``: also evaluate the
+    GPC with the control-barrier safety filter of :mod:`gpcjax.barrier` (beyond the paper; reported
+    beside the GPC alone, never chosen by it): ``barrier_radius`` ``R`` (m; ``None``: the collision
+    cost's ``r_th``), ``barrier_offset`` ``l`` (m, < ``R``), ``barrier_gamma`` ``γ`` (1/s); the
+    defaults were set before any GPC was filtered (``runs/s20/PLAN.md``), not tuned.
     """
 
     alpha: float = 0.0
@@ -122,6 +126,10 @@ class GPCParams:
     dagger_gain: float = 1.0
     final_extra_inducing: int = 0
     augment_seeds: tuple[int, ...] = ()
+    barrier: bool = True
+    barrier_radius: float | None = None
+    barrier_offset: float = 0.1
+    barrier_gamma: float = 2.0
     test_fraction: float = 0.2
     timing_envs: int = 3
     timing_steps: int = 100

@@ -24,6 +24,11 @@ final_extra_inducing: 0   # each DAgger model's SGPR posterior on all its data t
                           #   + this many k-means ones, same hyperparameters, before dagger_select scores it (0: off)
 augment_seeds: []         # more MPC demonstrations: the training pairs in scenarios.modified(seed) per seed join
                           #   the first fit's data and DAgger's environments (not validation_seed)
+barrier: true             # also evaluate the GPC through the control-barrier safety filter (gpcjax.barrier;
+                          #   beyond the paper, reported beside the GPC alone: closed_loop.barrier_*)
+barrier_radius: null      # R (m): the look-ahead point kept outside R of the obstacle; null: cost.r_th
+barrier_offset: 0.1       # l (m): the look-ahead point ahead of the axle (the axle stays R - l away)
+barrier_gamma: 2.0        # gamma (1/s): psi1 = dh + gamma h, psi2 = dpsi1 + gamma psi1 >= 0
 second_split: trajectory   # also evaluated and reported (gp_<split>, closed_loop_<split>); null: skip
 test_fraction: 0.2
 timing_envs: 3      # per-step timing, one environment at a time

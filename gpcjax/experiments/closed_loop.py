@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from gpcjax import controller, dataset, devices, features, fingerprint, gpc, mpc, scenarios, sim
+from gpcjax import barrier, controller, dataset, devices, features, fingerprint, gpc, mpc, scenarios, sim
 from gpcjax.experiments.timing import time_decider, time_policy
 from gpcjax.gp import checkpoint
 from gpcjax.gp import fit as gpfit
@@ -446,6 +446,14 @@ def supervisor_params(rp, ctrl: controller.Controller, train_costs, gp_params: G
     )
 
 
+def barrier_params(rp, gp_params: GPCParams) -> barrier.BarrierParams:
+    """The safety filter's settings: ``gpc.barrier_*``, the radius defaulting to the cost's ``r_th``."""
+    R = rp.cost.r_th if gp_params.barrier_radius is None else gp_params.barrier_radius
+    if gp_params.barrier_offset >= R:
+        raise ValueError(f"gpc.barrier_offset: {gp_params.barrier_offset} must be below the barrier radius {R}")
+    return barrier.BarrierParams(radius=R, offset=gp_params.barrier_offset, gamma=gp_params.barrier_gamma)
+
+
 def closed_loops(
     rp,
     model: gpfit.GPModel,
@@ -464,7 +472,9 @@ def closed_loops(
     (``rec_gpc``, ``rec_sup``), their per-environment summaries (``gpc``, ``sup``: numpy dicts of
     :func:`gpcjax.sim.summarize`) and ``share`` (E,), the fraction of steps under GPC; with
     ``gp_params.lookahead > 0`` and ``lookahead`` also the look-ahead supervisor's (``look``,
-    ``look_share``). ``supervised=False``: the GPC alone (``rec_gpc``, ``gpc``) and nothing else —
+    ``look_share``); with ``gp_params.barrier`` the GPC through the safety filter of
+    :mod:`gpcjax.barrier` (``bar``, and ``bar_active`` (E,), the fraction of steps it changed the
+    torque). ``supervised=False``: the GPC alone (``rec_gpc``, ``gpc``) and nothing else —
     an experiment that reports no supervisor compiles none.
     """
     spm = sim_params(rp, feat, n_steps)
@@ -488,6 +498,11 @@ def closed_loops(
         rec_l = sim.rollout(pol, sup_p, envs, rp.robot, rp.cost, spm)
         out["look"] = {k: np.asarray(v) for k, v in sim.summarize(rec_l, r).items()}
         out["look_share"] = np.asarray(rec_l.info["use_gpc"]).mean(axis=1)
+    if gp_params.barrier:
+        pol = barrier.filtered_policy(gpc.gpc_policy(False), rp.robot, barrier_params(rp, gp_params), ctrl.tau_max)
+        rec_b = sim.rollout(pol, ctrl, envs, rp.robot, rp.cost, spm)
+        out["bar"] = {k: np.asarray(v) for k, v in sim.summarize(rec_b, r).items()}
+        out["bar_active"] = np.asarray(rec_b.info["barrier_active"]).mean(axis=1)
     return out
 
 
@@ -633,6 +648,26 @@ def evaluate(
             f"look-ahead supervisor ({gp_params.lookahead} steps, {gp_params.lookahead_cost} cost): "
             f"GPC share {cl['lookahead_gpc_share']:.2f}, "
             f"ratio median {cl['lookahead_cost_ratio_median']:.3f}, collisions {cl['lookahead_collisions']}"
+        )
+    if "bar" in runs:
+        bp = barrier_params(rp, gp_params)
+        r_b = runs["bar"]["total_cost"] / mpc_cost
+        cl.update(
+            barrier_radius=float(bp.radius),
+            barrier_offset=float(bp.offset),
+            barrier_gamma=float(bp.gamma),
+            barrier_active_share=float(np.mean(runs["bar_active"])),
+            barrier_total_cost=float(runs["bar"]["total_cost"].sum()),
+            barrier_cost_ratio_median=float(np.median(r_b)),
+            barrier_cost_ratio_p90=float(np.percentile(r_b, 90)),
+            barrier_collisions=int(runs["bar"]["collision"].sum()),
+            barrier_min_obstacle_distance=float(runs["bar"]["min_obstacle_distance"].min()),
+        )
+        log(
+            f"GPC + barrier filter (R {bp.radius:g} m, l {bp.offset:g} m, γ {bp.gamma:g}/s): active on "
+            f"{cl['barrier_active_share']:.3f} of the steps, ratio median {cl['barrier_cost_ratio_median']:.3f}, "
+            f"p90 {cl['barrier_cost_ratio_p90']:.3f}, collisions {cl['barrier_collisions']}, "
+            f"closest {cl['barrier_min_obstacle_distance']:.3f} m"
         )
     log(
         f"closed loop on {len(test)} held-out envs: GPC/MPC cost ratio median {cl['cost_ratio_median']:.3f}, "

@@ -223,6 +223,8 @@ def run(rp: RunParams, run_dir: Path) -> dict:
                 "supervisor GPC share",
                 "supervisor/MPC median",
                 "supervisor collisions",
+                "GPC + barrier/MPC median",
+                "GPC + barrier collisions",
             ],
             [
                 [
@@ -236,6 +238,8 @@ def run(rp: RunParams, run_dir: Path) -> dict:
                     c["supervised_gpc_share"],
                     c["supervised_cost_ratio_median"],
                     c["supervised_collisions"],
+                    c.get("barrier_cost_ratio_median", "—"),
+                    c.get("barrier_collisions", "—"),
                 ]
                 for g, c in ((out["gp"], out["closed_loop"]), (out[f"gp_{second}"], out[f"closed_loop_{second}"]))
             ],

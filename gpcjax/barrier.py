@@ -1,0 +1,154 @@
+"""A control-barrier-function safety filter for any torque policy (beyond the paper).
+
+The paper's GPC imitates the MPC and has no notion of the obstacle beyond what its features
+carry; where the imitation is wrong it drives into it. This module keeps a policy's torques
+where they are and changes them only where a *barrier* says the robot is about to come too
+close, by the smallest change that satisfies it — the safety-filter construction of Ames et al.
+(2019), with the high-order barrier of Xiao & Belta (2019) because torques reach the position
+only through its second derivative.
+
+Barrier (one obstacle, the obstacle at constant velocity as in the MPC's prediction model
+``eq:pred``). With the axle midpoint ``p``, the heading ``e = (cos θ, sin θ)``, ``n = (−sin θ,
+cos θ)`` and a point ``l`` ahead of the axle, ``p_l = p + l e`` (the look-ahead point: its
+acceleration depends on both wheel torques, where the axle midpoint's does not — it cannot move
+sideways), the obstacle at ``o`` with velocity ``v_o``::
+
+    h   = ‖p_l − o‖² − R²                       (≥ 0: the look-ahead point outside radius R)
+    ψ1  = ḣ + γ h
+    ψ2  = ψ̇1 + γ ψ1 = ḧ + 2γ ḣ + γ² h ≥ 0         (the constraint, affine in the torques)
+
+with ``ṗ_l = v e + l ω n`` and ``p̈_l = v̇ e + v ω n + l ω̇ n − l ω² e`` (``v, ω`` the forward
+speed and yaw rate; ``v̇, ω̇`` affine in the torques through the reduced dynamics
+:func:`gpcjax.dynamics.eta_dot`). Keeping ``ψ1, ψ2 ≥ 0`` keeps ``h ≥ 0`` in continuous time; the
+robot's axle midpoint then stays ``R − l`` or more from the obstacle's centre.
+
+The filter (:func:`project`) solves ``min ‖τ − τ_g‖² s.t. a·τ ≥ b, |τ_i| ≤ τ_max`` exactly in
+closed form (two dimensions: the optimum lies on the line ``a·τ = b`` whenever ``τ_g`` is
+infeasible). Where no torque within the bound satisfies the barrier it applies the one that
+comes closest (``τ_max · sign(a)``, the largest ``a·τ``). Caveats, honestly: the torque is held
+over a control period (sampled data), the obstacle need not move at constant velocity, and the
+bound may make the barrier unattainable, so the filter is a strong guard, not a proof.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from gpcjax import dynamics
+from gpcjax.dynamics import DDMRParams
+from gpcjax.sim import Policy
+
+Array = jax.Array
+
+
+class BarrierParams(NamedTuple):
+    """``gpc.barrier`` settings (SI units).
+
+    Attributes:
+        radius: ``R``, the barrier's radius about the obstacle's centre for the look-ahead point.
+            The default is the collision cost's ``r_th`` (``eq:jc``, 0.5 m): the filter keeps the
+            robot out of the region where the collision term exceeds half its peak.
+        offset: ``l``, the look-ahead point's distance ahead of the axle midpoint (the default
+            0.1 m is the chassis' centre-of-mass offset ``d``); the axle midpoint then stays at
+            least ``R − l`` = 0.4 m from the obstacle (a collision is 0.3 m).
+        gamma: ``γ`` (1/s) of both class-K terms: how fast the barrier may be approached
+            (``h`` decays no faster than ``exp(−γ t)``).
+    """
+
+    radius: float = 0.5
+    offset: float = 0.1
+    gamma: float = 2.0
+
+
+def look_ahead_point(bp: BarrierParams, robot: DDMRParams, x: Array) -> tuple[Array, Array]:
+    """Position and velocity (2,), (2,) of the point ``l`` ahead of the axle midpoint, state ``x`` (10,)."""
+    th = x[2]
+    e = jnp.stack([jnp.cos(th), jnp.sin(th)])
+    n = jnp.stack([-jnp.sin(th), jnp.cos(th)])
+    v, om = dynamics.body_rates(robot, x[8:10])
+    return x[:2] + bp.offset * e, v * e + bp.offset * om * n
+
+
+def barrier(bp: BarrierParams, robot: DDMRParams, x: Array, obstacle: Array) -> Array:
+    """``h = ‖p_l − o‖² − R²``, scalar; ``obstacle`` (4,) position and velocity."""
+    p_l, _ = look_ahead_point(bp, robot, x)
+    r = p_l - obstacle[:2]
+    return r @ r - bp.radius**2
+
+
+def constraint(bp: BarrierParams, robot: DDMRParams, x: Array, obstacle: Array) -> tuple[Array, Array]:
+    """The barrier condition ``ψ2(τ) ≥ 0`` as ``a·τ ≥ b``: returns ``a`` (2,) and ``b`` ().
+
+    ``ψ2(τ) = a·τ − b`` exactly (the reduced dynamics are affine in the torques); ``x`` (10,) the
+    state, ``obstacle`` (4,) its position and velocity (held constant: ``eq:pred``).
+    """
+    th = x[2]
+    e = jnp.stack([jnp.cos(th), jnp.sin(th)])
+    n = jnp.stack([-jnp.sin(th), jnp.cos(th)])
+    eta = x[8:10]
+    v, om = dynamics.body_rates(robot, eta)
+    p_l, pd_l = look_ahead_point(bp, robot, x)
+    r = p_l - obstacle[:2]
+    w = pd_l - obstacle[2:4]
+    h = r @ r - bp.radius**2
+    hd = 2.0 * r @ w
+
+    def accel(tau: Array) -> Array:  # (v̇, ω̇), affine in τ
+        return jnp.stack(dynamics.body_rates(robot, dynamics.eta_dot(robot, eta, tau)))
+
+    zero = jnp.zeros(2, dtype=x.dtype)
+    drift = accel(zero)
+    G = jax.jacfwd(accel)(zero)  # (2, 2), constant: accel is affine
+    # ψ2 = 2 r·(v̇ e + l ω̇ n) + 2 w·w + 2 r·(v ω n − l ω² e) + 2γ ḣ + γ² h
+    g = 2.0 * jnp.stack([r @ e, bp.offset * (r @ n)])
+    c0 = 2.0 * w @ w + 2.0 * r @ (v * om * n - bp.offset * om**2 * e) + 2.0 * bp.gamma * hd + bp.gamma**2 * h
+    return G.T @ g, -(g @ drift + c0)
+
+
+def project(u: Array, a: Array, b: Array, tau_max: float) -> Array:
+    """``argmin ‖τ − u‖² s.t. a·τ ≥ b, |τ_i| ≤ τ_max`` (2,), closed form.
+
+    ``u`` is clipped to the box first. Where the box holds no ``τ`` with ``a·τ ≥ b``, returns
+    ``τ_max · sign(a)`` (the largest ``a·τ`` in the box); where ``a = 0`` and ``u`` violates, ``u``.
+    """
+    u = jnp.clip(u, -tau_max, tau_max)
+    viol = b - a @ u
+    aa = a @ a
+    safe_aa = jnp.where(aa > 0, aa, 1.0)
+    up = u + jnp.maximum(viol, 0.0) / safe_aa * a  # the projection onto the line a·τ = b
+    t = jnp.stack([-a[1], a[0]]) / jnp.sqrt(safe_aa)  # the line's direction
+    nz = jnp.abs(t) > 1e-300
+    safe_t = jnp.where(nz, t, 1.0)
+    s1, s2 = (-tau_max - up) / safe_t, (tau_max - up) / safe_t
+    inside = jnp.abs(up) <= tau_max
+    lo = jnp.where(nz, jnp.minimum(s1, s2), jnp.where(inside, -jnp.inf, jnp.inf))
+    hi = jnp.where(nz, jnp.maximum(s1, s2), jnp.where(inside, jnp.inf, -jnp.inf))
+    s_lo, s_hi = lo.max(), hi.min()
+    on_line = up + jnp.clip(0.0, s_lo, s_hi) * t
+    best_effort = tau_max * jnp.sign(a)
+    fixed = jnp.where(s_lo <= s_hi, on_line, best_effort)
+    return jnp.where((viol > 0) & (aa > 0), fixed, u)
+
+
+def filter_torque(
+    bp: BarrierParams, robot: DDMRParams, x: Array, obstacle: Array, tau: Array, tau_max: float
+) -> tuple[Array, Array]:
+    """The filtered torque (2,) and whether the filter changed it (bool ())."""
+    a, b = constraint(bp, robot, x, obstacle)
+    out = project(tau, a, b, tau_max)
+    return out, a @ jnp.clip(tau, -tau_max, tau_max) < b
+
+
+def filtered_policy(policy: Policy, robot: DDMRParams, bp: BarrierParams, tau_max: float) -> Policy:
+    """``policy`` with its torques passed through :func:`filter_torque`; info gains
+    ``barrier_active`` (bool: the filter changed the torque this step)."""
+
+    def apply(params, state, obs):
+        tau, state, info = policy.apply(params, state, obs)
+        tau_f, active = filter_torque(bp, robot, obs.x, obs.obstacle, tau, tau_max)
+        return tau_f, state, dict(info, barrier_active=active)
+
+    return Policy(init=policy.init, apply=apply)
