@@ -464,6 +464,7 @@ def closed_loops(
     n_steps: int | None = None,
     supervised: bool = True,
     lookahead: bool = True,
+    filtered: bool = True,
 ) -> dict[str, Any]:
     """The GPC alone and the MPC→GPC supervisor in closed loop on every environment of ``envs``.
 
@@ -472,7 +473,7 @@ def closed_loops(
     (``rec_gpc``, ``rec_sup``), their per-environment summaries (``gpc``, ``sup``: numpy dicts of
     :func:`gpcjax.sim.summarize`) and ``share`` (E,), the fraction of steps under GPC; with
     ``gp_params.lookahead > 0`` and ``lookahead`` also the look-ahead supervisor's (``look``,
-    ``look_share``); with ``gp_params.barrier`` the GPC through the safety filter of
+    ``look_share``); with ``gp_params.barrier`` and ``filtered`` the GPC through the safety filter of
     :mod:`gpcjax.barrier` (``bar``, and ``bar_active`` (E,), the fraction of steps it changed the
     torque). ``supervised=False``: the GPC alone (``rec_gpc``, ``gpc``) and nothing else —
     an experiment that reports no supervisor compiles none.
@@ -498,7 +499,7 @@ def closed_loops(
         rec_l = sim.rollout(pol, sup_p, envs, rp.robot, rp.cost, spm)
         out["look"] = {k: np.asarray(v) for k, v in sim.summarize(rec_l, r).items()}
         out["look_share"] = np.asarray(rec_l.info["use_gpc"]).mean(axis=1)
-    if gp_params.barrier:
+    if filtered and gp_params.barrier:
         pol = barrier.filtered_policy(gpc.gpc_policy(False), rp.robot, barrier_params(rp, gp_params), ctrl.tau_max)
         rec_b = sim.rollout(pol, ctrl, envs, rp.robot, rp.cost, spm)
         out["bar"] = {k: np.asarray(v) for k, v in sim.summarize(rec_b, r).items()}

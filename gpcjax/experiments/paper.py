@@ -293,7 +293,7 @@ def s2(rp: RunParams, run_dir: Path) -> dict:
     model, gm = fit_rows(rp, ds, Xtr, Ytr, cfg, [r])
     mu, sd, acc = open_loop(model, Xte, Yte)
     env_m = spec_m.make_envs()
-    runs = closed_loop.closed_loops(rp, model, ds.cost[r], env_m, feat, rp.gpc, lookahead=False)
+    runs = closed_loop.closed_loops(rp, model, ds.cost[r], env_m, feat, rp.gpc, lookahead=False, filtered=False)
     rows = closed_loop_rows(names, ds_m, [0], runs)
     m = {**rows[0], "modified_seed": rp.seed + 1, "gp_kind": cfg.kind, **acc}
     log(
@@ -339,7 +339,7 @@ def s5(rp: RunParams, run_dir: Path) -> dict:
     mu, sd, acc = open_loop(model, Xte, Yte)
     envs = build_envs(rp)
     test_envs = pick(rp, envs, ds.env_id[test])
-    runs = closed_loop.closed_loops(rp, model, ds.cost[train], test_envs, feat, rp.gpc, lookahead=False)
+    runs = closed_loop.closed_loops(rp, model, ds.cost[train], test_envs, feat, rp.gpc, lookahead=False, filtered=False)
     rows = closed_loop_rows(names, ds, test, runs)
     cl = closed_loop_summary(rows)
     m = {
@@ -400,6 +400,7 @@ def table3(rp: RunParams, run_dir: Path) -> dict:
         rp.features,
         rp.gpc,
         lookahead=False,  # the rows report the paper's supervisor only
+        filtered=False,
     )
     rows = closed_loop_rows(names, ds, rows_ds, runs)
     for i, r in enumerate(rows):
@@ -597,6 +598,7 @@ def showcase(rp: RunParams, run_dir: Path) -> dict:
         rp.features,
         rp.gpc,
         lookahead=False,  # the rows report the paper's supervisor only
+        filtered=False,
     )
     rows = closed_loop_rows(names, ds, rows_ds, runs)
     for r, i in zip(rows, rows_ds):
