@@ -142,6 +142,12 @@ def filter_torque(
     return out, a @ jnp.clip(tau, -tau_max, tau_max) < b
 
 
+def torque_filter(bp: BarrierParams, robot: DDMRParams, tau_max: float):
+    """:func:`filter_torque` as ``f(x, obstacle, tau) -> tau``, the ``safety`` argument of
+    :func:`gpcjax.controller.compile_decide` (a deployed GPC with its filter, one compiled call)."""
+    return lambda x, obstacle, tau: filter_torque(bp, robot, x, obstacle, tau, tau_max)[0]
+
+
 def filtered_policy(policy: Policy, robot: DDMRParams, bp: BarrierParams, tau_max: float) -> Policy:
     """``policy`` with its torques passed through :func:`filter_torque`; info gains
     ``barrier_active`` (bool: the filter changed the torque this step)."""

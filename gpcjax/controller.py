@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -342,7 +343,11 @@ def _as_pair(mv: tuple[Array, Array | None]) -> tuple[Array, Array]:
 
 
 def compile_decide(
-    c: Controller | Gated, with_variance: bool = True, ref_rows: int | None = None, packed: bool = False
+    c: Controller | Gated,
+    with_variance: bool = True,
+    ref_rows: int | None = None,
+    packed: bool = False,
+    safety: Callable[[Array, Array, Array], Array] | None = None,
 ):
     """:func:`decide` of this one controller compiled ahead of time, for a control loop:
     ``f(x (10,), ref_rows (R, 8), obstacle (4,)) -> (tau (2,), variance (2,) or None)``, or with
@@ -353,16 +358,23 @@ def compile_decide(
     and nothing else: no pytree of the controller flattened per call (measured on this 2-core
     CPU: ~20 µs of a 45 µs decision when the controller is an argument; ``benchmarks/gpc.py``).
     ``ref_rows``: rows R of the reference the caller passes (default: the features' preview + 1).
+    ``safety``: a torque filter ``(x, obstacle, tau) -> tau`` compiled into the same call (e.g.
+    :func:`gpcjax.barrier.torque_filter`).
     """
     R = c.spec.max_preview + 1 if ref_rows is None else int(ref_rows)
     if R < c.spec.max_preview + 1:
         raise ValueError(f"compile_decide: ref_rows={R} < the features' preview + 1 = {c.spec.max_preview + 1}")
     dtype = jax.tree.leaves(c)[0].dtype
+
+    def run(x, ref, ob):
+        tau, var = decide(c, x, ref, ob, with_variance)
+        return (tau if safety is None else safety(x, ob, tau)), var
+
     if packed:
-        f = jax.jit(lambda obs: decide(c, *unpack_observation(obs, R), with_variance))
+        f = jax.jit(lambda obs: run(*unpack_observation(obs, R)))
         return f.lower(jax.ShapeDtypeStruct((packed_size(R),), dtype)).compile()
     shapes = [jax.ShapeDtypeStruct(s, dtype) for s in ((10,), (R, 8), (4,))]
-    return jax.jit(lambda x, ref, ob: decide(c, x, ref, ob, with_variance)).lower(*shapes).compile()
+    return jax.jit(run).lower(*shapes).compile()
 
 
 def packed_size(ref_rows: int) -> int:

@@ -94,7 +94,7 @@ def test_smoke_pipeline_writes_metrics_and_figures(smoke_run: Path):
     assert metrics["gp_trajectory"]["n_train"] == 480
     assert 0.0 <= cl["supervised_gpc_share"] <= 1.0
     t = metrics["timing"]
-    assert t["mpc_step_ms_mean"] > 0 and t["gpc_step_ms_mean"] > 0
+    assert t["mpc_step_ms_mean"] > 0 and t["gpc_step_ms_mean"] > 0 and t["barrier_gpc_step_ms_mean"] > 0
     for f in ("trajectories", "mpc_all_envs", "gpc_vs_mpc_heldout", "gpc_torques_heldout", "timing_hist"):
         assert (smoke_run / "figures" / f"{f}.png").stat().st_size > 10_000, f
     assert "closed_loop" in (smoke_run / "report.md").read_text()

@@ -11,7 +11,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from gpcjax import controller, features
+from gpcjax import barrier, controller, features
+from gpcjax.dynamics import DDMRParams
 from gpcjax.gp import checkpoint
 from gpcjax.gp import fit as gpfit
 
@@ -112,6 +113,9 @@ def test_compiled_decision_equals_decide(fitted, variance):
     with_var = controller.compile_decide(c, True)
     mean_only = controller.compile_decide(c, False, ref_rows=long_ref.shape[1])
     packed = controller.compile_decide(c, True, ref_rows=long_ref.shape[1], packed=True)
+    bp, robot = barrier.BarrierParams(), DDMRParams()
+    safe = controller.compile_decide(c, False, packed=True, safety=barrier.torque_filter(bp, robot, TAU))
+    changed = 0
     for i in range(5):
         tau, var = controller.decide(c, jnp.asarray(x[i]), jnp.asarray(ref[i]), jnp.asarray(ob[i]))
         t1, v1 = with_var(jnp.asarray(x[i]), jnp.asarray(ref[i]), jnp.asarray(ob[i]))
@@ -124,9 +128,14 @@ def test_compiled_decision_equals_decide(fitted, variance):
         np.testing.assert_allclose(t3, tau, rtol=0, atol=1e-12)
         np.testing.assert_allclose(v3, var, rtol=1e-12)
         assert none is None
+        # a safety filter compiled into the same call: the filter applied to the decision
+        want, active = barrier.filter_torque(bp, robot, jnp.asarray(x[i]), jnp.asarray(ob[i]), tau, TAU)
+        np.testing.assert_allclose(safe(controller.pack_observation(x[i], ref[i], ob[i]))[0], want, atol=1e-12)
+        changed += bool(active)
         back = controller.unpack_observation(jnp.asarray(obs), long_ref.shape[1])
         for got, want in zip(back, (x[i], long_ref[i], ob[i])):
             np.testing.assert_array_equal(got, want)
+    assert changed > 0  # the filter acted on some of these observations (obstacles ~1 m away)
     with pytest.raises(ValueError, match="ref_rows=2"):
         controller.compile_decide(c, False, ref_rows=2)
     with pytest.raises(ValueError, match="pack_observation: want x"):

@@ -79,7 +79,15 @@ def test_timing_reports_both_controllers_and_slsqp(experiment_runs):
     # per-scenario totals are the per-step times summed over the 20 steps
     assert t["mpc_scenario_s_mean"] == pytest.approx(20 * t["mpc_step_ms_mean"] / 1000, rel=1e-9)
     # every way to decide, timed in the same run (keys present and positive)
-    names = ("gpc_var_exact", "gpc_var_float32", "gpc_var_lowrank", "gpc_f32mean", "numpy", "numpy_var_exact")
+    names = (
+        "gpc_var_exact",
+        "gpc_var_float32",
+        "gpc_var_lowrank",
+        "gpc_f32mean",
+        "gpc_barrier",
+        "numpy",
+        "numpy_var_exact",
+    )
     for name in (*names, "mpc_iters3"):
         assert t[f"{name}_step_ms_median"] > 0 and t[f"{name}_step_ms_std"] >= 0, name
 

@@ -454,6 +454,13 @@ def barrier_params(rp, gp_params: GPCParams) -> barrier.BarrierParams:
     return barrier.BarrierParams(radius=R, offset=gp_params.barrier_offset, gamma=gp_params.barrier_gamma)
 
 
+def filtered_decide(rp, ctrl: controller.Controller, gp_params: GPCParams, ref_rows: int, packed: bool = False):
+    """The GPC's mean-only decision through the barrier filter, compiled as one call
+    (:func:`gpcjax.controller.compile_decide` with :func:`gpcjax.barrier.torque_filter`)."""
+    safety = barrier.torque_filter(barrier_params(rp, gp_params), rp.robot, ctrl.tau_max)
+    return controller.compile_decide(ctrl, False, ref_rows, packed, safety)
+
+
 def closed_loops(
     rp,
     model: gpfit.GPModel,
@@ -517,11 +524,12 @@ def timing_runs(
     sup_params: gpc.SupervisorParams | None = None,
 ) -> tuple[np.ndarray, ...]:
     """Per-step decision times (ms) over ``n`` steps of each environment in ``envs`` (unbatched
-    rows), one environment at a time: ``(mpc, gpc, gpc_var)``, each (k n,). ``gpc`` is the GPC
+    rows), one environment at a time: ``{"mpc", "gpc", "gpc_var"}``, each (k n,). ``gpc`` is the GPC
     alone (mean only: it uses no variance); ``gpc_var`` adds the variance by the configured path
     (``gpc.variance``), as the supervisor's gate needs it. With ``sup_params`` and
-    ``gp_params.lookahead > 0`` a fourth: a GPC step of the look-ahead supervisor (decision,
-    variance and the predicted rollout)."""
+    ``gp_params.lookahead > 0`` also ``lookahead``: a GPC step of the look-ahead supervisor (decision,
+    variance and the predicted rollout); with ``gp_params.barrier`` ``barrier``: the mean-only
+    decision through the barrier filter (:func:`filtered_decide`)."""
     spm = sim_params(rp, feat)
     ctrl = make_controller(rp, model, feat, gp_params)
     mpol = mpc.mpc_policy(rp.mpc)
@@ -531,11 +539,14 @@ def timing_runs(
     dec_v = controller.compile_decide(ctrl, True, spm.preview + 1)
     t_g = [time_decider(dec_g, e, rp.robot, spm, n)[0] for e in envs]
     t_v = [time_decider(dec_v, e, rp.robot, spm, n)[0] for e in envs]
-    out = [np.concatenate(t_m), np.concatenate(t_g), np.concatenate(t_v)]
+    out = {"mpc": np.concatenate(t_m), "gpc": np.concatenate(t_g), "gpc_var": np.concatenate(t_v)}
     if sup_params is not None and gp_params is not None and gp_params.lookahead > 0:
         pol = gpc.lookahead_check_policy(rp.mpc, gp_params.lookahead, gp_params.lookahead_cost)
-        out.append(np.concatenate([time_policy(pol, sup_params, e, rp.robot, spm, n)[0] for e in envs]))
-    return tuple(out)
+        out["lookahead"] = np.concatenate([time_policy(pol, sup_params, e, rp.robot, spm, n)[0] for e in envs])
+    if gp_params is not None and gp_params.barrier:
+        dec_b = filtered_decide(rp, ctrl, gp_params, spm.preview + 1)
+        out["barrier"] = np.concatenate([time_decider(dec_b, e, rp.robot, spm, n)[0] for e in envs])
+    return out
 
 
 def keep_until_collision(dist: np.ndarray, radius: float) -> np.ndarray:
@@ -684,9 +695,8 @@ def evaluate(
     # per-step compute, one environment at a time, as a user would run each controller
     k = min(gp_params.timing_envs, len(test))
     n = min(gp_params.timing_steps, sp.n_steps)
-    t_m, t_g, t_v, *t_l = timing_runs(
-        rp, model, feat, [row(test_envs, i) for i in range(k)], n, gp_params, runs["sup_params"]
-    )
+    ts = timing_runs(rp, model, feat, [row(test_envs, i) for i in range(k)], n, gp_params, runs["sup_params"])
+    t_m, t_g, t_v = ts["mpc"], ts["gpc"], ts["gpc_var"]
     timing = {
         "mpc_step_ms_mean": float(t_m.mean()),
         "mpc_step_ms_std": float(t_m.std()),
@@ -698,13 +708,16 @@ def evaluate(
         "steps_timed_per_controller": int(t_m.size),
         "supervisor_saved_ms_per_step_est": float(share * (t_m.mean() - t_g.mean())),
     }
-    if t_l and "lookahead_gpc_share" in cl:
-        t_l = t_l[0]
+    if "lookahead" in ts and "lookahead_gpc_share" in cl:
+        t_l = ts["lookahead"]
         s_l = cl["lookahead_gpc_share"]
         timing["lookahead_gpc_step_ms_mean"] = float(t_l.mean())
         timing["lookahead_gpc_step_ms_std"] = float(t_l.std())
         # every step pays the look-ahead; the MPC solves only on the (1 - share) steps it decides
         timing["lookahead_saved_ms_per_step_est"] = float(t_m.mean() - t_l.mean() - (1 - s_l) * t_m.mean())
+    if "barrier" in ts:
+        timing["barrier_gpc_step_ms_mean"] = float(ts["barrier"].mean())
+        timing["barrier_gpc_step_ms_std"] = float(ts["barrier"].std())
     log(
         f"timing ({t_m.size} steps each, one env at a time): MPC {timing['mpc_step_ms_mean']:.2f} ± "
         f"{timing['mpc_step_ms_std']:.2f} ms, GPC {timing['gpc_step_ms_mean']:.3f} ± "

@@ -433,7 +433,8 @@ def timing_paths(rp: RunParams, model, rows: list, spm, n: int, run_dir: Path) -
     """Per-step ms (mean, median, std) of every way to compute a GPC decision, each along its own
     closed loop in the environments ``rows``: the compiled JAX decision with each variance path
     (``gpc_var_<path>_step_ms_*``), the approximate float32 mean alone
-    (:func:`gpcjax.controller.with_float32_mean`, ``gpc_f32mean_step_ms_*``), the numpy-only runtime
+    (:func:`gpcjax.controller.with_float32_mean`, ``gpc_f32mean_step_ms_*``), the mean only through
+    the barrier filter (with ``gpc.barrier``: :mod:`gpcjax.barrier`, ``gpc_barrier_step_ms_*``), the numpy-only runtime
     mean only and with exact variance (``numpy_step_ms_*``, ``numpy_var_exact_step_ms_*``), and our
     MPC at 3 iterations (``mpc_iters3_step_ms_*``) beside its default."""
     from gpcjax.runtime import NumpyController
@@ -453,6 +454,9 @@ def timing_paths(rp: RunParams, model, rows: list, spm, n: int, run_dir: Path) -
         put(f"gpc_var_{v}", np.concatenate([timing.time_decider(dec, e, rp.robot, spm, n)[0] for e in rows]))
     dec = controller.compile_decide(controller.with_float32_mean(ctrls["exact"]), False, spm.preview + 1)
     put("gpc_f32mean", np.concatenate([timing.time_decider(dec, e, rp.robot, spm, n)[0] for e in rows]))
+    if rp.gpc.barrier:
+        dec = closed_loop.filtered_decide(rp, ctrls["exact"], rp.gpc, spm.preview + 1)
+        put("gpc_barrier", np.concatenate([timing.time_decider(dec, e, rp.robot, spm, n)[0] for e in rows]))
     npc = NumpyController.load(controller.export_npz(ctrls["exact"], run_dir / "gpc_controller.npz"))
     for name, var in (("numpy", False), ("numpy_var_exact", True)):
         dec = lambda x, r, o, var=var: npc.decide(x, r, o, var)  # noqa: E731
@@ -476,7 +480,8 @@ def timing_exp(rp: RunParams, run_dir: Path) -> dict:
     rows = [closed_loop.row(picked, i) for i in range(k)]
     log(f"timing: MPC and GPC, {n} steps in each of {k} held-out environments, one at a time")
     t0 = time.perf_counter()
-    t_m, t_g, t_v = closed_loop.timing_runs(rp, model, rp.features, rows, n, rp.gpc)
+    ts = closed_loop.timing_runs(rp, model, rp.features, rows, n, dataclasses.replace(rp.gpc, barrier=False))
+    t_m, t_g, t_v = ts["mpc"], ts["gpc"], ts["gpc_var"]
     per_m, per_g = t_m.reshape(k, n).sum(1) / 1000, t_g.reshape(k, n).sum(1) / 1000
     tm, tg = timing.summary(t_m), timing.summary(t_g)
     out = {
@@ -564,6 +569,7 @@ def timing_exp(rp: RunParams, run_dir: Path) -> dict:
                     ("MPC (JAX), 3 iterations", "mpc_iters3"),
                     *((f"GPC JAX, mean + variance {v}", f"gpc_var_{v}") for v in controller.VARIANCE_PATHS),
                     ("GPC JAX, float32 mean only (approximate)", "gpc_f32mean"),
+                    *((("GPC JAX, mean only + barrier filter", "gpc_barrier"),) if rp.gpc.barrier else ()),
                     ("GPC numpy runtime, mean only", "numpy"),
                     ("GPC numpy runtime, mean + exact variance", "numpy_var_exact"),
                 )
