@@ -12,7 +12,8 @@ split seed 0), so the GPC rows differ only in how the decision is computed:
   (:func:`gpcjax.controller.compile_decide`, what ``experiment=timing`` and the default run time);
   the approximate float32 mean (:func:`gpcjax.controller.with_float32_mean`: kernel vector and
   ``kᵀw`` in float32, alone and with the low-rank variance; its torque error against float64 on
-  every held-out point is reported); against it the same decision jitted with the controller as an
+  every held-out point is reported); the mean only through the barrier safety filter
+  (:mod:`gpcjax.barrier`, compiled into the same call); against it the same decision jitted with the controller as an
   argument, and as a policy through ``gpcjax.gpc.gpc_policy``; the mean-only decision once more
   with numpy arrays in and the torque back as numpy (a robot's loop: the JAX rows above pass device
   arrays made in advance); and the dispatch floor: a trivial compiled call on the same three arrays;
@@ -37,7 +38,7 @@ import jax
 import numpy as np
 
 import gpcjax  # noqa: F401
-from gpcjax import controller, dataset, gpc, mpc, scenarios, sim
+from gpcjax import barrier, controller, dataset, gpc, mpc, scenarios, sim
 from gpcjax.cost import CostParams
 from gpcjax.dynamics import DDMRParams
 from gpcjax.experiments.closed_loop import split_rows
@@ -168,6 +169,12 @@ def main() -> None:
         single.append(
             (f"GPC JAX, float32 mean: {label} (compile_decide, packed)", f, packed_obs, time.perf_counter() - t0)
         )
+    t0 = time.perf_counter()  # the mean through the barrier safety filter (gpcjax.barrier), one compiled call
+    safety = barrier.torque_filter(barrier.BarrierParams(radius=cp.r_th), robot, mp.tau_max)
+    f_bar = controller.compile_decide(ctrl, False, R, packed=True, safety=safety)
+    single.append(
+        ("GPC JAX, mean only + barrier filter (compile_decide, packed)", f_bar, packed_obs, time.perf_counter() - t0)
+    )
     f_np = single[0][1]
     single.append(  # a robot's loop on the packed entry: pack the numpy observation, numpy torque out
         (
