@@ -170,7 +170,7 @@ def main() -> None:
             (f"GPC JAX, float32 mean: {label} (compile_decide, packed)", f, packed_obs, time.perf_counter() - t0)
         )
     t0 = time.perf_counter()  # the mean through the barrier safety filter (gpcjax.barrier), one compiled call
-    safety = barrier.torque_filter(barrier.BarrierParams(radius=cp.r_th), robot, mp.tau_max)
+    safety = barrier.torque_filter(barrier.BarrierParams(), robot, mp.tau_max)
     f_bar = controller.compile_decide(ctrl, False, R, packed=True, safety=safety)
     single.append(
         ("GPC JAX, mean only + barrier filter (compile_decide, packed)", f_bar, packed_obs, time.perf_counter() - t0)

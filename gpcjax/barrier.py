@@ -45,22 +45,27 @@ Array = jax.Array
 
 
 class BarrierParams(NamedTuple):
-    """``gpc.barrier`` settings (SI units).
+    """``gpc.barrier_*`` settings (SI units). The defaults were chosen on validation environments:
+    of γ ∈ {2, 4, 8} × R ∈ {0.4, 0.5}, the setting with the fewest collisions, then the lowest median
+    cost ratio, of the pipeline's GPC through the filter on the *select* environments of seeds 0–2 and
+    both splits; on an independent *judge* set it collided 0 times where the GPC alone collided 6,
+    at the same median of medians (``benchmarks/results/barrier.md``).
 
     Attributes:
         radius: ``R``, the barrier's radius about the obstacle's centre for the look-ahead point.
-            The default is the collision cost's ``r_th`` (``eq:jc``, 0.5 m): the filter keeps the
-            robot out of the region where the collision term exceeds half its peak.
-        offset: ``l``, the look-ahead point's distance ahead of the axle midpoint (the default
-            0.1 m is the chassis' centre-of-mass offset ``d``); the axle midpoint then stays at
-            least ``R − l`` = 0.4 m from the obstacle (a collision is 0.3 m).
+            The axle midpoint is kept at least ``R − l`` from the obstacle: with the defaults 0.3 m,
+            the collision radius itself (no margin: a robot that must never graze the obstacle wants
+            ``R = 0.5``, which kept a tracker that ignores the obstacle clear of it in all 90
+            environments where ``R = 0.4`` grazed it in 10).
+        offset: ``l``, the look-ahead point's distance ahead of the axle midpoint (0.1 m: the
+            chassis' centre-of-mass offset ``d``).
         gamma: ``γ`` (1/s) of both class-K terms: how fast the barrier may be approached
-            (``h`` decays no faster than ``exp(−γ t)``).
+            (``h`` decays no faster than ``exp(−γ t)``; larger: the filter acts later).
     """
 
-    radius: float = 0.5
+    radius: float = 0.4
     offset: float = 0.1
-    gamma: float = 2.0
+    gamma: float = 8.0
 
 
 def look_ahead_point(bp: BarrierParams, robot: DDMRParams, x: Array) -> tuple[Array, Array]:

@@ -104,7 +104,7 @@ class GPCParams:
     GPC with the control-barrier safety filter of :mod:`gpcjax.barrier` (beyond the paper; reported
     beside the GPC alone, never chosen by it): ``barrier_radius`` ``R`` (m; ``None``: the collision
     cost's ``r_th``), ``barrier_offset`` ``l`` (m, < ``R``), ``barrier_gamma`` ``γ`` (1/s); the
-    defaults were set before any GPC was filtered (``runs/s20/PLAN.md``), not tuned.
+    defaults are :class:`gpcjax.barrier.BarrierParams`' (chosen on validation environments).
     """
 
     alpha: float = 0.0
@@ -127,9 +127,9 @@ class GPCParams:
     final_extra_inducing: int = 0
     augment_seeds: tuple[int, ...] = ()
     barrier: bool = True
-    barrier_radius: float | None = None
+    barrier_radius: float | None = 0.4
     barrier_offset: float = 0.1
-    barrier_gamma: float = 2.0
+    barrier_gamma: float = 8.0
     test_fraction: float = 0.2
     timing_envs: int = 3
     timing_steps: int = 100

@@ -116,16 +116,19 @@ def test_filter_changes_nothing_far_from_the_obstacle_and_is_vmap_exact():
         assert bool(a_i) == bool(active[i])
 
 
-def test_filter_keeps_a_tracker_that_ignores_the_obstacle_clear_of_it():
+@pytest.mark.parametrize("gamma", [8.0])
+def test_filter_keeps_a_tracker_that_ignores_the_obstacle_clear_of_it(gamma):
     """Every one of the 90 environments puts the obstacle on the reference: the feedback tracker
-    drives into it in each; through the filter it collides in none, and its axle stays near the
-    barrier's ``R − l`` = 0.4 m (measured: 0.383 m closest, with τ_max = 0.2 and a 0.1 s hold)."""
+    drives into it in each; through the filter with R = 0.5 it collides in none, and its axle stays
+    near the barrier's ``R − l`` = 0.4 m (measured: 0.383 / 0.399 m closest at γ = 2 / 8, with
+    τ_max = 0.2 and a 0.1 s hold)."""
+    bp = barrier.BarrierParams(radius=0.5, gamma=gamma)
     sp = scenarios.ScenarioParams()
     envs = scenarios.make_envs(sp, ROBOT)
     spm = sim.SimParams(tau_max=0.2)
     tp = policies.TrackerParams(robot=ROBOT)
     plain = sim.summarize(sim.rollout(policies.TRACKER, tp, envs, ROBOT, CostParams(), spm), sp.collision_radius)
-    pol = barrier.filtered_policy(policies.TRACKER, ROBOT, BP, spm.tau_max)
+    pol = barrier.filtered_policy(policies.TRACKER, ROBOT, bp, spm.tau_max)
     rec = sim.rollout(pol, tp, envs, ROBOT, CostParams(), spm)
     safe = sim.summarize(rec, sp.collision_radius)
     assert int(plain["collision"].sum()) == envs.n_envs

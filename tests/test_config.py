@@ -87,10 +87,13 @@ def test_smoke_pipeline_writes_metrics_and_figures(smoke_run: Path):
         # never collides; with the inducing inputs left at k-means it cost 4.38 (one collision) and 3.27
         assert c["gpc_collisions"] == 0 and c["cost_ratio_median"] <= 3.0, (sec, c)
         assert c["supervised_collisions"] == 0, (sec, c)
-        # the GPC through the barrier filter (session 20, measured: medians 1.218 and 2.129, active on 0.142
-        # and 0.050 of the steps, closest 0.572 / 0.835 m): never closer than the barrier's R - l
-        assert c["barrier_collisions"] == 0 and c["barrier_cost_ratio_median"] <= 2.5, (sec, c)
-        assert 0 < c["barrier_active_share"] < 0.5 and c["barrier_min_obstacle_distance"] > 0.35, (sec, c)
+        # the GPC through the barrier filter: no collision; at the defaults (γ = 8, R = 0.4) it never acts on
+        # these two encounters (measured: active on 0.000 of the steps, closest 0.481 / 0.819 m; at γ = 2,
+        # R = 0.5 it acted on 0.142 / 0.050 and cost 1.218 / 2.129), and where it never acts it is the GPC
+        assert c["barrier_collisions"] == 0 and c["barrier_min_obstacle_distance"] > 0.3, (sec, c)
+        assert 0 <= c["barrier_active_share"] < 0.5, (sec, c)
+        if c["barrier_active_share"] == 0:  # the same closed loop (to XLA's fusion rounding: 6e-13 relative here)
+            assert c["barrier_total_cost"] == pytest.approx(c["gpc_total_cost"], rel=1e-9), (sec, c)
     assert metrics["gp_trajectory"]["n_train"] == 480
     assert 0.0 <= cl["supervised_gpc_share"] <= 1.0
     t = metrics["timing"]

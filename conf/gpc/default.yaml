@@ -26,9 +26,11 @@ augment_seeds: []         # more MPC demonstrations: the training pairs in scena
                           #   the first fit's data and DAgger's environments (not validation_seed)
 barrier: true             # also evaluate the GPC through the control-barrier safety filter (gpcjax.barrier;
                           #   beyond the paper, reported beside the GPC alone: closed_loop.barrier_*)
-barrier_radius: null      # R (m): the look-ahead point kept outside R of the obstacle; null: cost.r_th
+barrier_radius: 0.4       # R (m): the look-ahead point kept outside R of the obstacle; null: cost.r_th
+                          #   (R and gamma chosen on the select environments: benchmarks/results/barrier.md;
+                          #   R - l = 0.3 is the collision radius itself: 0.5 leaves a 0.1 m margin)
 barrier_offset: 0.1       # l (m): the look-ahead point ahead of the axle (the axle stays R - l away)
-barrier_gamma: 2.0        # gamma (1/s): psi1 = dh + gamma h, psi2 = dpsi1 + gamma psi1 >= 0
+barrier_gamma: 8.0        # gamma (1/s): psi1 = dh + gamma h, psi2 = dpsi1 + gamma psi1 >= 0
 second_split: trajectory   # also evaluated and reported (gp_<split>, closed_loop_<split>); null: skip
 test_fraction: 0.2
 timing_envs: 3      # per-step timing, one environment at a time
