@@ -44,14 +44,14 @@ def smoke_run(tmp_path_factory, smoke_cache):
 
 def smoke_command(cache, *overrides, multirun: bool = False) -> list[str]:
     """``python -m gpcjax [-m] experiment=smoke`` on ``cache``, lean: no figures, no second split, no
-    look-ahead supervisor, no timing (the session's in-process smoke run covers those); α as given
+    look-ahead supervisor, no barrier filter, no timing (the session's in-process smoke run covers those); α as given
     (``gpc.switch_quantile=null``), so that ``gpc.alpha`` overrides apply."""
     import sys
 
     return [
         sys.executable, "-m", "gpcjax", *(["-m"] if multirun else []), "experiment=smoke", "figures=false",
-        "gpc.second_split=null", "gpc.lookahead=0", "gpc.timing_envs=0", "gpc.switch_quantile=null",
-        f"cache_dir={cache}", *overrides,
+        "gpc.second_split=null", "gpc.lookahead=0", "gpc.barrier=false", "gpc.timing_envs=0",
+        "gpc.switch_quantile=null", f"cache_dir={cache}", *overrides,
     ]  # fmt: skip
 
 

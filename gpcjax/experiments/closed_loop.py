@@ -522,7 +522,7 @@ def timing_runs(
     n: int,
     gp_params=None,
     sup_params: gpc.SupervisorParams | None = None,
-) -> tuple[np.ndarray, ...]:
+) -> dict[str, np.ndarray]:
     """Per-step decision times (ms) over ``n`` steps of each environment in ``envs`` (unbatched
     rows), one environment at a time: ``{"mpc", "gpc", "gpc_var"}``, each (k n,). ``gpc`` is the GPC
     alone (mean only: it uses no variance); ``gpc_var`` adds the variance by the configured path
