@@ -68,11 +68,15 @@ class BarrierParams(NamedTuple):
     gamma: float = 8.0
 
 
+def heading_frame(theta: Array) -> tuple[Array, Array]:
+    """The heading ``e = (cos θ, sin θ)`` and its normal ``n = (−sin θ, cos θ)``, (2,) each."""
+    c, s = jnp.cos(theta), jnp.sin(theta)
+    return jnp.stack([c, s]), jnp.stack([-s, c])
+
+
 def look_ahead_point(bp: BarrierParams, robot: DDMRParams, x: Array) -> tuple[Array, Array]:
     """Position and velocity (2,), (2,) of the point ``l`` ahead of the axle midpoint, state ``x`` (10,)."""
-    th = x[2]
-    e = jnp.stack([jnp.cos(th), jnp.sin(th)])
-    n = jnp.stack([-jnp.sin(th), jnp.cos(th)])
+    e, n = heading_frame(x[2])
     v, om = dynamics.body_rates(robot, x[8:10])
     return x[:2] + bp.offset * e, v * e + bp.offset * om * n
 
@@ -90,9 +94,7 @@ def constraint(bp: BarrierParams, robot: DDMRParams, x: Array, obstacle: Array) 
     ``ψ2(τ) = a·τ − b`` exactly (the reduced dynamics are affine in the torques); ``x`` (10,) the
     state, ``obstacle`` (4,) its position and velocity (held constant: ``eq:pred``).
     """
-    th = x[2]
-    e = jnp.stack([jnp.cos(th), jnp.sin(th)])
-    n = jnp.stack([-jnp.sin(th), jnp.cos(th)])
+    e, n = heading_frame(x[2])
     eta = x[8:10]
     v, om = dynamics.body_rates(robot, eta)
     p_l, pd_l = look_ahead_point(bp, robot, x)

@@ -481,9 +481,9 @@ def closed_loops(
     :func:`gpcjax.sim.summarize`) and ``share`` (E,), the fraction of steps under GPC; with
     ``gp_params.lookahead > 0`` and ``lookahead`` also the look-ahead supervisor's (``look``,
     ``look_share``); with ``gp_params.barrier`` and ``filtered`` the GPC through the safety filter of
-    :mod:`gpcjax.barrier` (``bar``, and ``bar_active`` (E,), the fraction of steps it changed the
-    torque). ``supervised=False``: the GPC alone (``rec_gpc``, ``gpc``) and nothing else —
-    an experiment that reports no supervisor compiles none.
+    :mod:`gpcjax.barrier` (``bar``, ``bar_active`` (E,): the fraction of steps it changed the
+    torque, and ``bar_params``, its settings). ``supervised=False``: the GPC alone (``rec_gpc``,
+    ``gpc``) and nothing else — an experiment that reports no supervisor compiles none.
     """
     spm = sim_params(rp, feat, n_steps)
     ctrl = make_controller(rp, model, feat, gp_params)
@@ -507,7 +507,8 @@ def closed_loops(
         out["look"] = {k: np.asarray(v) for k, v in sim.summarize(rec_l, r).items()}
         out["look_share"] = np.asarray(rec_l.info["use_gpc"]).mean(axis=1)
     if filtered and gp_params.barrier:
-        pol = barrier.filtered_policy(gpc.gpc_policy(False), rp.robot, barrier_params(rp, gp_params), ctrl.tau_max)
+        out["bar_params"] = bp = barrier_params(rp, gp_params)
+        pol = barrier.filtered_policy(gpc.gpc_policy(False), rp.robot, bp, ctrl.tau_max)
         rec_b = sim.rollout(pol, ctrl, envs, rp.robot, rp.cost, spm)
         out["bar"] = {k: np.asarray(v) for k, v in sim.summarize(rec_b, r).items()}
         out["bar_active"] = np.asarray(rec_b.info["barrier_active"]).mean(axis=1)
@@ -662,7 +663,7 @@ def evaluate(
             f"ratio median {cl['lookahead_cost_ratio_median']:.3f}, collisions {cl['lookahead_collisions']}"
         )
     if "bar" in runs:
-        bp = barrier_params(rp, gp_params)
+        bp = runs["bar_params"]
         r_b = runs["bar"]["total_cost"] / mpc_cost
         cl.update(
             barrier_radius=float(bp.radius),
