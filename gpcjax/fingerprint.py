@@ -32,6 +32,7 @@ GP_MODULES = (
     "gpcjax.gp.fit",
     "gpcjax.controller",
     "gpcjax.gpc",
+    "gpcjax.barrier",  # gpc.dagger_barrier: the filter drives DAgger's rollouts
     "gpcjax.experiments.closed_loop",
 )
 

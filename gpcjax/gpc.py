@@ -90,6 +90,9 @@ class GPCParams:
     with that seed (new geometry from training pairs only) join the first fit's data, and DAgger
     drives there as well as on the training environments (its ``dagger_<r>_train_*`` metrics count
     both); none may be ``validation_seed`` (``()``: the training environments alone).
+    ``dagger_barrier``: DAgger's GPC drives its rollouts through the barrier safety filter (the
+    ``barrier_*`` settings below; the MPC labels the states a *safe* GPC visits near the obstacle
+    instead of those of a run into it); the GPC that comes out is still the GP alone (beyond the paper).
     ``lookahead``: steps of the
     look-ahead supervisor (:func:`lookahead_supervisor_policy`), evaluated beside the paper's
     rule (0: not evaluated); ``lookahead_cost``: what it checks ahead (:data:`LOOKAHEAD_COSTS`):
@@ -126,6 +129,7 @@ class GPCParams:
     dagger_gain: float = 1.0
     final_extra_inducing: int = 0
     augment_seeds: tuple[int, ...] = ()
+    dagger_barrier: bool = False
     barrier: bool = True
     barrier_radius: float | None = 0.4
     barrier_offset: float = 0.1

@@ -24,6 +24,8 @@ final_extra_inducing: 0   # each DAgger model's SGPR posterior on all its data t
                           #   + this many k-means ones, same hyperparameters, before dagger_select scores it (0: off)
 augment_seeds: []         # more MPC demonstrations: the training pairs in scenarios.modified(seed) per seed join
                           #   the first fit's data and DAgger's environments (not validation_seed)
+dagger_barrier: false     # DAgger's rollouts driven by the GPC through the barrier filter below (the MPC labels
+                          #   the states a safe GPC visits); the GPC itself stays the GP alone
 barrier: true             # also evaluate the GPC through the control-barrier safety filter (gpcjax.barrier;
                           #   beyond the paper, reported beside the GPC alone: closed_loop.barrier_*)
 barrier_radius: 0.4       # R (m): the look-ahead point kept outside R of the obstacle; null: cost.r_th

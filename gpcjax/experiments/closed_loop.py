@@ -122,6 +122,7 @@ def dagger_material(rp, dataset_key: str, rows: Any, cfg, feat, gp_params: GPCPa
         "mpc": rp.mpc._asdict(),
         "robot": rp.robot._asdict(),
         "cost": rp.cost._asdict(),
+        **({"dagger_barrier": barrier_params(rp, gp_params)._asdict()} if gp_params.dagger_barrier else {}),
     }
 
 
@@ -267,18 +268,20 @@ def dagger_iterates(
     yield model, dict(out), None, (X, Y)
     refit_cfg = replace(fit_cfg, steps=gp_params.dagger_steps)
     warm_inducing = fit_cfg.kind == "sgpr" and gp_params.dagger_inducing == "previous"
+    safety = barrier_params(rp, gp_params) if gp_params.dagger_barrier else None
     R = gp_params.dagger_rounds
     for r in range(1, R + 1):
         t0 = time.perf_counter()
         ctrl = make_controller(rp, gpfit.with_output_gain(model, gp_params.dagger_gain), feat)
-        Xa, Ya, summ, da = aggregate(rp, ctrl, train_envs, gp_params.dagger_keep)
+        Xa, Ya, summ, da = aggregate(rp, ctrl, train_envs, gp_params.dagger_keep, safety)
         Fa = da < fit_cfg.focus_radius  # as dataset.focus_rows, from the same distances
         X, Y, F = np.concatenate([X, Xa]), np.concatenate([Y, Ya]), np.concatenate([F, Fa])
         out[f"dagger_{r}_train_collisions"] = int(summ["collision"].sum())
         out[f"dagger_{r}_train_cost"] = float(summ["total_cost"].sum())
         log(
-            f"DAgger round {r}/{R}: GPC on {train_envs.n_envs} training envs ({out[f'dagger_{r}_train_collisions']} "
-            f"collisions), {len(Xa)} states labelled by the MPC; refitting on {len(X)} points"
+            f"DAgger round {r}/{R}: GPC{' + barrier filter' if safety else ''} on {train_envs.n_envs} training envs "
+            f"({out[f'dagger_{r}_train_collisions']} collisions), {len(Xa)} states labelled by the MPC; refitting on "
+            f"{len(X)} points"
         )
         Z0 = gpfit.inducing_raw(model) if warm_inducing else None
         model, rep = gpfit.fit(X, Y, refit_cfg, init=model.predictor.raw, focus=F, init_inducing=Z0)
@@ -563,9 +566,11 @@ def aggregate(
     ctrl: controller.Controller | controller.Gated,
     envs: scenarios.Envs,
     keep: str = "all",
+    safety: barrier.BarrierParams | None = None,
 ) -> tuple[np.ndarray, np.ndarray, dict, np.ndarray]:
-    """One DAgger round's data: the GPC ``ctrl`` in closed loop on ``envs`` with the MPC deciding
-    in its shadow; returns features of the visited states (n, d), the MPC's torques there (n, 2)
+    """One DAgger round's data: the GPC ``ctrl`` in closed loop on ``envs`` (with ``safety``, through
+    the barrier filter, :func:`gpcjax.barrier.filtered_policy`) with the MPC deciding in its shadow;
+    returns features of the visited states (n, d), the MPC's torques there (n, 2)
     (rows with a non-finite value dropped; with ``keep="until_collision"`` also every state after
     an environment's first collision, :func:`keep_until_collision`), the rollouts' summary
     (collisions, cost) and the robot–obstacle distance of each row (n,)."""
@@ -573,6 +578,8 @@ def aggregate(
     params = gpc.ShadowParams(gp=ctrl, mpc=(rp.robot, rp.cost))
     spm = sim_params(rp, feat)
     policy = gpc.shadow_policy(rp.mpc)
+    if safety is not None:
+        policy = barrier.filtered_policy(policy, rp.robot, safety, ctrl.tau_max)
     B = dataset.DatasetSpec.block  # blocks as in the data set: the same bits on any number of devices
     run = lambda prm, robot, cost, e: sim.rollout(policy, prm, e, robot, cost, spm, B)  # noqa: E731
     rec = devices.run_split(run, (params, rp.robot, rp.cost), (envs,), envs.n_envs, B)  # every device, any batch
