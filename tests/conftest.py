@@ -66,9 +66,14 @@ def comparable(m: dict) -> dict:
 
 
 @pytest.fixture(scope="session")
-def sweep_cache(tmp_path_factory):
-    """The cache of the multirun tests and the resume test (filled by :func:`joblib_sweep`)."""
-    return tmp_path_factory.mktemp("sweep_cache")
+def sweep_cache(tmp_path_factory, smoke_cache):
+    """The cache of the multirun tests and the resume test (filled by :func:`joblib_sweep`). Its
+    compiled programs are the smoke cache's (JAX keys them by the program, the compiler and its flags,
+    so a reuse is always right): the smoke-sized runs of the session compile each program once."""
+    cache = tmp_path_factory.mktemp("sweep_cache")
+    (smoke_cache / "jax").mkdir(exist_ok=True)
+    (cache / "jax").symlink_to(smoke_cache / "jax", target_is_directory=True)
+    return cache
 
 
 @pytest.fixture(scope="session")
@@ -88,10 +93,10 @@ def joblib_sweep(tmp_path_factory, sweep_cache):
     return sweep_dir, res
 
 
-# tests that share a session fixture run on one xdist worker, so the fixture is built once
+# tests that share a session fixture run on one xdist worker, so the fixture is built once (the
+# sweep's cache shares the smoke cache's compiled programs: one group)
 GROUPS = {
-    "smoke": {"smoke_run", "smoke_cache", "experiment_runs"},
-    "sweep": {"sweep_cache", "joblib_sweep"},
+    "smoke": {"smoke_run", "smoke_cache", "experiment_runs", "sweep_cache", "joblib_sweep"},
 }
 
 
