@@ -210,3 +210,42 @@ def test_dagger_select_and_output_gain_return_what_scores_best_on_the_validation
     np.testing.assert_array_equal(more.predictor.raw.lengthscale, mc.predictor.raw.lengthscale)
     ref = gpfit.with_extra_inducing(mc, Xc, Yc, 16, rp1.gp.seed)
     np.testing.assert_allclose(gpfit.predict(more, X)[0], gpfit.predict(ref, X)[0], rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.slow
+def test_dagger_through_the_barrier_filter_drives_a_gpc_that_keeps_its_distance(smoke_cache, smoke_run):
+    """``gpc.dagger_barrier``: DAgger's rollouts are the GPC through the safety filter. With a wide barrier
+    (R = 1 m, l = 0.1 m) the round's closed loops are those of the filtered GPC (same cost), which keeps the
+    axle at least R − l from the obstacle (h ≥ 0 on the look-ahead point) where the GPC alone comes closer."""
+    from dataclasses import replace
+
+    from gpcjax import barrier, dataset, gpc, scenarios, sim
+    from gpcjax.config import parse
+    from gpcjax.experiments import closed_loop as CL
+    from gpcjax.experiments import pipeline
+
+    over = ("gpc.barrier_radius=1.0", "gpc.barrier_gamma=2.0")
+    rp = parse(composed("experiment=smoke", f"cache_dir={smoke_cache}", *over))
+    ds = dataset.generate(pipeline.dataset_spec(rp), rp.cache_dir / "datasets", progress=False)
+    train, _ = CL.split_rows(ds, rp.scenario, rp.gpc.split, rp.gpc.test_fraction, rp.seed)
+    key = pipeline.dataset_spec(rp).key
+    first, _, _ = CL.first_fit(rp, ds, train, rp.gp, rp.features, key)
+    envs = pipeline.build_envs(rp)
+    one = replace(rp.gpc, dagger_rounds=1, dagger_select="last", gains=(1.0,))
+    _, plain = CL.train_gpc(rp, ds, envs, train, rp.gp, rp.features, one, key)
+    _, safe = CL.train_gpc(rp, ds, envs, train, rp.gp, rp.features, replace(one, dagger_barrier=True), key)
+    ctrl, bp = CL.make_controller(rp, first, rp.features), CL.barrier_params(rp, one)
+    assert (bp.radius, bp.offset) == (1.0, 0.1)
+    spm, train_envs = CL.sim_params(rp, ctrl.spec), scenarios.take(envs, train)
+
+    def closed_loop(policy):
+        rec = sim.rollout(policy, ctrl, train_envs, rp.robot, rp.cost, spm)
+        s = sim.summarize(rec, rp.scenario.collision_radius)
+        return float(np.sum(s["total_cost"])), float(np.min(s["min_obstacle_distance"]))
+
+    alone = closed_loop(gpc.gpc_policy(False))
+    filtered = closed_loop(barrier.filtered_policy(gpc.gpc_policy(False), rp.robot, bp, ctrl.tau_max))
+    assert plain["dagger_1_train_cost"] == pytest.approx(alone[0], rel=1e-9)
+    assert safe["dagger_1_train_cost"] == pytest.approx(filtered[0], rel=1e-9)
+    assert filtered[0] != pytest.approx(alone[0], rel=1e-6)  # the filter acted
+    assert alone[1] < bp.radius - bp.offset - 0.05 and filtered[1] >= bp.radius - bp.offset - 0.01, (alone, filtered)
