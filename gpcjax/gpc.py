@@ -34,6 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from gpcjax import controller, dynamics, mpc
+from gpcjax.barrier import BarrierParams
 from gpcjax.controller import Controller
 from gpcjax.cost import collision_cost, running_cost
 from gpcjax.sim import Observation, Policy
@@ -131,9 +132,9 @@ class GPCParams:
     augment_seeds: tuple[int, ...] = ()
     dagger_barrier: bool = False
     barrier: bool = True
-    barrier_radius: float | None = 0.4
-    barrier_offset: float = 0.1
-    barrier_gamma: float = 8.0
+    barrier_radius: float | None = BarrierParams().radius
+    barrier_offset: float = BarrierParams().offset
+    barrier_gamma: float = BarrierParams().gamma
     test_fraction: float = 0.2
     timing_envs: int = 3
     timing_steps: int = 100

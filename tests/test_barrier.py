@@ -116,13 +116,12 @@ def test_filter_changes_nothing_far_from_the_obstacle_and_is_vmap_exact():
         assert bool(a_i) == bool(active[i])
 
 
-@pytest.mark.parametrize("gamma", [8.0])
-def test_filter_keeps_a_tracker_that_ignores_the_obstacle_clear_of_it(gamma):
+def test_filter_keeps_a_tracker_that_ignores_the_obstacle_clear_of_it():
     """Every one of the 90 environments puts the obstacle on the reference: the feedback tracker
     drives into it in each; through the filter with R = 0.5 it collides in none, and its axle stays
     near the barrier's ``R − l`` = 0.4 m (measured: 0.383 / 0.399 m closest at γ = 2 / 8, with
     τ_max = 0.2 and a 0.1 s hold)."""
-    bp = barrier.BarrierParams(radius=0.5, gamma=gamma)
+    bp = barrier.BarrierParams(radius=0.5, gamma=8.0)
     sp = scenarios.ScenarioParams()
     envs = scenarios.make_envs(sp, ROBOT)
     spm = sim.SimParams(tau_max=0.2)
