@@ -238,3 +238,14 @@ def test_damaged_cache_entry_is_regenerated_and_refresh_rebuilds(tiny, tmp_path,
     np.testing.assert_array_equal(fresh.tau, ds.tau)  # rebuilt, and deterministic
     man = json.loads((tmp_path / TINY.key / "manifest.json").read_text())
     assert man["chunks_resumed"] == 0 and man["created"] >= created
+
+
+def test_compile_all_returns_the_executables_in_order():
+    """The concurrent compiles of :func:`gpcjax.dataset.compile_all` come back in the order of their
+    programs (a swap would run one device's part through another program)."""
+    x = jax.numpy.arange(3.0)
+    progs = [jax.jit(lambda v, k=k: v * k + k).lower(x) for k in (1.0, 2.0, 3.0)]
+    outs = [np.asarray(exe(x)) for exe in DS.compile_all(progs)]
+    for k, out in zip((1.0, 2.0, 3.0), outs):
+        np.testing.assert_array_equal(out, np.arange(3.0) * k + k)
+    assert len(DS.compile_all(progs[:1])) == 1
