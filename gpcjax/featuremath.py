@@ -19,6 +19,7 @@ def features(
     encounter: bool,
     dt: float,
     cpa: bool,
+    barrier: bool,
     x: Any,
     ref_rows: Any,
     obstacle: Any,
@@ -72,7 +73,30 @@ def features(
             gap = r + t * u  # the obstacle relative to it then
             wc = 1.0 if obstacle_scale is None else xp.exp(-_sq(gap) / obstacle_scale**2)
             parts.append(wc * xp.concatenate([xp.stack([t / span]), body(gap)]))
+    if barrier:
+        parts.append(_barrier_block(xp, x, obstacle, 1.0 if obstacle_scale is None else obstacle_scale))
     return xp.concatenate(parts)
+
+
+BARRIER_OFFSET = 0.1  # m: the look-ahead point of the barrier features (gpcjax.barrier's default offset l)
+
+
+def _barrier_block(xp: Any, x: Any, obstacle: Any, scale: float) -> Any:
+    """The obstacle seen from the safety filter's look-ahead point ``p_l = p + l e`` (``l`` =
+    :data:`BARRIER_OFFSET`, ``gpcjax.barrier``), in polar form: the proximity weight ``w =
+    exp(−ρ²/s²)`` of its distance ``ρ = |r|``, ``r = p_o − p_l``, and the weighted rates ``w ρ̇``
+    (radial, ``r·u / ρ``; negative while they close in) and ``w ρ φ̇`` (transverse, ``r × u / ρ``:
+    its sign says on which side the obstacle passes), with ``u = v_o − ṗ_l`` and ``ṗ_l = ṗ + l ω n``
+    (the yaw rate moves the point sideways). ``h = ρ² − R²`` and ``ḣ = −2 r·u`` of the barrier are
+    functions of these three."""
+    c, s = xp.cos(x[2]), xp.sin(x[2])
+    r0 = obstacle[0] - (x[0] + BARRIER_OFFSET * c)
+    r1 = obstacle[1] - (x[1] + BARRIER_OFFSET * s)
+    u0 = obstacle[2] - (x[5] - BARRIER_OFFSET * x[7] * s)
+    u1 = obstacle[3] - (x[6] + BARRIER_OFFSET * x[7] * c)
+    rho = xp.sqrt(r0**2 + r1**2 + 1e-12)
+    w = xp.exp(-(rho**2) / scale**2)
+    return xp.stack([w, w * (r0 * u0 + r1 * u1) / rho, w * (r0 * u1 - r1 * u0) / rho])
 
 
 def _sq(v: Any) -> Any:

@@ -34,6 +34,11 @@ the gap then ``r + t* u``; the features are ``(t*/T, gap in the frame)``, 3 per 
 the proximity weight of the gap. They condense the evasive decision into when, how close and
 on which side (the sign of the lateral gap) the meeting will be.
 
+``barrier`` (optional) adds the obstacle as the safety filter (:mod:`gpcjax.barrier`) sees it,
+from the look-ahead point ``l`` = 0.1 m ahead of the axle: its proximity weight and the weighted
+radial and transverse rates of the relative motion (3; the barrier's ``h`` and ``ḣ`` are functions
+of them). They include the yaw rate's sideways motion of that point, which no other feature has.
+
 The arithmetic lives in :mod:`gpcjax.featuremath`, shared with the numpy runtime.
 """
 
@@ -55,8 +60,8 @@ FRAMES = ("body", "world")
 class FeatureSpec(NamedTuple):
     """Which features: ``preview`` offsets (steps ahead, 0 = now) of the reference, the frame,
     the optional obstacle proximity weighting (``None``: raw obstacle features), the optional
-    ``encounter`` features, the control period ``dt`` (s) that turns offsets into times and the
-    optional closest-approach features ``cpa``.
+    ``encounter`` features, the control period ``dt`` (s) that turns offsets into times, the
+    optional closest-approach features ``cpa`` and the optional ``barrier`` features.
     The field order is :func:`gpcjax.featuremath.features`'s argument order."""
 
     preview: tuple[int, ...] = (0, 5, 10)
@@ -65,6 +70,7 @@ class FeatureSpec(NamedTuple):
     encounter: bool = True
     dt: float = 0.1
     cpa: bool = False
+    barrier: bool = False
 
     @property
     def max_preview(self) -> int:
@@ -73,7 +79,8 @@ class FeatureSpec(NamedTuple):
     @property
     def dim(self) -> int:
         per_ref = 6 + (4 if self.encounter else 0)
-        return (2 if self.frame == "body" else 7) + per_ref * len(self.preview) + 4 + (6 if self.cpa else 0)
+        extra = (6 if self.cpa else 0) + (3 if self.barrier else 0)
+        return (2 if self.frame == "body" else 7) + per_ref * len(self.preview) + 4 + extra
 
     @classmethod
     def from_dict(cls, d: dict) -> FeatureSpec:
@@ -82,6 +89,7 @@ class FeatureSpec(NamedTuple):
         d = dict(d)
         d.setdefault("encounter", False)
         d.setdefault("cpa", False)
+        d.setdefault("barrier", False)
         d["preview"] = tuple(int(k) for k in d["preview"])
         return cls(**d)
 

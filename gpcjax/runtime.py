@@ -55,6 +55,7 @@ def features(spec: dict, x: np.ndarray, ref_rows: np.ndarray, obstacle: np.ndarr
         bool(spec.get("encounter", False)),
         float(spec.get("dt", 0.1)),
         bool(spec.get("cpa", False)),
+        bool(spec.get("barrier", False)),
         x,
         ref_rows,
         obstacle,

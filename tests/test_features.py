@@ -37,7 +37,7 @@ def test_body_features_are_invariant_to_rigid_motions_world_features_are_not():
     x, ref, obs = scene()
     x2, ref2, obs2 = rigid(x, ref, obs, 0.7, np.array([3.0, -2.0]))
     for scale, enc, cpa in ((None, False, False), (1.0, False, False), (1.0, True, False), (None, True, True)):
-        body = features.FeatureSpec(obstacle_scale=scale, encounter=enc, cpa=cpa)
+        body = features.FeatureSpec(obstacle_scale=scale, encounter=enc, cpa=cpa, barrier=cpa)
         np.testing.assert_allclose(
             features.features(body, x, ref, obs), features.features(body, x2, ref2, obs2), atol=1e-12
         )
@@ -134,3 +134,30 @@ def test_closest_approach_features_are_weighted_and_numpy_equals_jax():
         np.testing.assert_allclose(fw[a : a + 3], np.exp(-gap2) * fr[a : a + 3], rtol=1e-12)
     np.testing.assert_allclose(featuremath.features(np, *w, x, ref, obs), fw, rtol=1e-13, atol=1e-15)
     assert features.FeatureSpec.from_dict({**features.FeatureSpec()._asdict(), "cpa": True}) == w
+
+
+def test_barrier_features_are_the_look_ahead_points_polar_rates_by_finite_differences():
+    """The barrier block (proximity weight, weighted radial and transverse rates of the obstacle
+    about the point l ahead of the axle) against central differences in time of the obstacle's
+    distance and bearing from that point, the robot moving on at (ṗ, ω), the obstacle at v_o."""
+    from gpcjax import featuremath
+
+    l, scale, dt = featuremath.BARRIER_OFFSET, 1.5, 1e-6
+    spec = features.FeatureSpec(obstacle_scale=scale, encounter=False, barrier=True)
+    for _ in range(5):
+        x, ref, obs = scene()
+        obs[:2] = x[:2] + rng.uniform(-1.0, 1.0, 2)
+
+        def polar(t):
+            th = x[2] + t * x[7]
+            r = obs[:2] + t * obs[2:] - (x[:2] + t * x[5:7] + l * np.array([np.cos(th), np.sin(th)]))
+            return np.hypot(*r), np.arctan2(r[1], r[0])
+
+        (rho, _), (rp, ap), (rm, am) = polar(0.0), polar(dt), polar(-dt)
+        rate, turn = (rp - rm) / (2 * dt), (ap - am) / (2 * dt)
+        f = np.asarray(features.features(spec, jnp.asarray(x), jnp.asarray(ref), jnp.asarray(obs)))
+        assert f.shape == (spec.dim,) == (features.FeatureSpec(encounter=False).dim + 3,)
+        w = np.exp(-(rho**2) / scale**2)
+        np.testing.assert_allclose(f[-3:], [w, w * rate, w * rho * turn], rtol=1e-7, atol=1e-9)
+        np.testing.assert_allclose(featuremath.features(np, *spec, x, ref, obs), f, rtol=1e-13, atol=1e-15)
+    assert features.FeatureSpec.from_dict(features.FeatureSpec()._asdict()).barrier is False
