@@ -17,6 +17,35 @@ def test_defaults_match_dataclass_defaults():
     assert rp.scenario.n_steps == 400 and len(rp.scenario.trajectories) == 10
 
 
+def test_the_yaml_defaults_are_the_parameter_classes_defaults_but_the_chosen_ones():
+    """``conf/`` repeats every default of the parameter classes for Hydra: the copies may not drift.
+    The GP's section differs where the pipeline chose other settings than the library's (paper's)
+    defaults, and only there."""
+    import dataclasses
+
+    from gpcjax import cost, features, mpc
+    from gpcjax.gp.fit import FitConfig
+    from gpcjax.gpc import GPCParams
+
+    def fields(p):
+        return p._asdict() if hasattr(p, "_asdict") else dataclasses.asdict(p)
+
+    rp = parse(composed())
+    chosen = {("gp", "kernel"): "matern52", ("gp", "learn_inducing"): True, ("features", "cpa"): True}
+    for name, default in (
+        ("gpc", GPCParams()),
+        ("mpc", mpc.MPCParams()),
+        ("cost", cost.CostParams()),
+        ("gp", FitConfig()),
+        ("features", features.FeatureSpec()),
+    ):
+        got, want = fields(getattr(rp, name)), fields(default)
+        assert set(got) == set(want), name
+        for k in want:
+            assert got[k] == chosen.get((name, k), want[k]), (name, k, got[k], want[k])
+        assert all(want[k] != v for (n, k), v in chosen.items() if n == name)  # a choice, not a copy
+
+
 def test_soft_cost_changes_only_the_collision_steepness():
     paper, soft = parse(composed()).cost, parse(composed("cost=soft")).cost
     assert paper.k == 20.0 and soft.k == 6.0
