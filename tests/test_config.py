@@ -31,7 +31,12 @@ def test_the_yaml_defaults_are_the_parameter_classes_defaults_but_the_chosen_one
         return p._asdict() if hasattr(p, "_asdict") else dataclasses.asdict(p)
 
     rp = parse(composed())
-    chosen = {("gp", "kernel"): "matern52", ("gp", "learn_inducing"): True, ("features", "cpa"): True}
+    chosen = {
+        ("gp", "kernel"): "matern52",
+        ("gp", "learn_inducing"): True,
+        ("features", "cpa"): True,
+        ("features", "barrier"): True,
+    }
     for name, default in (
         ("gpc", GPCParams()),
         ("mpc", mpc.MPCParams()),

@@ -16,7 +16,7 @@ from gpcjax.dynamics import DDMRParams
 from gpcjax.gp import checkpoint
 from gpcjax.gp import fit as gpfit
 
-FEAT = features.FeatureSpec(preview=(0, 3), obstacle_scale=1.0, encounter=True)
+FEAT = features.FeatureSpec(preview=(0, 3), obstacle_scale=1.0, encounter=True, cpa=True, barrier=True)  # every block
 TAU = 0.2
 
 

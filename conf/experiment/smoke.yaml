@@ -20,6 +20,10 @@ gp:
   n_inducing: 32
   steps: 20
   hyper_subset: null
+  features:
+    barrier: false        # the full-size choice (72 training envs, m = 512) does not carry to 4 envs and m = 32:
+                          #   with the 3 barrier inputs the smoke GPC alone cost 3.68 (env split: 1.78, 5.58) and
+                          #   1.99 (trajectory) times the MPC, without 1.86 and 2.15 (the tests' guard: <= 3)
 gpc:
   switch_quantile: null   # alpha = 0: with 4 training environments and m = 32 the GPC costs 3-4x the MPC,
                           #   and a full-size quantile (0.9 measured: alpha ~ -1.4 here) hands it the

@@ -26,5 +26,6 @@ features:
   cpa: true               # + the closest approach over the preview (time, gap in the frame) to the
                           #   robot coasting and to the moving reference point (6); chosen in
                           #   benchmarks/results/ablation.md (row cpa: fewer DAgger training collisions)
-  barrier: false          # + the obstacle seen from the safety filter's look-ahead point (gpcjax.barrier):
-                          #   proximity weight, weighted radial and transverse rates (3)
+  barrier: true           # + the obstacle seen from the safety filter's look-ahead point (gpcjax.barrier):
+                          #   proximity weight, weighted radial and transverse rates (3; d = 45); chosen in
+                          #   benchmarks/results/barrier_features.md (judge: 2 collisions against 6, same median)
