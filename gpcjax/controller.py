@@ -371,7 +371,10 @@ def compile_decide(
         return (tau if safety is None else safety(x, ob, tau)), var
 
     if packed:
-        f = jax.jit(lambda obs: run(*unpack_observation(obs, R)))
+        # the three parts materialised as the unpacked call's arguments are: without the barrier XLA fused the
+        # slices into the features and those into the kernel vector, recomputing the barrier features per
+        # kernel entry (d = 45: 252 against 60 µs unpacked on this 2-core CPU)
+        f = jax.jit(lambda obs: run(*jax.lax.optimization_barrier(unpack_observation(obs, R))))
         return f.lower(jax.ShapeDtypeStruct((packed_size(R),), dtype)).compile()
     shapes = [jax.ShapeDtypeStruct(s, dtype) for s in ((10,), (R, 8), (4,))]
     return jax.jit(run).lower(*shapes).compile()
