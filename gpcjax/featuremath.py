@@ -87,7 +87,7 @@ def _barrier_block(xp: Any, x: Any, obstacle: Any, scale: float) -> Any:
     exp(−ρ²/s²)`` of its distance ``ρ = |r|``, ``r = p_o − p_l``, and the weighted rates ``w ρ̇``
     (radial, ``r·u / ρ``; negative while they close in) and ``w ρ φ̇`` (transverse, ``r × u / ρ``:
     its sign says on which side the obstacle passes), with ``u = v_o − ṗ_l`` and ``ṗ_l = ṗ + l ω n``
-    (the yaw rate moves the point sideways). ``h = ρ² − R²`` and ``ḣ = −2 r·u`` of the barrier are
+    (the yaw rate moves the point sideways). ``h = ρ² − R²`` and ``ḣ = 2 r·u`` of the barrier are
     functions of these three."""
     c, s = xp.cos(x[2]), xp.sin(x[2])
     r0 = obstacle[0] - (x[0] + BARRIER_OFFSET * c)

@@ -161,3 +161,6 @@ def test_barrier_features_are_the_look_ahead_points_polar_rates_by_finite_differ
         np.testing.assert_allclose(f[-3:], [w, w * rate, w * rho * turn], rtol=1e-7, atol=1e-9)
         np.testing.assert_allclose(featuremath.features(np, *spec, x, ref, obs), f, rtol=1e-13, atol=1e-15)
     assert features.FeatureSpec.from_dict(features.FeatureSpec()._asdict()).barrier is False
+    from gpcjax import barrier
+
+    assert l == barrier.BarrierParams().offset  # the filter's look-ahead point (two sources: JAX-free here)
