@@ -35,11 +35,12 @@ def features(
     th = x[2]
     p, pd = x[:2], x[5:7]
     po, vo = obstacle[:2], obstacle[2:4]
+    c, s = xp.cos(th), xp.sin(th)
     w = 1.0
     if obstacle_scale is not None:
         w = xp.exp(-_sq(po - p) / obstacle_scale**2)
     if frame == "world":
-        robot = xp.stack([x[0], x[1], xp.cos(th), xp.sin(th), x[5], x[6], x[7]])
+        robot = xp.stack([x[0], x[1], c, s, x[5], x[6], x[7]])
         refs = xp.column_stack([rows[:, :2], xp.cos(rows[:, 2]), xp.sin(rows[:, 2]), rows[:, 3:5]])
         obs = w * obstacle
 
@@ -47,7 +48,6 @@ def features(
             return v
 
     else:
-        c, s = xp.cos(th), xp.sin(th)
 
         def body(v):  # world -> body: R(θ)ᵀ v on the last axis (elementwise: no 2 × 2 matmul to dispatch)
             return xp.stack([c * v[..., 0] + s * v[..., 1], c * v[..., 1] - s * v[..., 0]], axis=-1)
@@ -74,22 +74,21 @@ def features(
             wc = 1.0 if obstacle_scale is None else xp.exp(-_sq(gap) / obstacle_scale**2)
             parts.append(wc * xp.concatenate([xp.stack([t / span]), body(gap)]))
     if barrier:
-        parts.append(_barrier_block(xp, x, obstacle, 1.0 if obstacle_scale is None else obstacle_scale))
+        parts.append(_barrier_block(xp, x, c, s, obstacle, 1.0 if obstacle_scale is None else obstacle_scale))
     return xp.concatenate(parts)
 
 
 BARRIER_OFFSET = 0.1  # m: the look-ahead point of the barrier features (gpcjax.barrier's default offset l)
 
 
-def _barrier_block(xp: Any, x: Any, obstacle: Any, scale: float) -> Any:
+def _barrier_block(xp: Any, x: Any, c: Any, s: Any, obstacle: Any, scale: float) -> Any:
     """The obstacle seen from the safety filter's look-ahead point ``p_l = p + l e`` (``l`` =
     :data:`BARRIER_OFFSET`, ``gpcjax.barrier``), in polar form: the proximity weight ``w =
     exp(−ρ²/s²)`` of its distance ``ρ = |r|``, ``r = p_o − p_l``, and the weighted rates ``w ρ̇``
     (radial, ``r·u / ρ``; negative while they close in) and ``w ρ φ̇`` (transverse, ``r × u / ρ``:
     its sign says on which side the obstacle passes), with ``u = v_o − ṗ_l`` and ``ṗ_l = ṗ + l ω n``
     (the yaw rate moves the point sideways). ``h = ρ² − R²`` and ``ḣ = 2 r·u`` of the barrier are
-    functions of these three."""
-    c, s = xp.cos(x[2]), xp.sin(x[2])
+    functions of these three. ``c, s``: the heading's cosine and sine (computed once by the caller)."""
     r0 = obstacle[0] - (x[0] + BARRIER_OFFSET * c)
     r1 = obstacle[1] - (x[1] + BARRIER_OFFSET * s)
     u0 = obstacle[2] - (x[5] - BARRIER_OFFSET * x[7] * s)
