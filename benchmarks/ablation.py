@@ -90,6 +90,9 @@ ROWS: dict[str, list[str]] = {
     # (the same ranking as the DAgger model's): the GPC returns to the reference sooner after an encounter
     # (benchmarks/results/gain.md)
     "gains": ["gpc.gains=[1.0,1.1,1.2,1.3,1.4,1.5]"],
+    # session 22: the obstacle as the barrier safety filter sees it, 3 more GP inputs (d = 45; the default since,
+    # adopted on the judge set of benchmarks/results/barrier_features.md); the override names it, the row is the default
+    "barrier_features": ["gp.features.barrier=true"],
 }
 
 # provenance of finished rows whose runs predate a column (their cells stay empty, never filled in)
