@@ -115,7 +115,9 @@ def test_two_devices_give_the_same_data_at_another_horizon_and_an_odd_batch(tmp_
     # a pool of exactly as many threads as devices, the condition of the deadlock: the fix must not lean on the
     # extra pool thread gpcjax/__init__ adds (PJRT_NPROC), only on the solver's LAPACK-free linear algebra
     env["PJRT_NPROC"] = "2"
-    subprocess.run([sys.executable, "-c", code], check=True, env=env, timeout=240)
+    # the timeout turns the deadlock (0 % CPU, forever) into a failure; a healthy subprocess ran past the 240 s this
+    # bound used to be while two sweep jobs shared the 2 cores (session 23), so it is generous
+    subprocess.run([sys.executable, "-c", code], check=True, env=env, timeout=900)
     assert ds.x.shape == (9, 12, 10)
     np.testing.assert_allclose(np.load(tmp_path / "x.npy"), ds.x, rtol=0, atol=1e-12)
     np.testing.assert_allclose(np.load(tmp_path / "tau.npy"), ds.tau, rtol=0, atol=1e-12)
