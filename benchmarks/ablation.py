@@ -196,6 +196,18 @@ NOTES = {
     "collisions 12 vs 11 summed over the six; on the training environments 13 vs 7). Held out (not used): env "
     "1.115 / 1.042 / 0.995 (was 1.138 / 1.069 / 1.053), p90 1.86 / 1.41 / 1.56 (2.03 / 1.48 / 1.73), collisions "
     "0 / 0 / 1 (the same); trajectory 1.242 / 1.151 / 1.016 (1.242 / 1.149 / 1.042), collisions 0 / 0 / 0",
+    "barrier_features": (
+        "session 23: sweep jobs at commit 40e0341, two at a time on the 2 cores (seeds 0 and 1 beside the test suite), "
+        "every fit from nothing; every number equals session 22's standalone default runs and the cells of "
+        "`barrier_features.md` (adopted there on the judge set: 2 collisions against 6, median of medians 1.049 against"
+        " 1.054). Chosen models / gains: env 4 / 1.5, 4 / 1.4, 2 / 1.3; trajectory 2 / 1.5, 3 / 1.5, 2 / 1.5 (seeds 0 /"
+        " 1 / 2). Held out per seed: env 1.085 / 1.059 / 1.107, p90 1.51 / 1.39 / 2.29, collisions 0 / 0 / 1 (seed 2 "
+        "closest 0.070 m); trajectory 1.088 / 1.075 / 1.057, p90 2.87 / 1.21 / 1.72, collisions 0 / 0 / 0. Job wall "
+        "times 1,404.5 s (seed 2, alone but beside three Table III runs) and more for seeds 0-1 (beside the suite): not"
+        " a timing. The rows above it ran on earlier VMs whose fits differ in the last bits (session 20: the `gains` "
+        "row's default redrawn on this VM gave env 1.093 / 1.084 / 0.997 and trajectory 1.204 / 1.168 / 1.128): compare"
+        " across rows by their spread, not digit by digit"
+    ),
     "encounter_m1024": "stopped before any seed finished: the first fit alone took 1744 s (4 jobs on 2 cores), "
     "over the default run's 15-minute budget",
 }
