@@ -93,6 +93,17 @@ ROWS: dict[str, list[str]] = {
     # session 22: the obstacle as the barrier safety filter sees it, 3 more GP inputs (d = 45; the default since,
     # adopted on the judge set of benchmarks/results/barrier_features.md); the override names it, the row is the default
     "barrier_features": ["gp.features.barrier=true"],
+    # session 23: the paper's GPC on today's code, as close as this package comes to it: no DAgger, gain 1, the RBF
+    # kernel, the paper's inputs (state and reference preview, d = 24: every feature block beyond them off); still
+    # the SGPR (m = 512, inducing inputs learnt) for the exact GP. The row `paper_offpolicy` ran at c9cabff
+    "paper_today": [
+        "gpc.dagger_rounds=0",
+        "gpc.gains=[1.0]",
+        "gp.kernel=rbf",
+        "gp.features.encounter=false",
+        "gp.features.cpa=false",
+        "gp.features.barrier=false",
+    ],
 }
 
 # provenance of finished rows whose runs predate a column (their cells stay empty, never filled in)
