@@ -219,6 +219,15 @@ NOTES = {
         "row's default redrawn on this VM gave env 1.093 / 1.084 / 0.997 and trajectory 1.204 / 1.168 / 1.128): compare"
         " across rows by their spread, not digit by digit"
     ),
+    "paper_today": (
+        "session 23: sweep jobs at commit fcaf7e1, two at a time on the 2 cores, alone; the paper's GPC on today's code"
+        " (first fit only, d = 24, RBF, gain 1). Held out per seed (0 / 1 / 2): env 2.713 / 1.272 / 1.804, p90 7.09 / "
+        "8.24 / 7.18, collisions 8 / 7 / 8; trajectory 1.835 / 2.519 / 1.670, p90 13.45 / 5.12 / 9.48, collisions 6 / 4"
+        " / 10 (closest 0.023-0.081 m). The paper's supervisor at the default share (gpc.switch_quantile=0.91): medians"
+        " 0.940-1.111, GPC share 0.900-0.918, one collision (seed 0, trajectory split); the look-ahead supervisor "
+        "0.986-1.085, no collision. Against the default (row barrier_features): every GPC-alone median 1.27-2.71 "
+        "against 1.06-1.11, 43 collisions against 1"
+    ),
     "encounter_m1024": "stopped before any seed finished: the first fit alone took 1744 s (4 jobs on 2 cores), "
     "over the default run's 15-minute budget",
 }
