@@ -2,8 +2,9 @@
 
 Found in session 23: the mean-only decision through the barrier safety filter, compiled into one call
 (``compile_decide(..., packed=True, safety=...)``), took ~3x the unfiltered decision, although the filter alone is a
-few µs of arithmetic. The scheduler orders the program's small fused kernels for concurrency, and on a 2-core CPU
-the hand-offs between XLA's threads cost more than the kernels. The setting is per process
+few µs of arithmetic. With XLA:CPU's concurrency-optimized scheduler off it takes less than twice the unfiltered call
+(presumably the scheduler's concurrent order of the program's many small fused kernels costs more in hand-offs
+between XLA's threads than it saves on 2 cores; not traced). The setting is per process
 (``XLA_FLAGS=--xla_cpu_enable_concurrency_optimized_scheduler=false``; passed as a compile option to one
 ``Lowered.compile`` it changed nothing, measured), so each setting runs in its own child process, the two
 alternating ``--repeats`` times, so that a shared machine's drift falls on both alike.
