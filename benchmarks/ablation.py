@@ -330,7 +330,67 @@ def collect() -> list[str]:
             cells.append(f"{np.median(vals):.3g} [{min(vals):.3g}–{max(vals):.3g}]" if vals else "—")
         lines.append("| " + " | ".join(cells) + " |")
     notes = [f"- `{name}`: {text}" for name, text in NOTES.items()]
-    return lines + (["", "Notes:", "", *notes] if notes else [])
+    return lines + (["", "Notes:", "", *notes] if notes else []) + per_seed_section()
+
+
+PER_SEED = "## Per seed and split"
+PER_SEED_HEADER = [
+    "| seed | split | GPC alone median / p90 / collisions (closest m) | paper's supervisor median / GPC share / "
+    "collisions | look-ahead median / share / collisions |",
+    "|---|---|---|---|---|",
+]
+
+
+def per_seed_rows(ms: list[tuple[str, dict]]) -> list[str]:
+    """Table rows, one per (seed, split) of a row's finished jobs ``(seed, metrics)``."""
+    out = []
+    for seed, m in sorted(ms):
+        for sec, split in (("closed_loop", "env"), ("closed_loop_trajectory", "trajectory")):
+            c = m.get(sec)
+            if c is None:
+                continue
+
+            def trio(median: str, second: str, collisions: str, c=c) -> str:  # "median / share or p90 / collisions"
+                return " / ".join([f"{c[median]:.3f}", f"{c[second]:.3g}", str(c[collisions])]) if median in c else "—"
+
+            gpc = trio("cost_ratio_median", "cost_ratio_p90", "gpc_collisions")
+            gpc += f" ({c['gpc_min_obstacle_distance']:.3f})"
+            sup = trio("supervised_cost_ratio_median", "supervised_gpc_share", "supervised_collisions")
+            la = trio("lookahead_cost_ratio_median", "lookahead_gpc_share", "lookahead_collisions")
+            out.append(f"| {seed} | {split} | {gpc} | {sup} | {la} |")
+    return out
+
+
+def previous_per_seed() -> dict[str, list[str]]:
+    """The committed per-seed tables by row name (kept for rows whose runs are not in this checkout)."""
+    if not OUT.exists() or PER_SEED not in OUT.read_text():
+        return {}
+    blocks, name = {}, None
+    for line in OUT.read_text().split(PER_SEED, 1)[1].splitlines():
+        if line.startswith("### "):
+            name = line[4:].strip().strip("`")
+            blocks[name] = []
+        elif name is not None and line.startswith("| ") and not line.startswith("| seed |"):
+            blocks[name].append(line)
+    return blocks
+
+
+def per_seed_section() -> list[str]:
+    """Per (seed, split) cells of every row with runs here (since session 23; earlier rows kept only their medians)."""
+    earlier = previous_per_seed()
+    out = []
+    for name in ROWS:
+        ms = []
+        for p in sorted((RUNS / name).glob("*/metrics.json")):
+            m = json.loads(p.read_text())
+            if "closed_loop" in m and "seed=" in p.parent.name:
+                ms.append((int(p.parent.name.split("seed=")[1].split(",")[0]), m))
+        rows = per_seed_rows(ms) if ms else earlier.get(name, [])
+        if rows:
+            out += ["", f"### `{name}`", "", *PER_SEED_HEADER, *rows]
+    return (
+        ["", PER_SEED, "", "Held out; closest = the GPC alone's smallest robot–obstacle distance.", *out] if out else []
+    )
 
 
 def main(argv: list[str] | None = None) -> None:
