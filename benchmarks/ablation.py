@@ -316,10 +316,9 @@ def collect() -> list[str]:
         "|" + "---|" * (3 + len(COLUMNS)),
     ]
     earlier = previous_rows()
+    runs = {name: finished_jobs(name) for name in ROWS}
     for name, ov in ROWS.items():
-        jobs = sorted((RUNS / name).glob("*/metrics.json"))
-        ms = [json.loads(p.read_text()) for p in jobs]
-        ms = [m for m in ms if "closed_loop" in m]
+        ms = [m for _, m in runs[name]]
         if not ms:
             if name in earlier:  # measured in an earlier checkout whose runs are not here
                 lines.append("| " + " | ".join(earlier[name]) + " |")
@@ -330,7 +329,19 @@ def collect() -> list[str]:
             cells.append(f"{np.median(vals):.3g} [{min(vals):.3g}–{max(vals):.3g}]" if vals else "—")
         lines.append("| " + " | ".join(cells) + " |")
     notes = [f"- `{name}`: {text}" for name, text in NOTES.items()]
-    return lines + (["", "Notes:", "", *notes] if notes else []) + per_seed_section()
+    return lines + (["", "Notes:", "", *notes] if notes else []) + per_seed_section(runs)
+
+
+def finished_jobs(name: str) -> list[tuple[str, dict]]:
+    """``(seed, metrics)`` of the row's jobs in this checkout that got as far as a closed loop; the seed as the job
+    folder's name says it (``...seed=S``), else the folder's name."""
+    out = []
+    for p in sorted((RUNS / name).glob("*/metrics.json")):
+        m = json.loads(p.read_text())
+        if "closed_loop" in m:
+            job = p.parent.name
+            out.append((job.split("seed=")[1].split(",")[0] if "seed=" in job else job, m))
+    return out
 
 
 PER_SEED = "## Per seed and split"
@@ -344,7 +355,7 @@ PER_SEED_HEADER = [
 def per_seed_rows(ms: list[tuple[str, dict]]) -> list[str]:
     """Table rows, one per (seed, split) of a row's finished jobs ``(seed, metrics)``."""
     out = []
-    for seed, m in sorted(ms):
+    for seed, m in sorted(ms, key=lambda sm: sm[0]):
         for sec, split in (("closed_loop", "env"), ("closed_loop_trajectory", "trajectory")):
             c = m.get(sec)
             if c is None:
@@ -363,10 +374,11 @@ def per_seed_rows(ms: list[tuple[str, dict]]) -> list[str]:
 
 def previous_per_seed() -> dict[str, list[str]]:
     """The committed per-seed tables by row name (kept for rows whose runs are not in this checkout)."""
-    if not OUT.exists() or PER_SEED not in OUT.read_text():
+    text = OUT.read_text() if OUT.exists() else ""
+    if PER_SEED not in text:
         return {}
     blocks, name = {}, None
-    for line in OUT.read_text().split(PER_SEED, 1)[1].splitlines():
+    for line in text.split(PER_SEED, 1)[1].splitlines():
         if line.startswith("### "):
             name = line[4:].strip().strip("`")
             blocks[name] = []
@@ -375,17 +387,13 @@ def previous_per_seed() -> dict[str, list[str]]:
     return blocks
 
 
-def per_seed_section() -> list[str]:
-    """Per (seed, split) cells of every row with runs here (since session 23; earlier rows kept only their medians)."""
+def per_seed_section(runs: dict[str, list[tuple[str, dict]]]) -> list[str]:
+    """Per (seed, split) cells of every row with runs here (:func:`finished_jobs` of each row; since session 23,
+    earlier rows kept only their medians)."""
     earlier = previous_per_seed()
     out = []
     for name in ROWS:
-        ms = []
-        for p in sorted((RUNS / name).glob("*/metrics.json")):
-            m = json.loads(p.read_text())
-            if "closed_loop" in m and "seed=" in p.parent.name:
-                ms.append((int(p.parent.name.split("seed=")[1].split(",")[0]), m))
-        rows = per_seed_rows(ms) if ms else earlier.get(name, [])
+        rows = per_seed_rows(runs[name]) if runs[name] else earlier.get(name, [])
         if rows:
             out += ["", f"### `{name}`", "", *PER_SEED_HEADER, *rows]
     return (
