@@ -50,7 +50,7 @@ ROWS: dict[str, list[str]] = {
     "encounter_matern52_q90": ["gp.features.encounter=true", "gp.kernel=matern52", "gpc.switch_quantile=0.9"],
     "encounter_matern32_q90": ["gp.features.encounter=true", "gp.kernel=matern32", "gpc.switch_quantile=0.9"],
     # the expert itself: 20 Gauss-Newton iterations per step match SLSQP in closed loop (median 1.0006
-    # over 8 encounters, `benchmarks/results/expert_h10_i8-20_rdu0_encounter.md`; 8 iterations: 1.017)
+    # over 8 encounters, `studies/expert/expert_h10_i8-20_rdu0_encounter.md`; 8 iterations: 1.017)
     "encounter_iters20_q90": ["gp.features.encounter=true", "mpc.iters=20", "gpc.switch_quantile=0.9"],
     # the defaults before session 8 (Matérn-5/2, encounter features, α = 0, DAgger labels every state),
     # BLAS threads pinned: the reference row for the next
@@ -65,7 +65,7 @@ ROWS: dict[str, list[str]] = {
     "cpa": ["gp.features.cpa=true"],
     # the expert's collision term (eq:jc) less steep: k = 6 / 10 per metre instead of 20, so the MPC
     # feels the obstacle from farther away and evades earlier and more gently (the closed loops of
-    # both controllers are scored with the same cost; `benchmarks/collision_steepness.py` scores the
+    # both controllers are scored with the same cost; `studies/expert/collision_steepness.py` scores the
     # experts under the k = 20 cost too)
     "k6": ["cost.k=6"],
     "k10": ["cost.k=10"],
@@ -80,7 +80,7 @@ ROWS: dict[str, list[str]] = {
     "frozen_z": ["gp.learn_inducing=false"],
     # ML-II on a subset twice as large in fewer first-fit steps (the same first-fit time): 512 learnt inducing
     # inputs per torque overfit 6,000 points (seed 0's first fit: bound per point -0.46 on its subset, -0.94 on
-    # all 28,800 training states; 100 steps on 12,000: -0.58 and -0.68; benchmarks/results/budgets.md)
+    # all 28,800 training states; 100 steps on 12,000: -0.58 and -0.68; studies/imitation/budgets.md)
     "subset12k": ["gp.steps=100", "gp.hyper_subset=12000"],
     # the default since session 15: a fourth DAgger round, and the GPC the model of the first fit and the four
     # refits whose GPC alone collides least on validation environments (the training pairs in a modified
@@ -88,10 +88,10 @@ ROWS: dict[str, list[str]] = {
     "dagger4_select": ["gpc.dagger_rounds=4", "gpc.dagger_select=validation"],
     # session 16: the GPC's output gain, of 1.0 ... 1.5, whose GPC alone does best on the validation environments
     # (the same ranking as the DAgger model's): the GPC returns to the reference sooner after an encounter
-    # (benchmarks/results/gain.md)
+    # (studies/gain/gain.md)
     "gains": ["gpc.gains=[1.0,1.1,1.2,1.3,1.4,1.5]"],
     # session 22: the obstacle as the barrier safety filter sees it, 3 more GP inputs (d = 45; the default since,
-    # adopted on the judge set of benchmarks/results/barrier_features.md); the override names it, the row is the default
+    # adopted on the judge set of studies/barrier/barrier_features.md); the override names it, the row is the default
     "barrier_features": ["gp.features.barrier=true"],
     # session 23: the paper's GPC on today's code, as close as this package comes to it: no DAgger, gain 1, the RBF
     # kernel, the paper's inputs (state and reference preview, d = 24: every feature block beyond them off); still
@@ -125,7 +125,7 @@ NOTES = {
     "pins the count to the cores (`GPCJAX_BLAS_THREADS`), so sweep jobs equal standalone runs; every row of "
     "this table ran as sweep jobs with 1 BLAS thread",
     "encounter_matern32_q90": "run at commit 7bf5b00; seed 2 not run: seeds 0 and 1 had the worst p90 and the most "
-    "collisions of the kernels (in sample it was the best: `benchmarks/results/insample.md`)",
+    "collisions of the kernels (in sample it was the best: `studies/imitation/insample.md`)",
     "encounter_iters20_q90": "run at commit 018fef3; seed 2 not run (session time): seeds 0 and 1 were not better "
     "than `encounter` (more trajectory-split collisions)",
     "dagger_all": "session 8: standalone runs (seed 0: `runs/s7_standalone` of session 7, same code path; seeds 1, 2 "
@@ -203,7 +203,7 @@ NOTES = {
     "at the same commit, side by side on the 2 cores. The models are `dagger4_select`'s to the digit (the DAgger "
     "rows of every seed and split repeat: first fit, rounds, validation scores, choice); then the output gain chosen "
     "on the validation environments: env 1.3 / 1.3 / 1.5, trajectory 1.0 / 1.5 / 1.5 (seeds 0 / 1 / 2). Adopted as "
-    "the default on the independent judge set of `benchmarks/results/gain.md` (medians of medians 1.061 vs 1.084, "
+    "the default on the independent judge set of `studies/gain/gain.md` (medians of medians 1.061 vs 1.084, "
     "collisions 12 vs 11 summed over the six; on the training environments 13 vs 7). Held out (not used): env "
     "1.115 / 1.042 / 0.995 (was 1.138 / 1.069 / 1.053), p90 1.86 / 1.41 / 1.56 (2.03 / 1.48 / 1.73), collisions "
     "0 / 0 / 1 (the same); trajectory 1.242 / 1.151 / 1.016 (1.242 / 1.149 / 1.042), collisions 0 / 0 / 0",

@@ -49,7 +49,7 @@ class BarrierParams(NamedTuple):
     of γ ∈ {2, 4, 8} × R ∈ {0.4, 0.5}, the setting with the fewest collisions, then the lowest median
     cost ratio, of the pipeline's GPC through the filter on the *select* environments of seeds 0–2 and
     both splits; on an independent *judge* set it collided 0 times where the GPC alone collided 6,
-    at the same median of medians (``benchmarks/results/barrier.md``).
+    at the same median of medians (``studies/barrier/barrier.md``).
 
     Attributes:
         radius: ``R``, the barrier's radius about the obstacle's centre for the look-ahead point.

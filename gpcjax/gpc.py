@@ -74,7 +74,7 @@ class GPCParams:
     :func:`gpcjax.scenarios.modified` with seed ``validation_seed`` — new geometry from training
     pairs only, so a choice made there never sees a held-out environment. The defaults, 4 rounds and
     ``validation``, were chosen on a second, independent set of such environments over seeds 0–2 and
-    both splits (``benchmarks/results/dagger_select_env.md`` / ``_trajectory.md``: 11 collisions in all
+    both splits (``studies/dagger_select/dagger_select_env.md`` / ``_trajectory.md``: 11 collisions in all
     there, 3 rounds and the last model 19). ``gains``: output gains of the GPC; with more than one,
     the GP that DAgger produced (or the first fit) gets the gain, of these, whose GPC alone
     ``clip(gain · μ)`` does best on the validation environments (the ranking of ``dagger_select``:
@@ -99,9 +99,9 @@ class GPCParams:
     rule (0: not evaluated); ``lookahead_cost``: what it checks ahead (:data:`LOOKAHEAD_COSTS`):
     the ``running`` cost ``J_x + J_c`` or the ``collision`` term ``J_c`` alone (the default, chosen
     on the training environments: the same safety and cost at a larger GPC share,
-    ``benchmarks/results/supervisors.md``). ``switch_quantile``: if set (default 0.91: the smallest of
+    ``studies/supervisors/supervisors.md``). ``switch_quantile``: if set (default 0.91: the smallest of
     0.9 / 0.91 / 0.92 whose GPC share on the training environments' supervised closed loops is at
-    least 0.9 for seeds 0–2, ``benchmarks/results/supervisors_quantile.md``; ``None``: α =
+    least 0.9 for seeds 0–2, ``studies/supervisors/supervisors_quantile.md``; ``None``: α =
     ``alpha``, the paper's rule as stated), α is not taken from ``alpha`` but derived from the
     training data (:func:`switch_alpha`): the threshold ``μ_m − α σ_m`` becomes the
     ``switch_quantile``-quantile of the MPC's running costs there. ``barrier``: also evaluate the

@@ -214,7 +214,7 @@ def test_gpc_imitates_the_mpc_in_sample_through_the_encounter():
     environments alone, stays within a few per cent of the MPC's closed-loop cost in most of
     them and collides in none. A broken label alignment, feature or torque convention breaks it.
     (Measured: ratios 1.0007-1.02 in four environments, 1.13 and 1.74 in the other two; with a
-    Matérn kernel every one of the six stays within 1.07: ``benchmarks/insample.py``.)"""
+    Matérn kernel every one of the six stays within 1.07: ``studies/imitation/insample.py``.)"""
     r = in_sample("rbf")
     assert not r["mpc_collision"].any()
     ratio = r["ratio"]

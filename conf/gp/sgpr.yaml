@@ -1,7 +1,7 @@
 # The GP controller (sec:gp, eq:rbf). kind: exact | sgpr; kernel: rbf | matern32 | matern52 | rq
 kind: sgpr
 kernel: matern52          # the paper's is rbf; Matérn-5/2 chosen in benchmarks/results/ablation.md (3 seeds,
-                          #   both splits) after benchmarks/results/insample.md and a higher ML-II objective
+                          #   both splits) after studies/imitation/insample.md and a higher ML-II objective
 mean: zero                # zero (the paper) | linear: explicit basis (x, 1), the GP on its residuals
 n_inducing: 512
 inducing_init: kmeans     # kmeans | farthest
@@ -28,4 +28,4 @@ features:
                           #   benchmarks/results/ablation.md (row cpa: fewer DAgger training collisions)
   barrier: true           # + the obstacle seen from the safety filter's look-ahead point (gpcjax.barrier):
                           #   proximity weight, weighted radial and transverse rates (3; d = 45); chosen in
-                          #   benchmarks/results/barrier_features.md (judge: 2 collisions against 6, same median)
+                          #   studies/barrier/barrier_features.md (judge: 2 collisions against 6, same median)

@@ -29,7 +29,7 @@ dagger_barrier: false     # DAgger's rollouts driven by the GPC through the barr
 barrier: true             # also evaluate the GPC through the control-barrier safety filter (gpcjax.barrier;
                           #   beyond the paper, reported beside the GPC alone: closed_loop.barrier_*)
 barrier_radius: 0.4       # R (m): the look-ahead point kept outside R of the obstacle; null: cost.r_th
-                          #   (R and gamma chosen on the select environments: benchmarks/results/barrier.md;
+                          #   (R and gamma chosen on the select environments: studies/barrier/barrier.md;
                           #   R - l = 0.3 is the collision radius itself: 0.5 leaves a 0.1 m margin)
 barrier_offset: 0.1       # l (m): the look-ahead point ahead of the axle (the axle stays R - l away)
 barrier_gamma: 8.0        # gamma (1/s): psi1 = dh + gamma h, psi2 = dpsi1 + gamma psi1 >= 0

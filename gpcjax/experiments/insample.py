@@ -6,7 +6,7 @@ decisions; then the GPC alone drives the same environments from the same initial
 is left of the GPC/MPC cost gap is the learner's own limit: its kernel, its features, and the
 closed loop's amplification of small torque errors through the encounter.
 
-Used by the regression guard in ``tests/test_gpc.py`` and by ``benchmarks/insample.py`` (the
+Used by the regression guard in ``tests/test_gpc.py`` and by ``studies/imitation/insample.py`` (the
 kernels compared).
 """
 

@@ -53,7 +53,7 @@ class FitConfig:
             *focus* rows that the caller marks (``fit(..., focus=mask)``), the rest among the
             others; 0 (default): all m over every row. The experiments mark the states with the
             obstacle within ``focus_radius`` metres of the robot: the encounter states, 30 % of
-            the data but where the torque changes fastest (``benchmarks/imitation.py``).
+            the data but where the torque changes fastest (``studies/imitation/imitation.py``).
         focus_radius: metres; read by the callers that build the focus mask, not by :func:`fit`.
     """
 
