@@ -30,7 +30,7 @@ import gpcjax  # noqa: F401
 from gpcjax import dataset, scenarios
 from gpcjax.cost import CostParams
 from gpcjax.dynamics import DDMRParams
-from gpcjax.experiments.closed_loop import gp_accuracy, split_rows
+from gpcjax.experiments.training import gp_accuracy, split_rows
 from gpcjax.features import FeatureSpec
 from gpcjax.gp import fit as gpfit
 from gpcjax.mpc import MPCParams

@@ -41,7 +41,7 @@ import gpcjax  # noqa: F401
 from gpcjax import barrier, controller, dataset, gpc, mpc, scenarios, sim
 from gpcjax.cost import CostParams
 from gpcjax.dynamics import DDMRParams
-from gpcjax.experiments.closed_loop import split_rows
+from gpcjax.experiments.training import split_rows
 from gpcjax.experiments.timing import time_decider, time_policy, time_slsqp
 from gpcjax.features import FeatureSpec
 from gpcjax.gp import checkpoint

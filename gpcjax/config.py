@@ -217,7 +217,7 @@ def parse_mpc(section: Mapping[str, Any] | None, dt: float, tau_max: float):
 
 def parse_gp(section: Mapping[str, Any] | None):
     from gpcjax.features import FRAMES, FeatureSpec
-    from gpcjax.gp.fit import KINDS, MEANS, FitConfig
+    from gpcjax.gp.fit import KINDS, FitConfig
     from gpcjax.gp.kernels import KERNELS
 
     section = dict(section or {})
@@ -240,7 +240,6 @@ def parse_gp(section: Mapping[str, Any] | None):
         {
             "kind": one_of(*KINDS),
             "kernel": one_of(*KERNELS),
-            "mean": one_of(*MEANS),
             "n_inducing": positive,
             "inducing_init": one_of("kmeans", "farthest"),
             "optimizer": one_of("adam", "lbfgs"),
@@ -249,8 +248,6 @@ def parse_gp(section: Mapping[str, Any] | None):
             "max_exact": positive,
             "hyper_subset": lambda v: None if v is None or v > 0 else "must be > 0 or null",
             "refine_steps": nonnegative,
-            "focus_share": lambda v: None if 0 <= v <= 1 else "must be in [0, 1]",
-            "focus_radius": positive,
         },
     )
     return cfg, feat
@@ -258,7 +255,7 @@ def parse_gp(section: Mapping[str, Any] | None):
 
 def parse_gpc(section: Mapping[str, Any] | None):
     from gpcjax.controller import VARIANCE_PATHS
-    from gpcjax.gpc import DAGGER_INDUCING, DAGGER_KEEP, DAGGER_SELECT, LOOKAHEAD_COSTS, GPCParams
+    from gpcjax.gpc import DAGGER_KEEP, DAGGER_SELECT, LOOKAHEAD_COSTS, GPCParams
 
     p = build(
         GPCParams,
@@ -276,12 +273,8 @@ def parse_gpc(section: Mapping[str, Any] | None):
             "dagger_rounds": nonnegative,
             "dagger_steps": positive,
             "dagger_keep": one_of(*DAGGER_KEEP),
-            "dagger_inducing": one_of(*DAGGER_INDUCING),
             "dagger_select": one_of(*DAGGER_SELECT),
             "gains": lambda v: None if v and min(v) > 0 else "needs one or more gains > 0",
-            "dagger_gain": lambda v: None if v > 0 else "must be > 0",
-            "final_extra_inducing": nonnegative,
-            "augment_seeds": lambda v: None if len(set(v)) == len(v) else "the seeds must differ",
             "lookahead_cost": one_of(*LOOKAHEAD_COSTS),
             "barrier_radius": lambda v: None if v is None or v > 0 else "must be > 0 or null (the cost's r_th)",
             "barrier_offset": nonnegative,
@@ -289,11 +282,6 @@ def parse_gpc(section: Mapping[str, Any] | None):
             "second_split": lambda v: None if v in (None, "env", "trajectory") else "must be env, trajectory or null",
         },
     )
-    if p.validation_seed in p.augment_seeds:
-        raise ConfigError(
-            f"gpc.augment_seeds: {list(p.augment_seeds)} contains gpc.validation_seed={p.validation_seed}: the "
-            "validation environments would be training data"
-        )
     if p.barrier_radius is not None and p.barrier_offset >= p.barrier_radius:
         raise ConfigError(
             f"gpc.barrier_offset: {p.barrier_offset!r} must be below gpc.barrier_radius={p.barrier_radius!r} "

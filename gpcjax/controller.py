@@ -74,9 +74,6 @@ class Controller:
         prior: (o,) kernel variance σ_f². noise: (o,) noise variance σ². alpha: (o,) RQ shape.
         Wv: the variance term: (o, m, m) ``W`` in float64 (``exact``), or ``V`` with
             ``W ≈ V Vᵀ``: (o, m, m) in float32 (``float32``), (o, m, r) (``lowrank``).
-        lin: (o, d+1) the GP's linear prior mean (``gpcjax.gp.fit.FitConfig.mean``) as
-            coefficients of the raw features and a constant, or ``None`` for the paper's zero mean (no terms to
-            evaluate: two XLA ops of a decision, ~0.9 µs of ~19 µs here).
         spec: the features. tau_max: the torque bound. kernel: the kernel name.
         variance: one of :data:`VARIANCE_PATHS`.
     """
@@ -94,7 +91,6 @@ class Controller:
     noise: Array
     alpha: Array
     Wv: Array
-    lin: Array | None
     spec: features.FeatureSpec
     tau_max: float
     kernel: str
@@ -152,11 +148,6 @@ def from_model(
         Wv = jnp.asarray(_lowrank_factor(model, kp, W, W.shape[1]), dtype=jnp.float32)
     else:
         Wv = jnp.asarray(_lowrank_factor(model, kp, W, rank))
-    lin = None
-    if model.mean is not None:  # β·(f − μ)/s + β₀ = (β/s)·f + (β₀ − β·μ/s)
-        beta = np.asarray(model.mean)
-        coef = beta[:, :-1] / x_std
-        lin = jnp.asarray(np.concatenate([coef, (beta[:, -1] - coef @ x_mean)[:, None]], axis=1))
     return Controller(
         x_mean=jnp.asarray(x_mean),
         x_std=jnp.asarray(x_std),
@@ -171,7 +162,6 @@ def from_model(
         noise=jnp.asarray(noise),
         alpha=jnp.asarray(kp.alpha),
         Wv=Wv,
-        lin=lin,
         spec=spec,
         tau_max=float(tau_max),
         kernel=model.config.kernel,
@@ -241,8 +231,6 @@ def predict(c: Controller, f: Array, with_variance: bool = True) -> tuple[Array,
     in N·m and (N·m)², at one raw feature vector ``f`` (d,)."""
     k = kernel_vector(c, f)
     mean = jnp.sum(k * c.w, axis=-1).astype(f.dtype)
-    if c.lin is not None:
-        mean = mean + c.lin[:, :-1] @ f + c.lin[:, -1]
     mean = mean * c.y_std + c.y_mean
     if not with_variance:
         return mean, None
@@ -250,100 +238,16 @@ def predict(c: Controller, f: Array, with_variance: bool = True) -> tuple[Array,
     return mean, var * c.y_std**2
 
 
-def decide(c: Controller | Gated, x: Array, ref_rows: Array, obstacle: Array, with_variance: bool = True):
+def decide(c: Controller, x: Array, ref_rows: Array, obstacle: Array, with_variance: bool = True):
     """One GPC decision: ``(tau (2,), variance (2,) or None)`` from the robot state ``x`` (10,),
-    the reference rows from now on ``ref_rows`` (P+1, 8) and the obstacle state (4,). A
-    :class:`Gated` controller blends its two GPs by the robot–obstacle distance."""
+    the reference rows from now on ``ref_rows`` (P+1, 8) and the obstacle state (4,)."""
     f = features.features(c.spec, x, ref_rows, obstacle)
-    if isinstance(c, Gated):
-        mean, var = predict_gated(c, f, jnp.linalg.norm(x[:2] - obstacle[:2]), with_variance)
-    else:
-        mean, var = predict(c, f, with_variance)
+    mean, var = predict(c, f, with_variance)
     return jnp.clip(mean, -c.tau_max, c.tau_max), var
 
 
-# --------------------------------------------------------------------------- gated by proximity
-
-
-@dataclasses.dataclass(frozen=True)
-class Gated:
-    """Two controllers on the same features, blended by the robot–obstacle distance ``d`` (a
-    pytree; ``radius`` and ``width`` static): ``far`` is fitted on every state, ``near`` on the
-    encounter states alone (``d < radius + width``), with its own length scales and noise, so the
-    sharp evasive torques are not smoothed to the tracking states' noise level. The mean is
-    ``(1 − g) μ_far + g μ_near`` with the compact weight :func:`gate` ``g(d)``, and the variance
-    that of the mixture, ``(1 − g) σ²_far + g σ²_near + g (1 − g) (μ_near − μ_far)²``. Where
-    ``g`` is 0 or 1 only one GP is evaluated (one branch of a ``lax.switch``; under ``vmap``
-    both are, and the unused one is discarded)."""
-
-    far: Controller
-    near: Controller
-    radius: float
-    width: float
-
-    @property
-    def spec(self) -> features.FeatureSpec:
-        return self.far.spec
-
-    @property
-    def tau_max(self) -> float:
-        return self.far.tau_max
-
-    @property
-    def input_dim(self) -> int:
-        return self.far.input_dim
-
-
-jax.tree_util.register_dataclass(Gated, data_fields=["far", "near"], meta_fields=["radius", "width"])
-
-
-def gated(far: Controller, near: Controller, radius: float, width: float) -> Gated:
-    """:class:`Gated` after checking that the two controllers fit together."""
-    if far.spec != near.spec:
-        raise ValueError(f"gated controller: the two GPs' features differ: {far.spec} vs {near.spec}")
-    if far.tau_max != near.tau_max or far.variance != near.variance:
-        raise ValueError("gated controller: the two controllers' tau_max or variance path differ")
-    if not radius > 0 or not 0 < width <= radius:
-        raise ValueError(f"gated controller: need radius > 0 and 0 < width <= radius, got {radius}, {width}")
-    return Gated(far=far, near=near, radius=float(radius), width=float(width))
-
-
-def gate(d: Array, radius: float, width: float) -> Array:
-    """Weight of the near GP at robot–obstacle distance ``d`` (m), any shape: 1 for
-    ``d ≤ radius − width``, 0 for ``d ≥ radius + width``, the smoothstep ``3s² − 2s³`` between
-    (continuous with its derivative)."""
-    s = jnp.clip((radius + width - d) / (2.0 * width), 0.0, 1.0)
-    return s * s * (3.0 - 2.0 * s)
-
-
-def predict_gated(c: Gated, f: Array, d: Array, with_variance: bool = True) -> tuple[Array, Array | None]:
-    """:func:`predict` of a :class:`Gated` controller at features ``f`` (d,) and robot–obstacle
-    distance ``d`` (scalar)."""
-    g = gate(d, c.radius, c.width)
-
-    def one(ctrl):
-        return lambda _: _as_pair(predict(ctrl, f, with_variance))
-
-    def both(_):
-        mf, vf = predict(c.far, f, with_variance)
-        mn, vn = predict(c.near, f, with_variance)
-        mean = (1.0 - g) * mf + g * mn
-        if not with_variance:
-            return mean, jnp.zeros_like(mean)
-        return mean, (1.0 - g) * vf + g * vn + g * (1.0 - g) * (mn - mf) ** 2
-
-    idx = (g > 0.0).astype(jnp.int32) + (g >= 1.0).astype(jnp.int32)
-    mean, var = jax.lax.switch(idx, [one(c.far), both, one(c.near)], None)
-    return mean, (var if with_variance else None)
-
-
-def _as_pair(mv: tuple[Array, Array | None]) -> tuple[Array, Array]:
-    mean, var = mv
-    return mean, (jnp.zeros_like(mean) if var is None else var)
-
-
 def compile_decide(
-    c: Controller | Gated,
+    c: Controller,
     with_variance: bool = True,
     ref_rows: int | None = None,
     packed: bool = False,

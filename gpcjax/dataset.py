@@ -171,13 +171,6 @@ def near_obstacle(x: np.ndarray, obstacle: np.ndarray, radius: float) -> np.ndar
     return d.reshape(-1) < radius
 
 
-def focus_rows(ds: Dataset, radius: float, envs: Sequence[int] | None = None, steps: slice | None = None) -> np.ndarray:
-    """:func:`near_obstacle` for the rows :func:`training_arrays` returns for ``envs``, ``steps``."""
-    rows = np.arange(ds.n_envs) if envs is None else np.asarray(envs)
-    sl = steps or slice(None)
-    return near_obstacle(ds.x[rows, sl], ds.obstacle[rows, sl], radius)
-
-
 # --------------------------------------------------------------------------- sharding
 
 

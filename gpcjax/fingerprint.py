@@ -32,8 +32,10 @@ GP_MODULES = (
     "gpcjax.gp.fit",
     "gpcjax.controller",
     "gpcjax.gpc",
-    "gpcjax.barrier",  # gpc.dagger_barrier: the filter drives DAgger's rollouts
-    "gpcjax.experiments.closed_loop",
+    "gpcjax.barrier",  # the barrier features' look-ahead point
+    "gpcjax.experiments.gpcache",
+    "gpcjax.experiments.loops",
+    "gpcjax.experiments.training",
 )
 
 

@@ -43,7 +43,6 @@ Array = jax.Array
 
 
 DAGGER_KEEP = ("all", "until_collision")
-DAGGER_INDUCING = ("kmeans", "previous")
 DAGGER_SELECT = ("last", "validation")
 LOOKAHEAD_COSTS = ("running", "collision")
 
@@ -63,10 +62,7 @@ class GPCParams:
     ``benchmarks/results/ablation.md``): each environment's states up to and including its first
     collision step (after it the robot
     has driven through the obstacle; those states teach nothing a good policy meets, and their
-    labels cost the sparse GP capacity). ``dagger_inducing`` (:data:`DAGGER_INDUCING`, ``sgpr``):
-    where each refit's inducing inputs start: ``kmeans``, placed anew among the aggregated
-    states, or ``previous``, the previous model's (with ``gp.learn_inducing`` the learnt ones, so
-    the optimisation of the inducing inputs goes on across rounds). ``dagger_select``
+    labels cost the sparse GP capacity). ``dagger_select``
     (:data:`DAGGER_SELECT`): which of DAgger's models becomes the GPC: ``last`` (the final refit),
     or ``validation``: the one, of the first fit and every refit, whose GPC alone collides least
     (then: lowest median GPC/MPC total-cost ratio) on *validation environments*: the training
@@ -79,22 +75,7 @@ class GPCParams:
     the GP that DAgger produced (or the first fit) gets the gain, of these, whose GPC alone
     ``clip(gain · μ)`` does best on the validation environments (the ranking of ``dagger_select``:
     fewest collisions, then lowest median cost ratio; :func:`gpcjax.gp.fit.with_output_gain`); one
-    value is applied as it is, ``[1.0]`` is the paper's GPC. ``dagger_gain``: the output gain at
-    which DAgger's GPC drives its rollouts and at which ``dagger_select`` scores its models (the
-    MPC then labels the states a *gained* controller visits; 1: the plain mean).
-    ``final_extra_inducing``: each ``sgpr`` model of DAgger (the first fit and every refit; with
-    ``dagger_select=last`` the last alone) has its posterior recomputed on all the data it was
-    trained on through its inducing inputs plus this many k-means ones, at its hyperparameters
-    (:func:`gpcjax.gp.fit.with_extra_inducing`; 0: not), *before* ``dagger_select`` scores it — the
-    choice scores the model that drives; then the gain. ``augment_seeds``: more MPC demonstrations —
-    for each seed, the MPC's closed loops on the training pairs in :func:`gpcjax.scenarios.modified`
-    with that seed (new geometry from training pairs only) join the first fit's data, and DAgger
-    drives there as well as on the training environments (its ``dagger_<r>_train_*`` metrics count
-    both); none may be ``validation_seed`` (``()``: the training environments alone).
-    ``dagger_barrier``: DAgger's GPC drives its rollouts through the barrier safety filter (the
-    ``barrier_*`` settings below; the MPC labels the states a *safe* GPC visits near the obstacle
-    instead of those of a run into it); the GPC that comes out is still the GP alone (beyond the paper).
-    ``lookahead``: steps of the
+    value is applied as it is, ``[1.0]`` is the paper's GPC. ``lookahead``: steps of the
     look-ahead supervisor (:func:`lookahead_supervisor_policy`), evaluated beside the paper's
     rule (0: not evaluated); ``lookahead_cost``: what it checks ahead (:data:`LOOKAHEAD_COSTS`):
     the ``running`` cost ``J_x + J_c`` or the ``collision`` term ``J_c`` alone (the default, chosen
@@ -123,14 +104,9 @@ class GPCParams:
     dagger_rounds: int = 4
     dagger_steps: int = 50
     dagger_keep: str = "until_collision"
-    dagger_inducing: str = "kmeans"
     dagger_select: str = "validation"
     validation_seed: int = 1000
     gains: tuple[float, ...] = (1.0, 1.1, 1.2, 1.3, 1.4, 1.5)
-    dagger_gain: float = 1.0
-    final_extra_inducing: int = 0
-    augment_seeds: tuple[int, ...] = ()
-    dagger_barrier: bool = False
     barrier: bool = True
     barrier_radius: float | None = BarrierParams().radius
     barrier_offset: float = BarrierParams().offset

@@ -92,9 +92,7 @@ class NumpyController:
         dots = (self.Zq @ f).reshape(o, m)  # both outputs in one BLAS matrix-vector product
         r2 = np.maximum(self.zq + (self.qd @ (f * f))[:, None] - 2.0 * dots, 0.0)
         k = _profile(self.kernel, r2, self.prior, self.alpha)
-        lin = getattr(self, "lin", None)  # a zero-mean GP's file has none
-        prior_mean = 0.0 if lin is None else lin[:, :-1] @ f + lin[:, -1]
-        mean = (np.sum(k * self.w, axis=1) + prior_mean) * self.y_std + self.y_mean
+        mean = np.sum(k * self.w, axis=1) * self.y_std + self.y_mean
         if not with_variance:
             return mean, None
         if self.variance == "exact":

@@ -8,7 +8,7 @@ import pytest
 
 from gpcjax import features, gpc
 from gpcjax.config import ConfigError, parse
-from gpcjax.experiments import closed_loop as CL
+from gpcjax.experiments import gpcache as CL
 from gpcjax.gp import fit as gpfit
 
 FEAT = features.FeatureSpec()
@@ -26,19 +26,11 @@ def test_every_ingredient_changes_the_key():
         "rows": CL.dagger_material(rp, "ds1", [0, 1, 3], CFG, FEAT, gp),
         "fit": CL.dagger_material(rp, "ds1", [0, 1, 2], replace(CFG, n_inducing=256), FEAT, gp),
         "features": CL.dagger_material(rp, "ds1", [0, 1, 2], CFG, FEAT._replace(encounter=not FEAT.encounter), gp),
-        "mean": CL.dagger_material(rp, "ds1", [0, 1, 2], replace(CFG, mean="linear"), FEAT, gp),
         "DAgger rounds": CL.dagger_material(rp, "ds1", [0, 1, 2], CFG, FEAT, replace(gp, dagger_rounds=2)),
         "DAgger steps": CL.dagger_material(rp, "ds1", [0, 1, 2], CFG, FEAT, replace(gp, dagger_steps=20)),
         "DAgger keep": CL.dagger_material(rp, "ds1", [0, 1, 2], CFG, FEAT, replace(gp, dagger_keep="all")),
-        "DAgger inducing": CL.dagger_material(rp, "ds1", [0, 1, 2], CFG, FEAT, replace(gp, dagger_inducing="previous")),
         "DAgger select": CL.dagger_material(rp, "ds1", [0, 1, 2], CFG, FEAT, replace(gp, dagger_select="last")),
-        "final posterior": CL.dagger_material(rp, "ds1", [0, 1, 2], CFG, FEAT, replace(gp, final_extra_inducing=256)),
-        "DAgger gain": CL.dagger_material(rp, "ds1", [0, 1, 2], CFG, FEAT, replace(gp, dagger_gain=1.4)),
         "validation seed": CL.dagger_material(rp, "ds1", [0, 1, 2], CFG, FEAT, replace(gp, validation_seed=7)),
-        "DAgger barrier": CL.dagger_material(rp, "ds1", [0, 1, 2], CFG, FEAT, replace(gp, dagger_barrier=True)),
-        "DAgger barrier R": CL.dagger_material(
-            rp, "ds1", [0, 1, 2], CFG, FEAT, replace(gp, dagger_barrier=True, barrier_radius=0.5)
-        ),
         "labelling MPC": CL.dagger_material(
             replace(rp, mpc=rp.mpc._replace(horizon=12)), "ds1", [0, 1, 2], CFG, FEAT, gp
         ),
@@ -49,10 +41,9 @@ def test_every_ingredient_changes_the_key():
     # the validation seed is no ingredient of a model that takes the last refit
     last7 = CL.dagger_material(rp, "ds1", [0, 1, 2], CFG, FEAT, replace(gp, dagger_select="last", validation_seed=7))
     assert CL.cache_key(last7) == keys["DAgger select"]
-    # the filter's settings are no ingredient of a model whose DAgger drives without it (evaluation only)
-    assert CL.cache_key(base) == CL.cache_key(
-        CL.dagger_material(rp, "ds1", [0, 1, 2], CFG, FEAT, replace(gp, barrier_gamma=2.0))
-    )
+    # the filter's settings are no ingredient of a model (the filter acts in evaluation only)
+    for b in (replace(gp, barrier_gamma=2.0), replace(gp, barrier_radius=0.5)):
+        assert CL.cache_key(base) == CL.cache_key(CL.dagger_material(rp, "ds1", [0, 1, 2], CFG, FEAT, b))
     # the first fit's key ignores DAgger settings but not what the fit sees
     f = CL.fit_material("ds1", [0, 1, 2], CFG, FEAT)
     assert CL.cache_key(f) != CL.cache_key(CL.fit_material("ds1", [0, 1, 2], CFG, FEAT._replace(preview=(0, 5))))

@@ -29,13 +29,13 @@ def observations(n, seed):
     return x, ref, obstacle
 
 
-@pytest.fixture(scope="module", params=[("sgpr", "rbf", "zero"), ("exact", "rq", "linear")])
+@pytest.fixture(scope="module", params=[("sgpr", "rbf"), ("exact", "rq")])
 def fitted(request):
-    kind, kernel, mean = request.param
+    kind, kernel = request.param
     x, ref, ob = observations(200, 0)
     X = np.asarray(features.batch(FEAT, jnp.asarray(x), jnp.asarray(ref), jnp.asarray(ob)))
     Y = np.stack([np.tanh(X[:, 0] - X[:, -4]), 0.3 * np.sin(X[:, 2] + X[:, -3])], axis=1) * TAU
-    cfg = gpfit.FitConfig(kind=kind, kernel=kernel, n_inducing=48, steps=15, hyper_subset=None, mean=mean)
+    cfg = gpfit.FitConfig(kind=kind, kernel=kernel, n_inducing=48, steps=15, hyper_subset=None)
     model, _ = gpfit.fit(X, Y, cfg, progress=False)
     return model
 
@@ -274,44 +274,3 @@ def test_numpy_runtime_equals_the_jax_controller_without_jax(fitted, tmp_path, v
     np.testing.assert_allclose(out["tau"], tau, rtol=0, atol=1e-9)
     # float32: the same factor in float32, summed in another order by numpy and XLA
     np.testing.assert_allclose(out["var"], var, rtol=1e-5 if variance == "float32" else 1e-9, atol=1e-12)
-
-
-def test_gated_controller_blends_its_two_gps_by_distance(fitted):
-    """Far from the obstacle the far GP alone, close to it the near GP alone, between them the
-    smoothstep blend of both and the mixture variance — against the two controllers' own
-    predictions, jit and vmap equal to the plain call."""
-    far = controller.from_model(fitted, FEAT, TAU)
-    cfg = gpfit.FitConfig(kind="exact", kernel="rbf", steps=10, hyper_subset=None)
-    x, ref, ob = observations(120, 3)
-    X = np.asarray(features.batch(FEAT, jnp.asarray(x), jnp.asarray(ref), jnp.asarray(ob)))
-    near_m, _ = gpfit.fit(X, 0.5 * TAU * np.tanh(X[:, :2]), cfg, progress=False)
-    near = controller.from_model(near_m, FEAT, TAU)
-    R, W = 1.0, 0.3
-    g = controller.gated(far, near, R, W)
-    d = np.linalg.norm(x[:, :2] - ob[:, :2], axis=1)
-    assert (d < R - W).any() and (d > R + W).any() and ((d > R - W) & (d < R + W)).any()
-    dec = jax.jit(lambda c, a, b, o: controller.decide(c, a, b, o))
-    batch = jax.vmap(lambda a, b, o: controller.decide(g, a, b, o))(jnp.asarray(x), jnp.asarray(ref), jnp.asarray(ob))
-    for i in range(len(x)):
-        mf, vf = dec(far, x[i], ref[i], ob[i])
-        mn, vn = dec(near, x[i], ref[i], ob[i])
-        f = features.features(FEAT, jnp.asarray(x[i]), jnp.asarray(ref[i]), jnp.asarray(ob[i]))
-        (pf, _), (pn, _) = controller.predict(far, f), controller.predict(near, f)
-        s = np.clip((R + W - d[i]) / (2 * W), 0, 1)
-        w = s * s * (3 - 2 * s)
-        mean = np.clip((1 - w) * np.asarray(pf) + w * np.asarray(pn), -TAU, TAU)
-        var = (1 - w) * np.asarray(vf) + w * np.asarray(vn) + w * (1 - w) * (np.asarray(pn) - np.asarray(pf)) ** 2
-        tau, v = dec(g, x[i], ref[i], ob[i])
-        np.testing.assert_allclose(tau, mean, rtol=0, atol=1e-12)
-        np.testing.assert_allclose(v, var, rtol=1e-10, atol=1e-15)
-        np.testing.assert_allclose(batch[0][i], tau, rtol=0, atol=1e-12)
-        np.testing.assert_allclose(batch[1][i], v, rtol=1e-10, atol=1e-15)
-        if d[i] >= R + W:
-            np.testing.assert_allclose(tau, mf, rtol=0, atol=1e-15)
-        if d[i] <= R - W:
-            np.testing.assert_allclose(tau, mn, rtol=0, atol=1e-15)
-    with pytest.raises(ValueError, match="width"):
-        controller.gated(far, near, 1.0, 0.0)
-    other = controller.from_model(near_m, FEAT, 2 * TAU)
-    with pytest.raises(ValueError, match="tau_max"):
-        controller.gated(far, other, 1.0, 0.2)

@@ -4,7 +4,6 @@ They share the session's smoke cache, so the data set and the pipeline's GP fit 
 (the fit cache is itself checked: ``table3``, ``timing`` and ``showcase`` must not refit).
 """
 
-import itertools
 import json
 from pathlib import Path
 
@@ -97,7 +96,7 @@ def test_splits_are_disjoint_and_the_trajectory_split_holds_out_whole_curves(see
     from types import SimpleNamespace
 
     from gpcjax import scenarios
-    from gpcjax.experiments.closed_loop import split_rows
+    from gpcjax.experiments.training import split_rows
 
     sp = scenarios.ScenarioParams()
     ds = SimpleNamespace(n_envs=90, env_id=np.arange(90))
@@ -113,62 +112,26 @@ def test_splits_are_disjoint_and_the_trajectory_split_holds_out_whole_curves(see
 
 
 @pytest.mark.slow
-def test_augmented_demonstrations_join_the_first_fit_and_dagger(smoke_cache, smoke_run):
+def test_dagger_select_and_output_gain_return_what_scores_best_on_the_validation_environments(smoke_cache, smoke_run):
     from dataclasses import replace
 
     from gpcjax import dataset, gpc, scenarios, sim
     from gpcjax.config import parse
-    from gpcjax.experiments import closed_loop as CL
-    from gpcjax.experiments import pipeline
-
-    rp = parse(composed("experiment=smoke", f"cache_dir={smoke_cache}", "gpc.augment_seeds=[10000]"))
-    ds = dataset.generate(pipeline.dataset_spec(rp), rp.cache_dir / "datasets", progress=False)
-    train, test = CL.split_rows(ds, rp.scenario, rp.gpc.split, rp.gpc.test_fraction, rp.seed)
-    (demo,) = CL.demonstrations(rp, ds, train, rp.gpc.augment_seeds)
-    # the training pairs, and only those, in new geometry
-    assert sorted(np.asarray(demo.envs.env_id).tolist()) == sorted(ds.env_id[train].tolist())
-    envs = pipeline.build_envs(rp)
-    same = scenarios.select(envs, np.asarray(demo.envs.env_id).tolist(), rp.scenario)
-    assert np.abs(np.asarray(demo.envs.ref[:, :60, :2]) - np.asarray(same.ref[:, :60, :2])).max() > 0.01
-    # the first fit sees both data sets' rows; without demonstrations its own rows and a different cache entry
-    key = pipeline.dataset_spec(rp).key
-    first, m, (X, Y, _) = CL.first_fit(rp, ds, train, rp.gp, rp.features, key, demos=[demo])
-    X0, Y0 = dataset.training_arrays(ds, rp.features, train)
-    Xd, Yd = dataset.training_arrays(demo.ds, rp.features, demo.rows)
-    np.testing.assert_array_equal(X, np.concatenate([X0, Xd]))
-    np.testing.assert_array_equal(Y, np.concatenate([Y0, Yd]))
-    assert m["n_train"] == len(X0) + len(Xd) and CL.data_key(key, [demo]) != key
-    # DAgger's first round: the first fit driving on the training environments and the demonstrations'
-    one = replace(rp.gpc, dagger_rounds=1, dagger_select="last", gains=(1.0,))
-    _, mm = CL.train_gpc(rp, ds, envs, train, rp.gp, rp.features, one, key)
-    ctrl = CL.make_controller(rp, first, rp.features)
-
-    def cost(e):
-        rec = sim.rollout(gpc.gpc_policy(False), ctrl, e, rp.robot, rp.cost, CL.sim_params(rp, ctrl.spec))
-        return float(np.sum(sim.summarize(rec, rp.scenario.collision_radius)["total_cost"]))
-
-    both, alone = cost(CL.concat_envs(scenarios.take(envs, train), demo.envs)), cost(scenarios.take(envs, train))
-    assert mm["dagger_1_train_cost"] == pytest.approx(both, rel=1e-9) and both > 1.5 * alone
-
-
-@pytest.mark.slow
-def test_dagger_select_and_output_gain_return_what_scores_best_on_the_validation_environments(smoke_cache, smoke_run):
-    from gpcjax import dataset, scenarios
-    from gpcjax.config import parse
-    from gpcjax.experiments import closed_loop as CL
-    from gpcjax.experiments import pipeline
+    from gpcjax.experiments import loops as L
+    from gpcjax.experiments import stages
+    from gpcjax.experiments import training as T
     from gpcjax.gp import fit as gpfit
 
     over = ["experiment=smoke", f"cache_dir={smoke_cache}", "gpc.dagger_select=validation", "gpc.dagger_rounds=2"]
     gains = (0.8, 1.0, 1.25)
     rp = parse(composed(*over, f"gpc.gains=[{','.join(map(str, gains))}]"))
-    envs = pipeline.build_envs(rp)
-    ds = dataset.generate(pipeline.dataset_spec(rp), rp.cache_dir / "datasets", progress=False)
-    train, test = CL.split_rows(ds, rp.scenario, rp.gpc.split, rp.gpc.test_fraction, rp.seed)
-    key = pipeline.dataset_spec(rp).key
-    model, m = CL.train_gpc(rp, ds, envs, train, rp.gp, rp.features, rp.gpc, key)
+    envs = stages.build_envs(rp)
+    ds = dataset.generate(stages.dataset_spec(rp), rp.cache_dir / "datasets", progress=False)
+    train, test = T.split_rows(ds, rp.scenario, rp.gpc.split, rp.gpc.test_fraction, rp.seed)
+    key = stages.dataset_spec(rp).key
+    model, m = T.train_gpc(rp, ds, envs, train, rp.gp, rp.features, rp.gpc, key)
     # the validation environments: the training pairs only, in new geometry
-    val = CL.validation_set(rp, ds, train, rp.gpc.validation_seed)
+    val = T.validation_set(rp, ds, train, rp.gpc.validation_seed)
     assert sorted(np.asarray(val.envs.env_id).tolist()) == sorted(ds.env_id[train].tolist())
     assert not set(np.asarray(val.envs.env_id).tolist()) & set(ds.env_id[test].tolist())
     same = scenarios.take(envs, train)
@@ -182,70 +145,22 @@ def test_dagger_select_and_output_gain_return_what_scores_best_on_the_validation
     # the returned GP is DAgger's choice (cached, so gains [1.0] returns it as it is) with its outputs times the
     # gain; rescored independently it scores the best of the gains
     rp1 = parse(composed(*over, "gpc.gains=[1.0]"))
-    plain, m1 = CL.train_gpc(rp1, ds, envs, train, rp1.gp, rp1.features, rp1.gpc, key)
+    plain, m1 = T.train_gpc(rp1, ds, envs, train, rp1.gp, rp1.features, rp1.gpc, key)
     assert "gain" not in m1 and m1["dagger_selected"] == m["dagger_selected"]
     X = dataset.training_arrays(ds, rp.features, train[:1])[0][:50]
     mu1, v1, _ = (np.asarray(a) for a in gpfit.predict(plain, X))
     mu, v, _ = (np.asarray(a) for a in gpfit.predict(model, X))
     np.testing.assert_allclose(mu, m["gain"] * mu1, rtol=1e-12, atol=1e-15)
     np.testing.assert_allclose(v, m["gain"] ** 2 * v1, rtol=1e-12, atol=1e-18)
-    s = CL.gpc_alone_score(rp, CL.make_controller(rp, model, rp.features), val)
+    s = T.gpc_alone_score(rp, L.make_controller(rp, model, rp.features), val)
     assert (s["collisions"], s["cost_ratio_median"]) == min(gkeys)
     # the fit metrics are the chosen model's: the first fit saw the MPC data only, every refit more
     n_first = len(train) * rp.scenario.n_steps
     assert (m["n_train"] == n_first) == (m["dagger_selected"] == 0) and m["n_train"] >= n_first
-    # every DAgger model through more inducing inputs before the choice: the chosen one is the best of those
-    # scores, rescored it scores its own, and it is DAgger model c's posterior on c's data (learnt inputs kept)
-    rpx = parse(composed(*over, "gpc.gains=[1.0]", "gpc.final_extra_inducing=16"))
-    more, mx = CL.train_gpc(rpx, ds, envs, train, rpx.gp, rpx.features, rpx.gpc, key)
-    xkeys = list(zip(mx["dagger_val_collisions"], mx["dagger_val_cost_ratio_median"], strict=True))
-    c = mx["dagger_selected"]
-    assert len(xkeys) == 3 and xkeys[c] == min(xkeys) and mx["n_inducing"] == rp.gp.n_inducing + 16
-    s = CL.gpc_alone_score(rp, CL.make_controller(rp, more, rp.features), val)
-    assert (s["collisions"], s["cost_ratio_median"]) == xkeys[c]
-    first, _, (X0, Y0, F0) = CL.first_fit(rp1, ds, train, rp1.gp, rp1.features, key)
-    steps = CL.dagger_iterates(rp1, first, X0, Y0, F0, same, rp1.gp, rp1.features, rp1.gpc)
-    mc, _, _, (Xc, Yc) = next(itertools.islice(steps, c, None))
-    np.testing.assert_array_equal(more.predictor.support[:, : rp.gp.n_inducing], mc.predictor.support)
-    np.testing.assert_array_equal(more.predictor.raw.lengthscale, mc.predictor.raw.lengthscale)
-    ref = gpfit.with_extra_inducing(mc, Xc, Yc, 16, rp1.gp.seed)
-    np.testing.assert_allclose(gpfit.predict(more, X)[0], gpfit.predict(ref, X)[0], rtol=1e-12, atol=1e-12)
-
-
-@pytest.mark.slow
-def test_dagger_through_the_barrier_filter_drives_a_gpc_that_keeps_its_distance(smoke_cache, smoke_run):
-    """``gpc.dagger_barrier``: DAgger's rollouts are the GPC through the safety filter. With a wide barrier
-    (R = 1 m, l = 0.1 m) the round's closed loops are those of the filtered GPC (same cost), which keeps the
-    axle at least R − l from the obstacle (h ≥ 0 on the look-ahead point) where the GPC alone comes closer."""
-    from dataclasses import replace
-
-    from gpcjax import barrier, dataset, gpc, scenarios, sim
-    from gpcjax.config import parse
-    from gpcjax.experiments import closed_loop as CL
-    from gpcjax.experiments import pipeline
-
-    over = ("gpc.barrier_radius=1.0", "gpc.barrier_gamma=2.0")
-    rp = parse(composed("experiment=smoke", f"cache_dir={smoke_cache}", *over))
-    ds = dataset.generate(pipeline.dataset_spec(rp), rp.cache_dir / "datasets", progress=False)
-    train, _ = CL.split_rows(ds, rp.scenario, rp.gpc.split, rp.gpc.test_fraction, rp.seed)
-    key = pipeline.dataset_spec(rp).key
-    first, _, _ = CL.first_fit(rp, ds, train, rp.gp, rp.features, key)
-    envs = pipeline.build_envs(rp)
-    one = replace(rp.gpc, dagger_rounds=1, dagger_select="last", gains=(1.0,))
-    _, plain = CL.train_gpc(rp, ds, envs, train, rp.gp, rp.features, one, key)
-    _, safe = CL.train_gpc(rp, ds, envs, train, rp.gp, rp.features, replace(one, dagger_barrier=True), key)
-    ctrl, bp = CL.make_controller(rp, first, rp.features), CL.barrier_params(rp, one)
-    assert (bp.radius, bp.offset) == (1.0, 0.1)
-    spm, train_envs = CL.sim_params(rp, ctrl.spec), scenarios.take(envs, train)
-
-    def closed_loop(policy):
-        rec = sim.rollout(policy, ctrl, train_envs, rp.robot, rp.cost, spm)
-        s = sim.summarize(rec, rp.scenario.collision_radius)
-        return float(np.sum(s["total_cost"])), float(np.min(s["min_obstacle_distance"]))
-
-    alone = closed_loop(gpc.gpc_policy(False))
-    filtered = closed_loop(barrier.filtered_policy(gpc.gpc_policy(False), rp.robot, bp, ctrl.tau_max))
-    assert plain["dagger_1_train_cost"] == pytest.approx(alone[0], rel=1e-9)
-    assert safe["dagger_1_train_cost"] == pytest.approx(filtered[0], rel=1e-9)
-    assert filtered[0] != pytest.approx(alone[0], rel=1e-6)  # the filter acted
-    assert alone[1] < bp.radius - bp.offset - 0.05 and filtered[1] >= bp.radius - bp.offset - 0.01, (alone, filtered)
+    # DAgger's first round: the first fit drives on the training environments (its cost as the GPC alone's there)
+    first, _, _ = T.first_fit(rp1, ds, train, rp1.gp, rp1.features, key)
+    _, mm = T.train_gpc(rp1, ds, envs, train, rp1.gp, rp1.features, replace(rp1.gpc, dagger_rounds=1), key)
+    ctrl = L.make_controller(rp1, first, rp1.features)
+    rec = sim.rollout(gpc.gpc_policy(False), ctrl, same, rp1.robot, rp1.cost, L.sim_params(rp1, ctrl.spec))
+    alone = float(np.sum(sim.summarize(rec, rp1.scenario.collision_radius)["total_cost"]))
+    assert mm["dagger_1_train_cost"] == pytest.approx(alone, rel=1e-9)

@@ -114,30 +114,6 @@ def test_sgpr_bound_below_exact_and_tight_at_m_equals_n():
         np.testing.assert_allclose(u, v, rtol=1e-5, atol=1e-7)
 
 
-def test_heteroscedastic_sgpr_bound_and_predictor_against_dense_gaussian():
-    """Per-point noise Λ: with Z = X the bound is log N(y | 0, K + Λ) (scipy), the predictor's
-    mean K_* (K + Λ)⁻¹ y; with Λ = σ² I both equal the homoscedastic bound."""
-    from scipy.stats import multivariate_normal
-
-    X, y = data(n=30, seed=5)
-    lam = np.random.default_rng(6).uniform(0.01, 0.5, 30)
-    raw = M.unconstrain(LS, VAR, NOISE)
-    kp, _ = M.constrain(raw)
-    K = np.asarray(kernels.gram("rbf", kp, jnp.asarray(X), jnp.asarray(X)))
-    ref = multivariate_normal(np.zeros(30), K + np.diag(lam)).logpdf(y)
-    Xj, yj = jnp.asarray(X), jnp.asarray(y)
-    np.testing.assert_allclose(float(M.sgpr_elbo("rbf", raw, Xj, Xj, yj, jnp.asarray(lam))), ref, rtol=1e-6)
-    Xs = np.random.default_rng(7).uniform(-2, 2, (8, 3))
-    Ks = np.asarray(kernels.gram("rbf", kp, jnp.asarray(Xs), Xj))
-    pred = M.sgpr_predictor("rbf", raw, Xj, Xj, yj, jnp.asarray(lam))
-    mean = jax.vmap(lambda x: M.predict_one("rbf", pred, x)[0])(jnp.asarray(Xs))
-    np.testing.assert_allclose(mean, Ks @ np.linalg.solve(K + np.diag(lam), y), rtol=1e-6, atol=1e-8)
-    s2 = float(M.constrain(raw)[1])
-    Z = Xj[:10]
-    hom = float(M.sgpr_elbo("rbf", raw, Z, Xj, yj))
-    np.testing.assert_allclose(float(M.sgpr_elbo("rbf", raw, Z, Xj, yj, jnp.full(30, s2))), hom, rtol=1e-10)
-
-
 def test_learnt_lml_reaches_sklearn_optimum():
     X, y = data(n=60, seed=3)
     ys = (y - y.mean()) / y.std()
@@ -216,32 +192,7 @@ def test_checkpoint_roundtrip_and_errors(tmp_path):
         checkpoint.restore(path)
 
 
-def test_linear_mean_is_the_least_squares_law_and_the_gp_fits_its_residual(tmp_path):
-    """An explicit basis mean (x, 1): its coefficients equal numpy's least squares on the
-    standardised data, the GP models what is left, and far from the data the prediction follows
-    the linear law."""
-    rng = np.random.default_rng(3)
-    X = rng.normal(size=(300, 3))
-    Y = np.stack([X @ [0.5, -1.0, 0.2] + 0.3 + 0.1 * np.sin(3 * X[:, 0]), 2.0 * X[:, 1] - 0.1], axis=1)
-    cfg = F.FitConfig(kind="exact", steps=100, hyper_subset=None, mean="linear")
-    model, _ = F.fit(X, Y, cfg, progress=False)
-    sc = model.scaler
-    Xs, Ys = (X - np.asarray(sc.x_mean)) / np.asarray(sc.x_std), (Y - np.asarray(sc.y_mean)) / np.asarray(sc.y_std)
-    B, *_ = np.linalg.lstsq(np.column_stack([Xs, np.ones(len(X))]), Ys, rcond=None)
-    np.testing.assert_allclose(np.asarray(model.mean), B.T, atol=1e-4)
-    far = np.array([[8.0, -6.0, 5.0]])  # many length scales from every training point
-    law = far @ np.array([[0.5, -1.0, 0.2], [0.0, 2.0, 0.0]]).T + np.array([0.3, -0.1])
-    np.testing.assert_allclose(np.asarray(F.predict(model, far)[0]), law, atol=0.05)
-    mu = np.asarray(F.predict(model, X)[0])
-    assert np.sqrt(np.mean((mu - Y) ** 2)) < 0.035  # the sine (RMS 0.07) is learnt, not left as noise
-    checkpoint.save(model, tmp_path / "lin")
-    back, _ = checkpoint.restore(tmp_path / "lin")
-    np.testing.assert_array_equal(np.asarray(F.predict(back, far)[0]), np.asarray(F.predict(model, far)[0]))
-    with pytest.raises(ValueError, match="gp.mean"):
-        F.fit(X, Y, F.FitConfig(kind="exact", mean="quadratic"), progress=False)
-
-
-def test_learnt_inducing_inputs_raise_the_bound_and_a_refit_starts_from_them():
+def test_learnt_inducing_inputs_raise_the_bound():
     X, y = data(n=400, noise=0.05)
     Y = np.stack([y, np.cos(2 * X[:, 1])], 1)
     cfg = F.FitConfig(n_inducing=6, steps=60, lr=0.05, hyper_subset=None)
@@ -253,46 +204,8 @@ def test_learnt_inducing_inputs_raise_the_bound_and_a_refit_starts_from_them():
     assert Zl.shape == (2, 6, 3)
     np.testing.assert_allclose(Zf[0], Zf[1], atol=1e-12)  # frozen: both outputs keep the k-means centres
     assert np.abs(Zl[0] - Zf[0]).max() > 0.05 and np.abs(Zl[0] - Zl[1]).max() > 0.05  # each output its own
-    # a refit on other data (another scaler) starts exactly where the given inducing inputs are, in raw units
-    X2, y2 = data(n=300, seed=5)
-    again, _ = F.fit(X2, np.stack([y2, y2], 1), F.FitConfig(n_inducing=6, steps=1), progress=False, init_inducing=Zl)
-    np.testing.assert_allclose(F.inducing_raw(again), Zl, atol=1e-12)
-    shared, _ = F.fit(X2, np.stack([y2, y2], 1), F.FitConfig(n_inducing=6, steps=1), False, init_inducing=Zl[0])
-    np.testing.assert_allclose(F.inducing_raw(shared), np.stack([Zl[0]] * 2), atol=1e-12)
-    with pytest.raises(ValueError, match=r"init_inducing of shape \(6, 2\), expected \(m, 3\)"):
-        F.fit(X2, Y[:300], cfg, progress=False, init_inducing=Zl[0, :, :2])
-    with pytest.raises(ValueError, match="init_inducing is for gp.kind=sgpr"):
-        F.fit(X2[:20], Y[:20], F.FitConfig(kind="exact", steps=1), progress=False, init_inducing=Zl[0])
     with pytest.raises(ValueError, match="no inducing inputs"):
         F.inducing_raw(F.fit(X[:30], Y[:30], F.FitConfig(kind="exact", steps=1), progress=False)[0])
-
-
-def test_focus_share_places_inducing_inputs_among_the_marked_rows():
-    rng = np.random.default_rng(0)
-    # two well-separated clouds: "focus" rows around x0 = +10, the others around x0 = -10
-    X = np.concatenate([rng.normal(size=(300, 3)) + [10, 0, 0], rng.normal(size=(700, 3)) - [10, 0, 0]])
-    focus = np.arange(1000) < 300
-    Xs = jnp.asarray(X)
-    for init in ("kmeans", "farthest"):
-        for share, expect in ((0.5, 20), (0.25, 10), (1.0, 40)):
-            cfg = F.FitConfig(n_inducing=40, inducing_init=init, focus_share=share)
-            Z = np.asarray(F.inducing_inputs(cfg, Xs, focus))
-            assert Z.shape == (40, 3)
-            assert int((Z[:, 0] > 0).sum()) == expect, (init, share)
-    # no share: the unfocused allocation, bit for bit (old fits stay reproducible)
-    base = F.FitConfig(n_inducing=40)
-    np.testing.assert_array_equal(F.inducing_inputs(base, Xs, focus), F.inducing_inputs(base, Xs))
-    # fewer marked rows than the share asks for: all of them are used, the rest elsewhere
-    few = np.arange(1000) < 5
-    Z = np.asarray(F.inducing_inputs(F.FitConfig(n_inducing=40, inducing_init="farthest", focus_share=0.5), Xs, few))
-    picked = (np.abs(Z[:, None, :] - X[None, :, :]).max(-1) == 0).any(0)  # farthest: rows of X
-    assert picked[:5].all() and picked.sum() == 40
-    with pytest.raises(ValueError, match="focus"):
-        F.inducing_inputs(F.FitConfig(n_inducing=40, focus_share=0.5), Xs)
-    with pytest.raises(ValueError, match=r"\(1000,\)"):
-        F.inducing_inputs(F.FitConfig(n_inducing=40, focus_share=0.5), Xs, focus[:10])
-    with pytest.raises(ValueError, match="gp.focus_share"):
-        F.fit(X, X[:, :1], F.FitConfig(n_inducing=40, focus_share=1.5), progress=False)
 
 
 _BLAS_PROBE = """
@@ -334,28 +247,3 @@ def test_fit_bits_do_not_depend_on_inherited_blas_thread_settings():
     assert plain[1] == loky_like[1] == gpcjax.BLAS_THREADS
     assert plain[0] == loky_like[0]
     assert probe(GPCJAX_BLAS_THREADS="1", PROBE_THREADS_ONLY="1")[1] == 1  # the knob is honoured
-
-
-def test_extra_inducing_inputs_raise_the_bound_and_bring_the_mean_to_the_exact_gp():
-    """A posterior recomputed through more inducing inputs at fixed hyperparameters: Titsias' bound
-    rises (nested inducing sets) and the mean approaches the exact GP's at those hyperparameters."""
-    X, y = data(n=80, noise=0.05)
-    Y = np.stack([y, np.cos(2 * X[:, 1])], 1)
-    model, _ = F.fit(X, Y, F.FitConfig(n_inducing=4, steps=30, hyper_subset=None, learn_inducing=True), False)
-    more = F.with_extra_inducing(model, X, Y, 60)
-    assert more.predictor.support.shape == (2, 64, 3) and more.config.n_inducing == 64
-    np.testing.assert_array_equal(more.predictor.support[:, :4], model.predictor.support)  # the learnt ones kept
-    assert F.with_extra_inducing(model, X, Y, 0) is model
-    sc = model.scaler
-    Xs, Ys = (jnp.asarray(X) - sc.x_mean) / sc.x_std, (jnp.asarray(Y) - sc.y_mean) / sc.y_std
-    Xt = jnp.asarray(np.random.default_rng(3).uniform(-2, 2, (25, 3)))
-    errs = {}
-    for j in range(2):
-        raw = jax.tree.map(lambda a, j=j: a[j], model.predictor.raw)
-        b4, b64 = (float(M.sgpr_elbo("rbf", raw, m.predictor.support[j], Xs, Ys[:, j])) for m in (model, more))
-        assert b64 > b4, (j, b4, b64)
-        ref = M.exact_posterior("rbf", raw, Xs, Ys[:, j], (Xt - sc.x_mean) / sc.x_std)[0] * sc.y_std[j] + sc.y_mean[j]
-        errs[j] = [float(jnp.abs(F.predict(m, Xt)[0][:, j] - ref).max()) for m in (model, more)]
-    assert all(e64 < 0.1 * e4 for e4, e64 in errs.values()), errs
-    with pytest.raises(ValueError, match="a 'exact' GP has none"):
-        F.with_extra_inducing(F.fit(X[:30], Y[:30], F.FitConfig(kind="exact", steps=1), progress=False)[0], X, Y, 5)

@@ -110,7 +110,7 @@ def test_shadow_policy_drives_like_the_gpc_and_labels_with_the_mpc(setup):
 
 
 def test_dagger_keeps_each_rollout_up_to_its_first_collision():
-    from gpcjax.experiments.closed_loop import keep_until_collision
+    from gpcjax.experiments.training import keep_until_collision
 
     rng = np.random.default_rng(3)
     dist = rng.uniform(0.0, 3.0, (40, 25)) + 0.35

@@ -2,7 +2,6 @@
 kind: sgpr
 kernel: matern52          # the paper's is rbf; Matérn-5/2 chosen in benchmarks/results/ablation.md (3 seeds,
                           #   both splits) after studies/imitation/insample.md and a higher ML-II objective
-mean: zero                # zero (the paper) | linear: explicit basis (x, 1), the GP on its residuals
 n_inducing: 512
 inducing_init: kmeans     # kmeans | farthest
 learn_inducing: true      # the inducing inputs learnt with the hyperparameters (ML-II on the bound), not
@@ -14,8 +13,6 @@ lr: 0.05
 seed: 0
 max_exact: 5000
 hyper_subset: 6000        # ML-II on a seeded subset; the posterior conditions on every point
-focus_share: 0.0          # share of the inducing inputs placed among the states with the obstacle
-focus_radius: 1.5         #   within focus_radius m (the encounter states); 0: all over every state
 refine_steps: 0           # then this many Adam steps of ML-II on every point (~1.2 s each at m=512)
 features:
   preview: [0, 5, 10]     # reference points ahead (steps) in the GP's input

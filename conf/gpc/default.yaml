@@ -12,20 +12,12 @@ split: env          # env | trajectory (no test reference curve in training)
 dagger_rounds: 4    # DAgger: GPC drives on the training envs, the MPC labels its states, refit
 dagger_steps: 50    # ML-II steps of each refit, from the previous round's hyperparameters
 dagger_keep: until_collision   # until_collision: label each DAgger rollout up to its first collision only | all
-dagger_inducing: kmeans   # where each refit's inducing inputs start: kmeans (anew) | previous (the last model's)
 dagger_select: validation # which DAgger model is the GPC: last (the final refit) | validation (fewest collisions,
                           #   then lowest median cost ratio, of the GPC alone on validation environments)
 validation_seed: 1000     # validation environments: the training pairs in scenarios.modified(seed=this)
 gains: [1.0, 1.1, 1.2, 1.3, 1.4, 1.5]  # the GPC applies clip(gain * mu) with the gain of this list whose GPC
                           #   alone does best on the validation environments (as dagger_select ranks);
                           #   one value: that gain; [1.0]: the paper's GPC
-dagger_gain: 1.0          # the output gain of DAgger's rollouts and of its model scores (1: the GP's mean)
-final_extra_inducing: 0   # each DAgger model's SGPR posterior on all its data through its m inducing inputs
-                          #   + this many k-means ones, same hyperparameters, before dagger_select scores it (0: off)
-augment_seeds: []         # more MPC demonstrations: the training pairs in scenarios.modified(seed) per seed join
-                          #   the first fit's data and DAgger's environments (not validation_seed)
-dagger_barrier: false     # DAgger's rollouts driven by the GPC through the barrier filter below (the MPC labels
-                          #   the states a safe GPC visits); the GPC itself stays the GP alone
 barrier: true             # also evaluate the GPC through the control-barrier safety filter (gpcjax.barrier;
                           #   beyond the paper, reported beside the GPC alone: closed_loop.barrier_*)
 barrier_radius: 0.4       # R (m): the look-ahead point kept outside R of the obstacle; null: cost.r_th

@@ -15,7 +15,7 @@ directory ``metrics.json`` (computed keys only), ``report.md`` and ``figures/*.p
   environments beside the MPC's.
 
 ``table3``, ``timing`` and ``showcase`` use the GP of the default pipeline's split (fitted once
-and cached, see :func:`gpcjax.experiments.closed_loop.train_gpc`).
+and cached, see :func:`gpcjax.experiments.training.train_gpc`).
 """
 
 from __future__ import annotations
@@ -31,8 +31,8 @@ import numpy as np
 
 from gpcjax import controller, dataset, mpc, plots, scenarios
 from gpcjax.config import RunParams
-from gpcjax.experiments import closed_loop, report, timing
-from gpcjax.experiments.pipeline import SHOWCASE, build_envs, dataset_spec, dataset_stage, log
+from gpcjax.experiments import evaluation, gpcache, loops, report, timing, training
+from gpcjax.experiments.stages import SHOWCASE, build_envs, dataset_spec, dataset_stage, log
 from gpcjax.gp import fit as gpfit
 from gpcjax.runio import update_metrics, write_text
 
@@ -59,10 +59,10 @@ def small_fit(cfg: gpfit.FitConfig, n: int) -> gpfit.FitConfig:
     return cfg
 
 
-def fit_rows(rp: RunParams, ds: dataset.Dataset, X, Y, cfg: gpfit.FitConfig, rows, steps=None, key_rows=None):
-    """The cached GP fit (:func:`closed_loop.fit_gp`) on ``X, Y`` = the data set's ``rows`` (and
-    ``steps``) with the run's features; ``key_rows`` names them in the cache key (default ``rows``)."""
-    return closed_loop.fit_gp(
+def fit_rows(rp: RunParams, X, Y, cfg: gpfit.FitConfig, rows, key_rows=None):
+    """The cached GP fit (:func:`gpcache.fit_gp`) on ``X, Y`` = the data set's ``rows`` with the
+    run's features; ``key_rows`` names them in the cache key (default ``rows``)."""
+    return gpcache.fit_gp(
         rp.cache_dir,
         dataset_spec(rp).key,
         X,
@@ -72,7 +72,6 @@ def fit_rows(rp: RunParams, ds: dataset.Dataset, X, Y, cfg: gpfit.FitConfig, row
         rows if key_rows is None else key_rows,
         log,
         rp.refresh_cache,
-        dataset.focus_rows(ds, cfg.focus_radius, rows, steps),
     )
 
 
@@ -81,7 +80,7 @@ def open_loop(model: gpfit.GPModel, X: np.ndarray, Y: np.ndarray) -> tuple[np.nd
     NRMSE / ±2σ coverage against the MPC's torques ``Y`` and the mean and max std."""
     mu, _, var = (np.asarray(a) for a in gpfit.predict(model, X))
     sd = np.sqrt(var)
-    acc = closed_loop.gp_accuracy(model, X, Y)
+    acc = training.gp_accuracy(model, X, Y)
     return mu, sd, {**acc, "std_mean": float(sd.mean()), "std_max": float(sd.max())}
 
 
@@ -180,13 +179,11 @@ def pick(rp: RunParams, envs: scenarios.Envs, env_ids) -> scenarios.Envs:
 def split_fit(rp: RunParams, ds: dataset.Dataset) -> tuple[np.ndarray, np.ndarray, gpfit.GPModel, dict]:
     """(train rows, test rows, GP, gp metrics) of the default pipeline's split: the same GPC as
     the pipeline's (DAgger included), from the cache when the pipeline ran before."""
-    train, test = closed_loop.split_rows(ds, rp.scenario, rp.gpc.split, rp.gpc.test_fraction, rp.seed)
+    train, test = training.split_rows(ds, rp.scenario, rp.gpc.split, rp.gpc.test_fraction, rp.seed)
     log(f"GP: {rp.gp.kind}/{rp.gp.kernel} on {len(train)} environments ({rp.gpc.split} split)")
-    model, gm = closed_loop.train_gpc(
-        rp, ds, build_envs(rp), train, rp.gp, rp.features, rp.gpc, dataset_spec(rp).key, log
-    )
+    model, gm = training.train_gpc(rp, ds, build_envs(rp), train, rp.gp, rp.features, rp.gpc, dataset_spec(rp).key, log)
     Xte, Yte = dataset.training_arrays(ds, rp.features, test)
-    gm.update(closed_loop.gp_accuracy(model, Xte, Yte))
+    gm.update(training.gp_accuracy(model, Xte, Yte))
     return train, test, model, gm
 
 
@@ -213,16 +210,16 @@ def s1(rp: RunParams, run_dir: Path) -> dict:
     X, Y = dataset.training_arrays(ds, feat, [r])
     cfg = small_fit(rp.gp, h)
     log(f"s1: {names[e]}, GP ({cfg.kind}) on steps 0-{h - 1}, tested on {h}-{T - 1}")
-    model, gm = fit_rows(rp, ds, X[:h], Y[:h], cfg, [r], slice(0, h), key_rows={"row": r, "steps": [0, h]})
+    model, gm = fit_rows(rp, X[:h], Y[:h], cfg, [r], key_rows={"row": r, "steps": [0, h]})
     mu, sd, acc = open_loop(model, X[h:], Y[h:])
-    acc_tr = closed_loop.gp_accuracy(model, X[:h], Y[:h])
+    acc_tr = training.gp_accuracy(model, X[:h], Y[:h])
     # the GPC in closed loop over the second half, from the MPC's state at step h
     envs = build_envs(rp)
     one = pick(rp, envs, [e])
     shifted = scenarios.time_shift(one, jnp.array([h]), rp.scenario.dt, rp.robot)._replace(
         x0=jnp.asarray(ds.x[r, h])[None]
     )
-    runs = closed_loop.closed_loops(rp, model, ds.cost[r, :h], shifted, feat, rp.gpc, T - h, supervised=False)
+    runs = loops.closed_loops(rp, model, ds.cost[r, :h], shifted, feat, rp.gpc, T - h, supervised=False)
     mpc_cost = float(ds.cost[r, h:].sum() + final_cost(ds, r))
     x_mpc = dataset.path(ds, r)[h:]
     mpc_dmin = float(np.linalg.norm(x_mpc[:-1, :2] - ds.obstacle[r, h:, :2], axis=1).min())
@@ -290,10 +287,10 @@ def s2(rp: RunParams, run_dir: Path) -> dict:
     )
     Xte, Yte = dataset.training_arrays(ds_m, feat)
     cfg = small_fit(rp.gp, len(Xtr))
-    model, gm = fit_rows(rp, ds, Xtr, Ytr, cfg, [r])
+    model, gm = fit_rows(rp, Xtr, Ytr, cfg, [r])
     mu, sd, acc = open_loop(model, Xte, Yte)
     env_m = spec_m.make_envs()
-    runs = closed_loop.closed_loops(rp, model, ds.cost[r], env_m, feat, rp.gpc, lookahead=False, filtered=False)
+    runs = loops.closed_loops(rp, model, ds.cost[r], env_m, feat, rp.gpc, lookahead=False, filtered=False)
     rows = closed_loop_rows(names, ds_m, [0], runs)
     m = {**rows[0], "modified_seed": rp.seed + 1, "gp_kind": cfg.kind, **acc}
     log(
@@ -335,11 +332,11 @@ def s5(rp: RunParams, run_dir: Path) -> dict:
     Xte, Yte = dataset.training_arrays(ds, feat, test)
     cfg = small_fit(rp.gp, len(Xtr))
     log(f"s5: GP ({cfg.kind}) on {len(train)} environments, tested on {len(test)}")
-    model, gm = fit_rows(rp, ds, Xtr, Ytr, cfg, train)
+    model, gm = fit_rows(rp, Xtr, Ytr, cfg, train)
     mu, sd, acc = open_loop(model, Xte, Yte)
     envs = build_envs(rp)
     test_envs = pick(rp, envs, ds.env_id[test])
-    runs = closed_loop.closed_loops(rp, model, ds.cost[train], test_envs, feat, rp.gpc, lookahead=False, filtered=False)
+    runs = loops.closed_loops(rp, model, ds.cost[train], test_envs, feat, rp.gpc, lookahead=False, filtered=False)
     rows = closed_loop_rows(names, ds, test, runs)
     cl = closed_loop_summary(rows)
     m = {
@@ -392,7 +389,7 @@ def table3(rp: RunParams, run_dir: Path) -> dict:
     held = np.sort(rng.choice(test, min(ep.n_heldout, len(test)), replace=False))
     rows_ds = np.concatenate([seen, held])
     envs = build_envs(rp)
-    runs = closed_loop.closed_loops(
+    runs = loops.closed_loops(
         rp,
         model,
         ds.cost[train],
@@ -455,7 +452,7 @@ def timing_paths(rp: RunParams, model, rows: list, spm, n: int, run_dir: Path) -
     dec = controller.compile_decide(controller.with_float32_mean(ctrls["exact"]), False, spm.preview + 1)
     put("gpc_f32mean", np.concatenate([timing.time_decider(dec, e, rp.robot, spm, n)[0] for e in rows]))
     if rp.gpc.barrier:
-        dec = closed_loop.filtered_decide(rp, ctrls["exact"], rp.gpc, spm.preview + 1)
+        dec = loops.filtered_decide(rp, ctrls["exact"], rp.gpc, spm.preview + 1)
         put("gpc_barrier", np.concatenate([timing.time_decider(dec, e, rp.robot, spm, n)[0] for e in rows]))
     npc = NumpyController.load(controller.export_npz(ctrls["exact"], run_dir / "gpc_controller.npz"))
     for name, var in (("numpy", False), ("numpy_var_exact", True)):
@@ -477,10 +474,10 @@ def timing_exp(rp: RunParams, run_dir: Path) -> dict:
     k = min(rp.gpc.timing_envs, len(test))
     n = min(rp.gpc.timing_steps, ds.n_steps)
     picked = pick(rp, envs, ds.env_id[test[:k]])
-    rows = [closed_loop.row(picked, i) for i in range(k)]
+    rows = [loops.row(picked, i) for i in range(k)]
     log(f"timing: MPC and GPC, {n} steps in each of {k} held-out environments, one at a time")
     t0 = time.perf_counter()
-    ts = closed_loop.timing_runs(rp, model, rp.features, rows, n, dataclasses.replace(rp.gpc, barrier=False))
+    ts = evaluation.timing_runs(rp, model, rp.features, rows, n, dataclasses.replace(rp.gpc, barrier=False))
     t_m, t_g, t_v = ts["mpc"], ts["gpc"], ts["gpc_var"]
     per_m, per_g = t_m.reshape(k, n).sum(1) / 1000, t_g.reshape(k, n).sum(1) / 1000
     tm, tg = timing.summary(t_m), timing.summary(t_g)
@@ -504,7 +501,7 @@ def timing_exp(rp: RunParams, run_dir: Path) -> dict:
         "gpc_scenario_s_std": float(per_g.std()),
     }
     samples = {"MPC (JAX Gauss-Newton)": t_m, "GPC": t_g}
-    spm = closed_loop.sim_params(rp, rp.features)
+    spm = loops.sim_params(rp, rp.features)
     out.update(timing_paths(rp, model, rows, spm, n, run_dir))
     k_s = min(rp.experiment.slsqp_envs, k)
     if k_s:
@@ -596,7 +593,7 @@ def showcase(rp: RunParams, run_dir: Path) -> dict:
         raise ValueError(f"showcase: none of {list(SHOWCASE)} is in the data set (see scenario.trajectories)")
     rows_ds = np.array([env_row(ds, rp, n) for n in present])
     envs = build_envs(rp)
-    runs = closed_loop.closed_loops(
+    runs = loops.closed_loops(
         rp,
         model,
         ds.cost[train],

@@ -43,8 +43,6 @@ def _arrays(model: GPModel) -> dict[str, Any]:
         "W": np.asarray(p.W),
         "raw": {k: np.asarray(v) for k, v in p.raw._asdict().items()},
     }
-    if model.mean is not None:
-        out["mean"] = np.asarray(model.mean)
     return out
 
 
@@ -113,11 +111,10 @@ def restore(path: Path, expect_input_dim: int | None = None, expect: dict | None
         pred = M.Predictor(support=jnp.asarray(a["support"]), w=jnp.asarray(a["w"]), W=jnp.asarray(a["W"]), raw=raw)
         scaler = Scaler(**{k: jnp.asarray(a["scaler"][k]) for k in Scaler._fields})
         fit_cfg = FitConfig(**cfg["fit_config"])
-        mean = jnp.asarray(a["mean"]) if fit_cfg.mean != "zero" else None
     except (KeyError, TypeError) as e:
         raise CheckpointError(f"{path}: arrays incomplete ({e})") from e
     if pred.support.shape[-1] != cfg["input_dim"] or scaler.y_mean.shape[0] != cfg["n_outputs"]:
         raise CheckpointError(f"{path}: arrays do not match {CONFIG_NAME} (input_dim / n_outputs)")
-    model = GPModel(config=fit_cfg, scaler=scaler, predictor=pred, mean=mean)
+    model = GPModel(config=fit_cfg, scaler=scaler, predictor=pred)
     jax.block_until_ready(model.predictor)
     return model, cfg

@@ -21,7 +21,6 @@ from gpcjax.gp import model as M
 Array = jax.Array
 
 KINDS = ("exact", "sgpr")
-MEANS = ("zero", "linear")
 
 
 @dataclass(frozen=True)
@@ -43,18 +42,6 @@ class FitConfig:
             learning on all of them takes minutes; the subset keeps a fit near a minute.
         refine_steps: with a subset, this many further Adam steps of ML-II on every point,
             starting from the subset's optimum (0: none).
-        mean: the prior mean. ``zero`` (the paper's GP) or ``linear``: an explicit basis
-            ``h(x) = (x, 1)`` in the standardised inputs (Rasmussen & Williams §2.7) whose
-            coefficients are the ridge least-squares fit to every training point, with the GP on
-            the residuals (a plug-in estimate: the coefficients are not marginalised, so their
-            uncertainty is not in the predictive variance). Far from the data the prediction
-            reverts to the linear law instead of to zero torque.
-        focus_share: the share of the m inducing inputs placed (by ``inducing_init``) among the
-            *focus* rows that the caller marks (``fit(..., focus=mask)``), the rest among the
-            others; 0 (default): all m over every row. The experiments mark the states with the
-            obstacle within ``focus_radius`` metres of the robot: the encounter states, 30 % of
-            the data but where the torque changes fastest (``studies/imitation/imitation.py``).
-        focus_radius: metres; read by the callers that build the focus mask, not by :func:`fit`.
     """
 
     kind: str = "sgpr"
@@ -69,9 +56,6 @@ class FitConfig:
     max_exact: int = 5000
     hyper_subset: int | None = 6000
     refine_steps: int = 0
-    mean: str = "zero"
-    focus_share: float = 0.0
-    focus_radius: float = 1.5
 
 
 # the fit configuration is static metadata of a GPModel pytree (hashable, no leaves)
@@ -88,14 +72,11 @@ class Scaler(NamedTuple):
 
 
 class GPModel(NamedTuple):
-    """A fitted GP over ``o`` outputs (leading axis o on ``predictor`` leaves). ``mean``: the
-    linear prior mean's coefficients (o, d+1) on the standardised inputs and a constant, in
-    standardised output units (``None``: zero mean)."""
+    """A fitted zero-mean GP over ``o`` outputs (leading axis o on ``predictor`` leaves)."""
 
     config: FitConfig
     scaler: Scaler
     predictor: M.Predictor
-    mean: Array | None = None
 
     @property
     def input_dim(self) -> int:
@@ -166,21 +147,6 @@ def farthest_points(X: Array, m: int, seed: int) -> Array:
     return X[jnp.concatenate([i0[None], rest])]
 
 
-def linear_mean(Xs: Array, Ys: Array, ridge: float = 1e-6) -> Array:
-    """Ridge least-squares coefficients (o, d+1) of ``Ys ≈ [Xs, 1] Bᵀ`` (standardised units);
-    ``ridge`` per point keeps constant or collinear feature columns harmless."""
-    A = np.concatenate([np.asarray(Xs), np.ones((Xs.shape[0], 1))], axis=1)
-    G = A.T @ A + ridge * A.shape[0] * np.eye(A.shape[1])
-    return jnp.asarray(np.linalg.solve(G, A.T @ np.asarray(Ys)).T)
-
-
-def mean_at(mean: Array | None, xs: Array) -> Array:
-    """The prior mean (o,) at one standardised input ``xs`` (d,); 0 for a zero mean."""
-    if mean is None:
-        return jnp.zeros(())
-    return mean[:, :-1] @ xs + mean[:, -1]
-
-
 def init_raw(d: int, n_outputs: int) -> M.RawParams:
     """Length scales √d (standardised inputs: unit-order scaled distances), unit signal variance,
     noise variance 0.1, α = 1; stacked over outputs."""
@@ -206,37 +172,15 @@ def _validate(cfg: FitConfig, n: int) -> None:
         raise ValueError(f"gp.kind=exact on {n} points exceeds gp.max_exact={cfg.max_exact} (O(n³)); use sgpr")
     if cfg.kind == "sgpr" and not 1 <= cfg.n_inducing <= n:
         raise ValueError(f"gp.n_inducing: must be in [1, {n}], got {cfg.n_inducing}")
-    if cfg.mean not in MEANS:
-        raise ValueError(f"gp.mean: must be one of {list(MEANS)}, got {cfg.mean!r}")
     if cfg.inducing_init not in ("kmeans", "farthest"):
         raise ValueError(f"gp.inducing_init: must be 'kmeans' or 'farthest', got {cfg.inducing_init!r}")
-    if not 0.0 <= cfg.focus_share <= 1.0:
-        raise ValueError(f"gp.focus_share: must be in [0, 1], got {cfg.focus_share}")
-    if not cfg.focus_radius > 0:
-        raise ValueError(f"gp.focus_radius: must be > 0, got {cfg.focus_radius}")
 
 
-def inducing_inputs(cfg: FitConfig, Xs: Array, focus: np.ndarray | None = None) -> Array:
-    """The m initial inducing inputs (m, d) among the standardised rows ``Xs`` (n, d):
-    ``round(focus_share m)`` of them among the rows where ``focus`` (n,) is true (at most as many
-    as there are), the rest among the others; all over every row when ``focus_share`` is 0."""
+def inducing_inputs(cfg: FitConfig, Xs: Array) -> Array:
+    """The m initial inducing inputs (m, d) among the standardised rows ``Xs`` (n, d), placed by
+    ``cfg.inducing_init``."""
     pick = jax.jit(kmeans if cfg.inducing_init == "kmeans" else farthest_points, static_argnums=(1, 2))
-    m = cfg.n_inducing
-    if cfg.focus_share == 0.0:
-        return pick(Xs, m, cfg.seed)
-    if focus is None:
-        raise ValueError("gp.focus_share > 0 needs the focus rows: fit(X, Y, cfg, focus=mask)")
-    focus = np.asarray(focus, bool)
-    if focus.shape != (Xs.shape[0],):
-        raise ValueError(f"fit: focus mask of shape {focus.shape}, expected ({Xs.shape[0]},)")
-    n_f = int(focus.sum())
-    m_f = min(max(int(round(cfg.focus_share * m)), m - (Xs.shape[0] - n_f)), n_f)  # rows enough on each side
-    parts = []
-    if m_f > 0:
-        parts.append(pick(Xs[np.flatnonzero(focus)], m_f, cfg.seed))
-    if m - m_f > 0:
-        parts.append(pick(Xs[np.flatnonzero(~focus)], m - m_f, cfg.seed))
-    return jnp.concatenate(parts)
+    return pick(Xs, cfg.n_inducing, cfg.seed)
 
 
 def _optimise(cfg: FitConfig, params, X, y, steps: int, progress: bool, label: str = ""):
@@ -306,22 +250,12 @@ def fit(
     cfg: FitConfig = FitConfig(),
     progress: bool = True,
     init: M.RawParams | None = None,
-    focus: np.ndarray | None = None,
-    init_inducing: np.ndarray | None = None,
 ) -> tuple[GPModel, FitReport]:
     """Fit an independent GP per output column of ``Y`` (n, o) on inputs ``X`` (n, d).
-
-    ``focus``: (n,) booleans marking the rows that get ``cfg.focus_share`` of the inducing inputs
-    (:func:`inducing_inputs`); needed only when that share is above 0.
 
     ``init``: hyperparameters to start ML-II from (``RawParams`` stacked over the o outputs,
     e.g. ``previous_model.predictor.raw`` — their standardised units change slightly with the
     data's scaler); default :func:`init_raw`.
-
-    ``init_inducing``: for ``sgpr``, the inducing inputs to start from, in raw input units, (m, d)
-    shared or (o, m, d) per output (e.g. :func:`inducing_raw` of the previous model, so that a
-    refit with ``learn_inducing`` continues from the learnt ones); default: placed by
-    ``inducing_init`` among the rows (:func:`inducing_inputs`).
     """
     check_training_data(X, Y)
     _validate(cfg, X.shape[0])
@@ -329,20 +263,9 @@ def fit(
     sc = make_scaler(np.asarray(X), np.asarray(Y))
     Xs = (jnp.asarray(X) - sc.x_mean) / sc.x_std
     Ys = (jnp.asarray(Y) - sc.y_mean) / sc.y_std
-    mean = None
-    if cfg.mean == "linear":  # the GP models the residual of the linear law
-        mean = linear_mean(Xs, Ys)
-        Ys = Ys - (Xs @ mean[:, :-1].T + mean[:, -1])
     d, o = Xs.shape[1], Ys.shape[1]
-    if cfg.kind != "sgpr" and init_inducing is not None:
-        raise ValueError(f"fit: init_inducing is for gp.kind=sgpr; a {cfg.kind!r} GP has no inducing inputs")
-    if cfg.kind == "sgpr" and init_inducing is not None:
-        Zr = np.asarray(init_inducing, float)
-        if Zr.shape[-1] != d or Zr.ndim not in (2, 3) or (Zr.ndim == 3 and Zr.shape[0] != o):
-            raise ValueError(f"fit: init_inducing of shape {Zr.shape}, expected (m, {d}) or ({o}, m, {d})")
-        Z = (jnp.asarray(Zr) - sc.x_mean) / sc.x_std
-    elif cfg.kind == "sgpr":
-        Z = inducing_inputs(cfg, Xs, focus)
+    if cfg.kind == "sgpr":
+        Z = inducing_inputs(cfg, Xs)
     else:
         Z = jnp.zeros((0, d))
     n = Xs.shape[0]
@@ -357,8 +280,7 @@ def fit(
     preds, hists = [], []
     for j in range(o):  # an independent GP per output, each with its own hyperparameters
         raw0 = jax.tree.map(lambda a: a[j], raw_init)
-        Zj = Z[j] if Z.ndim == 3 else Z
-        params, hist = _optimise(cfg, (raw0, Zj), Xh, Yh[:, j], cfg.steps, progress, f" output {j}")
+        params, hist = _optimise(cfg, (raw0, Z), Xh, Yh[:, j], cfg.steps, progress, f" output {j}")
         if subset and cfg.refine_steps > 0:
             refine = dataclasses.replace(cfg, optimizer="adam")
             params, h2 = _optimise(refine, params, Xs, Ys[:, j], cfg.refine_steps, progress, f" output {j} (all)")
@@ -377,7 +299,7 @@ def fit(
         )
     n_hyper = cfg.hyper_subset if subset and cfg.refine_steps == 0 else n
     report = FitReport(objective=-hist, seconds=secs, n_train=n, n_hyper=n_hyper)
-    return GPModel(config=cfg, scaler=sc, predictor=pred, mean=mean), report
+    return GPModel(config=cfg, scaler=sc, predictor=pred), report
 
 
 @partial(jax.jit, static_argnums=0)
@@ -392,7 +314,6 @@ def predict_point(model: GPModel, x: Array) -> tuple[Array, Array, Array]:
     sc = model.scaler
     xs = (x - sc.x_mean) / sc.x_std
     m, v, vn = jax.vmap(lambda p: M.predict_one(model.config.kernel, p, xs))(model.predictor)
-    m = m + mean_at(model.mean, xs)
     return m * sc.y_std + sc.y_mean, v * sc.y_std**2, vn * sc.y_std**2
 
 
@@ -419,38 +340,6 @@ def with_output_gain(model: GPModel, gain: float) -> GPModel:
         return model
     sc = model.scaler
     return model._replace(scaler=sc._replace(y_mean=sc.y_mean * gain, y_std=sc.y_std * gain))
-
-
-def with_extra_inducing(model: GPModel, X: np.ndarray, Y: np.ndarray, extra: int, seed: int = 0) -> GPModel:
-    """The ``sgpr`` ``model``'s posterior recomputed on ``X, Y`` (n, d), (n, o) — the data it was
-    trained on — through its m inducing inputs plus ``extra`` more, placed by k-means among the
-    rows (the same for every output), at its hyperparameters, scaler and prior mean (no ML-II).
-
-    More inducing inputs at fixed hyperparameters bring the SGPR posterior towards the exact GP's
-    (Titsias' bound can only rise when inducing inputs are added): the mean is less smoothed
-    where the data are dense. ``extra = 0``: ``model``. The model then has m + ``extra`` support
-    points (a decision costs ~(m + extra) / m as much)."""
-    if extra == 0:
-        return model
-    if model.config.kind != "sgpr":
-        raise ValueError(f"extra inducing inputs: a {model.config.kind!r} GP has none (gp.kind=sgpr)")
-    if not (isinstance(extra, int | np.integer) and extra > 0):
-        raise ValueError(f"extra inducing inputs: must be an integer >= 0, got {extra!r}")
-    check_training_data(X, Y)
-    sc = model.scaler
-    Xs = (jnp.asarray(X) - sc.x_mean) / sc.x_std
-    Ys = (jnp.asarray(Y) - sc.y_mean) / sc.y_std
-    if model.mean is not None:  # the GP models the residual of the linear law (as in fit)
-        Ys = Ys - (Xs @ model.mean[:, :-1].T + model.mean[:, -1])
-    Zx = jax.jit(kmeans, static_argnums=(1, 2))(Xs, int(extra), seed)
-    cfg = dataclasses.replace(model.config, n_inducing=model.config.n_inducing + int(extra))
-    preds = []
-    for j in range(Ys.shape[1]):
-        raw_j = jax.tree.map(lambda a, j=j: a[j], model.predictor.raw)
-        Z = jnp.concatenate([model.predictor.support[j], Zx])
-        preds.append(_predictor(cfg, raw_j, Z, Xs, Ys[:, j]))
-    pred = jax.block_until_ready(jax.tree.map(lambda *a: jnp.stack(a), *preds))
-    return model._replace(config=cfg, predictor=pred)
 
 
 def inducing_raw(model: GPModel) -> np.ndarray:

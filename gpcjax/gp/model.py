@@ -108,44 +108,26 @@ def exact_posterior(kernel: str, raw: RawParams, X: Array, y: Array, Xs: Array) 
 # --------------------------------------------------------------------------- sparse (SGPR)
 
 
-def _sgpr_terms(kernel: str, raw: RawParams, Z: Array, X: Array, y: Array, noise: Array | None = None):
+def _sgpr_terms(kernel: str, raw: RawParams, Z: Array, X: Array, y: Array):
     """The m × m quantities of SGPR without any n-column triangular solve:
-    ``P = K_mn Λ⁻¹ K_nm`` and ``b = K_mn Λ⁻¹ y`` are two matrix products (fast), then
-    ``A Aᵀ = L⁻¹ P L⁻ᵀ``, ``B = I + A Aᵀ = L_B L_Bᵀ`` and ``c = L_B⁻¹ L⁻¹ b``. ``Λ = σ² I`` from
-    ``raw``, or ``diag(noise)`` given per point (n,) (heteroscedastic; ``raw``'s noise unused)."""
+    ``P = K_mn K_nm / σ²`` and ``b = K_mn y / σ²`` are two matrix products (fast), then
+    ``A Aᵀ = L⁻¹ P L⁻ᵀ``, ``B = I + A Aᵀ = L_B L_Bᵀ`` and ``c = L_B⁻¹ L⁻¹ b``."""
     kp, s2 = constrain(raw)
     m = Z.shape[0]
     L = cholesky(kernels.gram(kernel, kp, Z, Z) + 1e-8 * kp.variance * jnp.eye(m))
     Kmn = kernels.gram(kernel, kp, Z, X)
-    if noise is None:
-        Linv_P = _tri(L, Kmn @ Kmn.T)
-        AAt = _tri(L, Linv_P.T) / s2
-    else:
-        s2 = noise
-        Ks = Kmn / jnp.sqrt(noise)
-        AAt = _tri(L, _tri(L, Ks @ Ks.T).T)
+    Linv_P = _tri(L, Kmn @ Kmn.T)
+    AAt = _tri(L, Linv_P.T) / s2
     AAt = 0.5 * (AAt + AAt.T)
     LB = cholesky(jnp.eye(m) + AAt)
-    c = _tri(LB, _tri(L, Kmn @ y)) / s2 if noise is None else _tri(LB, _tri(L, Kmn @ (y / noise)))
+    c = _tri(LB, _tri(L, Kmn @ y)) / s2
     return kp, s2, L, AAt, LB, c
 
 
-def sgpr_elbo(kernel: str, raw: RawParams, Z: Array, X: Array, y: Array, noise: Array | None = None) -> Array:
-    """Titsias' collapsed lower bound on the log marginal likelihood of one output; ``noise``:
-    optional per-point noise variances (n,) instead of ``raw``'s one (the bound of
-    ``N(y | 0, Q_nn + Λ)`` with ``tr(Λ⁻¹ (K_nn − Q_nn)) / 2``)."""
-    kp, s2, L, AAt, LB, c = _sgpr_terms(kernel, raw, Z, X, y, noise)
+def sgpr_elbo(kernel: str, raw: RawParams, Z: Array, X: Array, y: Array) -> Array:
+    """Titsias' collapsed lower bound on the log marginal likelihood of one output."""
+    kp, s2, L, AAt, LB, c = _sgpr_terms(kernel, raw, Z, X, y)
     n = X.shape[0]
-    if noise is not None:
-        return (
-            -0.5 * n * math.log(2 * math.pi)
-            - jnp.sum(jnp.log(jnp.diag(LB)))
-            - 0.5 * jnp.sum(jnp.log(s2))
-            - 0.5 * jnp.sum(y * y / s2)
-            + 0.5 * (c @ c)
-            - 0.5 * jnp.sum(kernels.diag(kernel, kp, X) / s2)
-            + 0.5 * jnp.trace(AAt)
-        )
     trace_knn = jnp.sum(kernels.diag(kernel, kp, X))
     return (
         -0.5 * n * math.log(2 * math.pi)
@@ -182,10 +164,9 @@ def exact_predictor(kernel: str, raw: RawParams, X: Array, y: Array) -> Predicto
     return Predictor(support=X, w=W @ y, W=W, raw=raw)
 
 
-def sgpr_predictor(kernel: str, raw: RawParams, Z: Array, X: Array, y: Array, noise: Array | None = None) -> Predictor:
-    """SGPR's predictor over ``Z``; ``noise``: optional per-point noise variances (n,) of the
-    training points (:func:`sgpr_elbo`)."""
-    kp, _, L, AAt, LB, c = _sgpr_terms(kernel, raw, Z, X, y, noise)
+def sgpr_predictor(kernel: str, raw: RawParams, Z: Array, X: Array, y: Array) -> Predictor:
+    """SGPR's predictor over ``Z``."""
+    kp, _, L, AAt, LB, c = _sgpr_terms(kernel, raw, Z, X, y)
     m = Z.shape[0]
     w = _tri(L, _tri(LB, c, trans=True), trans=True)
     Linv = _tri(L, jnp.eye(m))
