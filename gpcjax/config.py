@@ -199,7 +199,7 @@ def parse_mpc(section: Mapping[str, Any] | None, dt: float, tau_max: float):
     from gpcjax.dataset import Watchdog
 
     section = dict(section or {})
-    chunk = _coerce("mpc.chunk_steps", int, section.pop("chunk_steps", 50))
+    chunk = _coerce("mpc.chunk_steps", int, section.pop("chunk_steps", run_default("chunk_steps")))
     if chunk < 1:
         raise ConfigError(f"mpc.chunk_steps: must be >= 1, got {chunk}")
     wd = {}
@@ -345,30 +345,37 @@ def parse_experiment(section: Mapping[str, Any] | None, sp: scenarios.ScenarioPa
 
 @dataclasses.dataclass(frozen=True)
 class RunParams:
-    """Everything a run needs, typed and checked (built by :func:`parse`)."""
+    """Everything a run needs, typed and checked (built by :func:`parse`). The defaults of the
+    top-level keys are this class's (``conf/config.yaml`` mirrors them), those of each group its
+    parameter class's (``conf/<group>/*.yaml`` mirror them)."""
 
     robot: dynamics.DDMRParams
     scenario: scenarios.ScenarioParams
     cost: CostParams
     envs: list[int] | None
     mpc: mpc.MPCParams
-    chunk_steps: int
     watchdog: Any
     gp: Any
     features: Any
     gpc: Any
-    tau_max: float
-    seed: int
     experiment: ExperimentParams
-    figures: bool
-    cache_dir: Path
-    refresh_cache: bool = False
+    chunk_steps: int = 50  # mpc.chunk_steps: the data set's steps per resumable chunk
+    tau_max: float = 0.2  # the torque bound |tau_i| <= tau_max (N m), the set U
+    seed: int = 0
+    figures: bool = True
+    cache_dir: Path = Path("runs/cache")
+    refresh_cache: bool = False  # cache: refresh
+
+
+def run_default(name: str) -> Any:
+    """The default of :class:`RunParams`' field ``name``."""
+    return RunParams.__dataclass_fields__[name].default
 
 
 def parse(cfg: Mapping[str, Any]) -> RunParams:
     """Check a whole config mapping (as composed by Hydra) and return :class:`RunParams`."""
     sp = parse_scenario(cfg.get("scenario"))
-    tau_max = _coerce("tau_max", float, cfg.get("tau_max", 0.2))
+    tau_max = _coerce("tau_max", float, cfg.get("tau_max", run_default("tau_max")))
     if tau_max <= 0:
         raise ConfigError(f"tau_max: must be > 0, got {tau_max!r}")
     exp = parse_experiment(cfg.get("experiment"), sp)
@@ -391,16 +398,19 @@ def parse(cfg: Mapping[str, Any]) -> RunParams:
         cost=parse_cost(cfg.get("cost")),
         envs=parse_env_selection(cfg.get("scenario"), sp),
         tau_max=tau_max,
-        seed=_coerce("seed", int, cfg.get("seed", 0)),
+        seed=_coerce("seed", int, cfg.get("seed", run_default("seed"))),
         experiment=exp,
-        figures=_coerce("figures", bool, cfg.get("figures", True)),
-        cache_dir=Path(_coerce("cache_dir", str, cfg.get("cache_dir", "runs/cache"))),
-        refresh_cache=parse_cache_mode(cfg.get("cache", "use")),
+        figures=_coerce("figures", bool, cfg.get("figures", run_default("figures"))),
+        cache_dir=Path(_coerce("cache_dir", str, cfg.get("cache_dir", str(run_default("cache_dir"))))),
+        refresh_cache=parse_cache_mode(cfg.get("cache", CACHE_MODES[run_default("refresh_cache")])),
     )
+
+
+CACHE_MODES = ("use", "refresh")  # indexed by RunParams.refresh_cache
 
 
 def parse_cache_mode(v: Any) -> bool:
     """``cache``: ``use`` (reuse cached data sets and fits) or ``refresh`` (rebuild this run's)."""
-    if v not in ("use", "refresh"):
+    if v not in CACHE_MODES:
         raise ConfigError(f"cache: must be 'use' or 'refresh', got {v!r}")
     return v == "refresh"

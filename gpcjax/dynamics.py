@@ -59,9 +59,9 @@ class DDMRParams(NamedTuple):
 
     m_B: float = 3.0
     m_w: float = 0.2
-    I_B: float = 3.0 * (0.3**2 + 0.2**2) / 12.0
-    I_w: float = 0.2 * 0.05**2 / 2.0
-    I_m: float = 0.2 * 0.05**2 / 4.0
+    I_B: float = 0.0325  # 3.0 (0.3² + 0.2²) / 12, written as conf/robot/ddmr.yaml writes it
+    I_w: float = 0.00025  # 0.2 · 0.05² / 2
+    I_m: float = 0.000125  # 0.2 · 0.05² / 4
     d: float = 0.1
     W: float = 0.15
     rho: float = 0.05

@@ -61,16 +61,18 @@ class FeatureSpec(NamedTuple):
     """Which features: ``preview`` offsets (steps ahead, 0 = now) of the reference, the frame,
     the optional obstacle proximity weighting (``None``: raw obstacle features), the optional
     ``encounter`` features, the control period ``dt`` (s) that turns offsets into times, the
-    optional closest-approach features ``cpa`` and the optional ``barrier`` features.
-    The field order is :func:`gpcjax.featuremath.features`'s argument order."""
+    optional closest-approach features ``cpa`` and the optional ``barrier`` features. The
+    defaults are the pipeline's (d = 45); the paper's inputs are state and reference alone
+    (``encounter=False, cpa=False, barrier=False``, d = 24). The field order is
+    :func:`gpcjax.featuremath.features`'s argument order."""
 
     preview: tuple[int, ...] = (0, 5, 10)
     frame: str = "body"
     obstacle_scale: float | None = 1.0
     encounter: bool = True
     dt: float = 0.1
-    cpa: bool = False
-    barrier: bool = False
+    cpa: bool = True
+    barrier: bool = True
 
     @property
     def max_preview(self) -> int:

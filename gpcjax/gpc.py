@@ -59,7 +59,7 @@ class GPCParams:
     previous hyperparameters with ``dagger_steps`` ML-II steps. ``dagger_keep``: which of the
     visited states are labelled and kept (:data:`DAGGER_KEEP`): ``all``, or ``until_collision``
     (the default, chosen on the training environments' DAgger collisions over three seeds in
-    ``benchmarks/results/ablation.md``): each environment's states up to and including its first
+    ``studies/ablation/ablation.md``): each environment's states up to and including its first
     collision step (after it the robot
     has driven through the obstacle; those states teach nothing a good policy meets, and their
     labels cost the sparse GP capacity). ``dagger_select``

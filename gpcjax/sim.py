@@ -55,7 +55,7 @@ class SimParams(NamedTuple):
     dt: float = 0.1
     n_steps: int = 400
     preview: int = 10
-    tau_max: float = 0.5
+    tau_max: float = 0.2
     form: str = "reduced"
 
 

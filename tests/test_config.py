@@ -17,10 +17,10 @@ def test_defaults_match_dataclass_defaults():
     assert rp.scenario.n_steps == 400 and len(rp.scenario.trajectories) == 10
 
 
-def test_the_yaml_defaults_are_the_parameter_classes_defaults_but_the_chosen_ones():
-    """``conf/`` repeats every default of the parameter classes for Hydra: the copies may not drift.
-    The GP's section differs where the pipeline chose other settings than the library's (paper's)
-    defaults, and only there."""
+def test_the_yaml_defaults_are_the_parameter_classes_defaults():
+    """One source of defaults: ``conf/`` mirrors the parameter classes exactly, so the composed
+    default config parses to what an empty mapping parses to (every field from its class's default),
+    group by group and for the top-level keys."""
     import dataclasses
 
     from gpcjax import cost, features, mpc
@@ -30,25 +30,22 @@ def test_the_yaml_defaults_are_the_parameter_classes_defaults_but_the_chosen_one
     def fields(p):
         return p._asdict() if hasattr(p, "_asdict") else dataclasses.asdict(p)
 
-    rp = parse(composed())
-    chosen = {
-        ("gp", "kernel"): "matern52",
-        ("gp", "learn_inducing"): True,
-        ("features", "cpa"): True,
-        ("features", "barrier"): True,
-    }
+    yaml, classes = parse(composed()), parse({})
+    for f in dataclasses.fields(yaml):
+        assert getattr(yaml, f.name) == getattr(classes, f.name), f.name
+    assert yaml == classes
     for name, default in (
         ("gpc", GPCParams()),
         ("mpc", mpc.MPCParams()),
         ("cost", cost.CostParams()),
         ("gp", FitConfig()),
         ("features", features.FeatureSpec()),
-    ):
-        got, want = fields(getattr(rp, name)), fields(default)
+    ):  # the groups' classes as a user constructs them (the run sets mpc's dt, tau_max from the scenario)
+        got, want = fields(getattr(yaml, name)), fields(default)
         assert set(got) == set(want), name
-        for k in want:
-            assert got[k] == chosen.get((name, k), want[k]), (name, k, got[k], want[k])
-        assert all(want[k] != v for (n, k), v in chosen.items() if n == name)  # a choice, not a copy
+        assert {k: v for k, v in got.items() if k not in ("dt", "tau_max")} == {
+            k: v for k, v in want.items() if k not in ("dt", "tau_max")
+        }, name
 
 
 def test_soft_cost_changes_only_the_collision_steepness():

@@ -48,8 +48,8 @@ def test_body_features_are_invariant_to_rigid_motions_world_features_are_not():
 
 def test_proximity_weight_fades_far_obstacles_and_keeps_near_ones():
     x, ref, obs = scene()
-    raw = features.FeatureSpec(obstacle_scale=None, encounter=False)
-    w1 = features.FeatureSpec(obstacle_scale=1.0, encounter=False)
+    raw = features.FeatureSpec(obstacle_scale=None, encounter=False, cpa=False, barrier=False)
+    w1 = features.FeatureSpec(obstacle_scale=1.0, encounter=False, cpa=False, barrier=False)
     near = obs.copy()
     near[:2] = x[:2]  # on the robot: weight exp(0) = 1
     np.testing.assert_allclose(features.features(w1, x, ref, near), features.features(raw, x, ref, near), atol=1e-15)
@@ -82,9 +82,9 @@ def test_encounter_features_by_hand():
     ref = np.zeros((11, 8))
     ref[:, 0] = np.linspace(0.0, 1.0, 11)
     obs = np.array([2.0, 1.0, -1.0, 0.0])
-    spec = features.FeatureSpec(preview=(0, 10), obstacle_scale=1.0, encounter=True, dt=0.1)
+    spec = features.FeatureSpec(preview=(0, 10), obstacle_scale=1.0, encounter=True, dt=0.1, cpa=False, barrier=False)
     f = np.asarray(features.features(spec, jnp.asarray(x), jnp.asarray(ref), jnp.asarray(obs)))
-    assert f.shape == (spec.dim,) == (features.FeatureSpec(preview=(0, 10), encounter=False).dim + 8,)
+    assert f.shape == (spec.dim,) == (spec._replace(encounter=False).dim + 8,)
     vs_ref, vs_robot = f[-8:-4].reshape(2, 2), f[-4:].reshape(2, 2)
     w0 = np.exp(-5.0)  # now: the obstacle 5 m^2 away from both the reference point and the robot
     np.testing.assert_allclose(vs_ref, [[2 * w0, w0], [0.0, np.exp(-1.0)]], atol=1e-14)
@@ -98,20 +98,20 @@ def test_encounter_features_by_hand():
 def test_a_spec_saved_before_the_encounter_features_restores_without_them():
     old = {"preview": [0, 5, 10], "frame": "body", "obstacle_scale": 1.0}  # a checkpoint's JSON of then
     spec = features.FeatureSpec.from_dict(old)
-    assert spec == features.FeatureSpec(encounter=False) and spec.dim == 24
+    assert spec == features.FeatureSpec(encounter=False, cpa=False, barrier=False) and spec.dim == 24
     assert features.FeatureSpec.from_dict(features.FeatureSpec()._asdict()) == features.FeatureSpec()
 
 
 def test_closest_approach_features_match_a_fine_time_grid():
     """t* and the gap of both closest approaches (the robot coasting; the reference point moving)
     against the minimum over 200,001 times in [0, T], unweighted, in the body frame."""
-    spec = features.FeatureSpec(preview=(0, 5, 10), obstacle_scale=None, encounter=False, cpa=True, dt=0.1)
+    spec = features.FeatureSpec(preview=(0, 5, 10), obstacle_scale=None, encounter=False, cpa=True, barrier=False)
     T = 1.0
     t = np.linspace(0.0, T, 200_001)
     for _ in range(5):
         x, ref, obs = scene()
         f = np.asarray(features.features(spec, jnp.asarray(x), jnp.asarray(ref), jnp.asarray(obs)))
-        assert f.shape == (spec.dim,) == (features.FeatureSpec(preview=(0, 5, 10), encounter=False).dim + 6,)
+        assert f.shape == (spec.dim,) == (spec._replace(cpa=False).dim + 6,)
         c, s = np.cos(x[2]), np.sin(x[2])
         for got, (q, v) in zip(f[-6:].reshape(2, 3), ((x[:2], x[5:7]), (ref[0, :2], ref[0, 3:5]))):
             gaps = (obs[:2] - q)[None, :] + t[:, None] * (obs[2:] - v)[None, :]
@@ -126,14 +126,14 @@ def test_closest_approach_features_are_weighted_and_numpy_equals_jax():
 
     x, ref, obs = scene()
     obs[:2] = x[:2] + np.array([0.3, -0.2])
-    w = features.FeatureSpec(cpa=True)
+    w = features.FeatureSpec(cpa=True, barrier=False)
     raw = w._replace(obstacle_scale=None)
     fw, fr = (np.asarray(features.features(s, x, ref, obs)) for s in (w, raw))
     for a in (-6, -3):  # each block of 3 scaled by exp(-|gap|^2 / scale^2) of its own gap
         gap2 = np.sum(fr[a + 1 : a + 3] ** 2)
         np.testing.assert_allclose(fw[a : a + 3], np.exp(-gap2) * fr[a : a + 3], rtol=1e-12)
     np.testing.assert_allclose(featuremath.features(np, *w, x, ref, obs), fw, rtol=1e-13, atol=1e-15)
-    assert features.FeatureSpec.from_dict({**features.FeatureSpec()._asdict(), "cpa": True}) == w
+    assert features.FeatureSpec.from_dict({**w._asdict(), "cpa": True}) == w
 
 
 def test_barrier_features_are_the_look_ahead_points_polar_rates_by_finite_differences():
@@ -143,7 +143,7 @@ def test_barrier_features_are_the_look_ahead_points_polar_rates_by_finite_differ
     from gpcjax import featuremath
 
     l, scale, dt = featuremath.BARRIER_OFFSET, 1.5, 1e-6
-    spec = features.FeatureSpec(obstacle_scale=scale, encounter=False, barrier=True)
+    spec = features.FeatureSpec(obstacle_scale=scale, encounter=False, cpa=False, barrier=True)
     for _ in range(5):
         x, ref, obs = scene()
         obs[:2] = x[:2] + rng.uniform(-1.0, 1.0, 2)
@@ -156,11 +156,12 @@ def test_barrier_features_are_the_look_ahead_points_polar_rates_by_finite_differ
         (rho, _), (rp, ap), (rm, am) = polar(0.0), polar(dt), polar(-dt)
         rate, turn = (rp - rm) / (2 * dt), (ap - am) / (2 * dt)
         f = np.asarray(features.features(spec, jnp.asarray(x), jnp.asarray(ref), jnp.asarray(obs)))
-        assert f.shape == (spec.dim,) == (features.FeatureSpec(encounter=False).dim + 3,)
+        assert f.shape == (spec.dim,) == (spec._replace(barrier=False).dim + 3,)
         w = np.exp(-(rho**2) / scale**2)
         np.testing.assert_allclose(f[-3:], [w, w * rate, w * rho * turn], rtol=1e-7, atol=1e-9)
         np.testing.assert_allclose(featuremath.features(np, *spec, x, ref, obs), f, rtol=1e-13, atol=1e-15)
-    assert features.FeatureSpec.from_dict(features.FeatureSpec()._asdict()).barrier is False
+    before = {k: v for k, v in features.FeatureSpec()._asdict().items() if k != "barrier"}  # saved before the block
+    assert features.FeatureSpec.from_dict(before).barrier is False
     from gpcjax import barrier
 
     assert l == barrier.BarrierParams().offset  # the filter's look-ahead point (two sources: JAX-free here)

@@ -122,7 +122,9 @@ def test_learnt_lml_reaches_sklearn_optimum():
         (X - X.mean(0)) / X.std(0), ys
     )
     best = sk.log_marginal_likelihood_value_
-    model, rep = F.fit(X, y[:, None], F.FitConfig(kind="exact", steps=100, optimizer="lbfgs"), progress=False)
+    model, rep = F.fit(
+        X, y[:, None], F.FitConfig(kind="exact", kernel="rbf", steps=100, optimizer="lbfgs"), progress=False
+    )
     ours = rep.objective[-1, 0] * len(y)
     assert ours >= best - 1e-3 * abs(best), (ours, best)
 
@@ -131,7 +133,9 @@ def test_ard_learns_long_length_scales_for_irrelevant_inputs():
     rng = np.random.default_rng(4)
     X = rng.uniform(-2, 2, (300, 5))
     y = np.sin(1.5 * X[:, 0]) + 0.5 * X[:, 1] + 0.05 * rng.standard_normal(300)
-    model, _ = F.fit(X, y[:, None], F.FitConfig(kind="exact", steps=100, optimizer="lbfgs"), progress=False)
+    model, _ = F.fit(
+        X, y[:, None], F.FitConfig(kind="exact", kernel="rbf", steps=100, optimizer="lbfgs"), progress=False
+    )
     ls = F.hyperparameters(model)["lengthscale"][0]
     assert ls[2:].min() > 5 * ls[:2].max(), ls
 
@@ -195,7 +199,7 @@ def test_checkpoint_roundtrip_and_errors(tmp_path):
 def test_learnt_inducing_inputs_raise_the_bound():
     X, y = data(n=400, noise=0.05)
     Y = np.stack([y, np.cos(2 * X[:, 1])], 1)
-    cfg = F.FitConfig(n_inducing=6, steps=60, lr=0.05, hyper_subset=None)
+    cfg = F.FitConfig(n_inducing=6, steps=60, lr=0.05, hyper_subset=None, learn_inducing=False)
     frozen, rf = F.fit(X, Y, cfg, progress=False)
     learnt, rl = F.fit(X, Y, F.FitConfig(**{**F.config_dict(cfg), "learn_inducing": True}), progress=False)
     # the same start (k-means), the same steps: moving the 6 inducing inputs buys a higher bound per output

@@ -12,7 +12,7 @@ from gpcjax.dynamics import DDMRParams
 from gpcjax.experiments.insample import in_sample
 from gpcjax.gp import fit as gpfit
 
-FEAT = features.FeatureSpec(obstacle_scale=1.0)
+FEAT = features.FeatureSpec(obstacle_scale=1.0, cpa=False, barrier=False)
 MP = mpc.MPCParams(iters=4)
 T = 12
 
@@ -27,7 +27,7 @@ def setup():
     # a small exact GP of the MPC's own first steps: any fitted model serves these tests
     X = np.asarray(features.batch(FEAT, rec_m.x[:, :T], rec_m.obs_ref, rec_m.obstacle[:, :T]))
     Y = np.asarray(rec_m.tau).reshape(-1, 2)
-    model, _ = gpfit.fit(X, Y, gpfit.FitConfig(kind="exact", steps=10, hyper_subset=None), progress=False)
+    model, _ = gpfit.fit(X, Y, gpfit.FitConfig(kind="exact", kernel="rbf", steps=10, hyper_subset=None), progress=False)
     return envs, robot, cp, spm, rec_m, model
 
 

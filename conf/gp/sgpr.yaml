@@ -1,11 +1,11 @@
 # The GP controller (sec:gp, eq:rbf). kind: exact | sgpr; kernel: rbf | matern32 | matern52 | rq
 kind: sgpr
-kernel: matern52          # the paper's is rbf; Matérn-5/2 chosen in benchmarks/results/ablation.md (3 seeds,
+kernel: matern52          # the paper's is rbf; Matérn-5/2 chosen in studies/ablation/ablation.md (3 seeds,
                           #   both splits) after studies/imitation/insample.md and a higher ML-II objective
 n_inducing: 512
 inducing_init: kmeans     # kmeans | farthest
 learn_inducing: true      # the inducing inputs learnt with the hyperparameters (ML-II on the bound), not
-                          #   left where k-means put them; chosen in benchmarks/results/ablation.md (row
+                          #   left where k-means put them; chosen in studies/ablation/ablation.md (row
                           #   learnz: fewer DAgger training collisions over three seeds)
 optimizer: adam           # adam | lbfgs (optax.lbfgs with its zoom line search)
 steps: 150
@@ -22,7 +22,7 @@ features:
                           #   reference point and to the robot coasting (4 per preview offset)
   cpa: true               # + the closest approach over the preview (time, gap in the frame) to the
                           #   robot coasting and to the moving reference point (6); chosen in
-                          #   benchmarks/results/ablation.md (row cpa: fewer DAgger training collisions)
+                          #   studies/ablation/ablation.md (row cpa: fewer DAgger training collisions)
   barrier: true           # + the obstacle seen from the safety filter's look-ahead point (gpcjax.barrier):
                           #   proximity weight, weighted radial and transverse rates (3; d = 45); chosen in
                           #   studies/barrier/barrier_features.md (judge: 2 collisions against 6, same median)

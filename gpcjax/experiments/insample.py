@@ -39,7 +39,7 @@ def in_sample(kernel: str = "rbf", steps: int = 50, sp: scenarios.ScenarioParams
     """
     envs = scenarios.make_envs(sp)
     robot, cp, mp = DDMRParams(), CostParams(), mpc.MPCParams()
-    feat = features.FeatureSpec(dt=sp.dt)
+    feat = features.FeatureSpec(dt=sp.dt, cpa=False, barrier=False)  # d = 36, as the study measured it
     T = sp.n_steps
     spm = sim.SimParams(dt=sp.dt, n_steps=T, preview=mp.horizon, tau_max=mp.tau_max)
     rec_m = sim.rollout(mpc.mpc_policy(mp), (robot, cp), envs, robot, cp, spm)

@@ -29,10 +29,11 @@ class FitConfig:
 
     Attributes:
         kind: ``exact`` (Cholesky; up to a few thousand points) or ``sgpr`` (Titsias).
-        kernel: one of :data:`gpcjax.gp.kernels.KERNELS`.
+        kernel: one of :data:`gpcjax.gp.kernels.KERNELS` (default Matérn-5/2; the paper's is ``rbf``).
         n_inducing: m for ``sgpr``.
         inducing_init: ``kmeans`` or ``farthest`` (farthest-point subset).
-        learn_inducing: also optimise the inducing inputs.
+        learn_inducing: also optimise the inducing inputs (default; ``False`` leaves them where
+            ``inducing_init`` put them).
         optimizer: ``lbfgs`` (optax.lbfgs with its zoom line search) or ``adam``.
         steps: optimiser steps. lr: Adam's step size. seed: subset / k-means seed.
         max_exact: an ``exact`` fit on more points raises (O(n³)).
@@ -45,10 +46,10 @@ class FitConfig:
     """
 
     kind: str = "sgpr"
-    kernel: str = "rbf"
+    kernel: str = "matern52"
     n_inducing: int = 512
     inducing_init: str = "kmeans"
-    learn_inducing: bool = False
+    learn_inducing: bool = True
     optimizer: str = "adam"
     steps: int = 150
     lr: float = 0.05
