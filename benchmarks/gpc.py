@@ -41,8 +41,8 @@ import gpcjax  # noqa: F401
 from gpcjax import barrier, controller, dataset, gpc, mpc, scenarios, sim
 from gpcjax.cost import CostParams
 from gpcjax.dynamics import DDMRParams
+from gpcjax.experiments.timing import time_calls, time_decider, time_policy, time_slsqp, us_stats
 from gpcjax.experiments.training import split_rows
-from gpcjax.experiments.timing import time_decider, time_policy, time_slsqp
 from gpcjax.features import FeatureSpec
 from gpcjax.gp import checkpoint
 from gpcjax.gp import fit as gpfit
@@ -50,30 +50,6 @@ from gpcjax.runtime import NumpyController
 
 OUT = Path(__file__).resolve().parent / "results"
 CACHE = Path(__file__).resolve().parent.parent / "runs" / "cache"
-
-
-def us_stats(us: np.ndarray) -> tuple[float, float, float, float]:
-    return float(np.median(us)), float(us.mean()), float(us.std()), float(np.percentile(us, 99))
-
-
-def time_calls(deciders: list, repeat: int = 3) -> list[tuple[np.ndarray, float]]:
-    """Per-call µs of each ``(decide, obs)`` in ``deciders`` (``decide(x, ref, obstacle)`` over the
-    per-step observation arrays ``obs``), every call waited on, and each first call's seconds
-    (compile, for a jitted one). The passes are interleaved: pass 1 of every decider, then pass
-    2, ..., so that the drift of a shared machine falls on all of them alike."""
-    steps = [list(zip(*[list(a) for a in obs])) for _, obs in deciders]  # made before any timing
-    firsts, out = [], [[] for _ in deciders]
-    for (decide, _), st in zip(deciders, steps):
-        t0 = time.perf_counter()
-        jax.block_until_ready(decide(*st[0]))
-        firsts.append(time.perf_counter() - t0)
-    for _ in range(repeat):
-        for i, ((decide, _), st) in enumerate(zip(deciders, steps)):
-            for args in st:
-                t1 = time.perf_counter()
-                jax.block_until_ready(decide(*args))
-                out[i].append(1e6 * (time.perf_counter() - t1))
-    return [(np.asarray(o), f) for o, f in zip(out, firsts)]
 
 
 def runtime_agreement(decide: dict, npc: dict, obs_np: tuple) -> dict[str, tuple[float, float]]:

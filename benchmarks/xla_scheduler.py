@@ -36,6 +36,7 @@ import numpy as np
 FLAG = "--xla_cpu_enable_concurrency_optimized_scheduler=false"
 SETTINGS = {"scheduler on (default)": "", "scheduler off": FLAG}
 OUT = Path(__file__).resolve().parent / "results"
+CACHE = Path(__file__).resolve().parent.parent / "runs" / "cache"
 ROWS = ("dispatch floor", "GPC mean only", "GPC mean + exact variance", "GPC mean only + barrier filter")
 
 
@@ -47,9 +48,7 @@ def child(run: Path, steps: int, npz: Path) -> dict:
     from gpcjax import barrier, controller, dataset, mpc, scenarios
     from gpcjax.cost import CostParams
     from gpcjax.dynamics import DDMRParams
-
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
-    from gpc import CACHE, time_calls
+    from gpcjax.experiments.timing import time_calls
 
     robot, cp, mp = DDMRParams(), CostParams(), mpc.MPCParams()
     ds = dataset.generate(

@@ -114,3 +114,28 @@ def summary(ms: np.ndarray) -> dict[str, float]:
         "median": float(np.median(ms)),
         "p99": float(np.percentile(ms, 99)),
     }
+
+
+def us_stats(us: np.ndarray) -> tuple[float, float, float, float]:
+    """(median, mean, std, 99th percentile) of per-call times ``us``."""
+    return float(np.median(us)), float(us.mean()), float(us.std()), float(np.percentile(us, 99))
+
+
+def time_calls(deciders: list, repeat: int = 3) -> list[tuple[np.ndarray, float]]:
+    """Per-call µs of each ``(decide, obs)`` in ``deciders`` (``decide(x, ref, obstacle)`` over the
+    per-step observation arrays ``obs``), every call waited on, and each first call's seconds
+    (compile, for a jitted one). The passes are interleaved: pass 1 of every decider, then pass
+    2, ..., so that the drift of a shared machine falls on all of them alike."""
+    steps = [list(zip(*[list(a) for a in obs])) for _, obs in deciders]  # made before any timing
+    firsts, out = [], [[] for _ in deciders]
+    for (decide, _), st in zip(deciders, steps):
+        t0 = time.perf_counter()
+        jax.block_until_ready(decide(*st[0]))
+        firsts.append(time.perf_counter() - t0)
+    for _ in range(repeat):
+        for i, ((decide, _), st) in enumerate(zip(deciders, steps)):
+            for args in st:
+                t1 = time.perf_counter()
+                jax.block_until_ready(decide(*args))
+                out[i].append(1e6 * (time.perf_counter() - t1))
+    return [(np.asarray(o), f) for o, f in zip(out, firsts)]
