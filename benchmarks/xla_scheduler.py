@@ -1,6 +1,6 @@
 """The GPC's decision latency with XLA:CPU's concurrency-optimized HLO scheduler on (JAX's default) and off.
 
-Found in session 23: the mean-only decision through the barrier safety filter, compiled into one call
+Found on 2026-12-17: the mean-only decision through the barrier safety filter, compiled into one call
 (``compile_decide(..., packed=True, safety=...)``), took ~3x the unfiltered decision, although the filter alone is a
 few µs of arithmetic. With XLA:CPU's concurrency-optimized scheduler off it takes less than twice the unfiltered call
 (presumably the scheduler's concurrent order of the program's many small fused kernels costs more in hand-offs

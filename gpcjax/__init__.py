@@ -31,7 +31,7 @@ else:
 # XLA:CPU runs each device's computation on a thread of its intra-op pool (one thread per
 # core), and jaxlib's batched LAPACK kernels (eigh, LU, Cholesky) block their pool thread
 # until sub-tasks queued on the same pool finish. With as many devices as pool threads, all
-# of them can block at once and the process deadlocks (issue 12). Our MPC's own solves use
+# of them can block at once and the process deadlocks (found 2026-12-14). Our MPC's own solves use
 # no LAPACK (gpcjax.linalg); for the solvers that do (newton: eigh, lbfgsb: LU) one pool
 # thread more than devices keeps a thread free to run the queued tasks. PJRT_NPROC sizes
 # that pool; set it yourself to override.

@@ -6,7 +6,7 @@ split a large enough batch into tasks on XLA's intra-op thread pool and *block t
 thread* until the tasks finish (``jax::ParallelBatchMap``, jaxlib 0.10). When the environments
 are sharded over as many CPU devices as the pool has threads (our default: one device per
 core), every pool thread can end up blocked inside such a kernel and nobody is left to run the
-queued tasks: the process deadlocks at 0 % CPU (issue 12: every horizon but 10 hung on two
+queued tasks: the process deadlocks at 0 % CPU (found 2026-12-14: every horizon but 10 hung on two
 devices, because only from 2N × 2N ≈ 30 × 30 with enough lanes per device is the batch split).
 
 The functions here do the same factorisation and solves with ``fori_loop`` over columns and

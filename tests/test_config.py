@@ -107,7 +107,7 @@ def test_smoke_pipeline_writes_metrics_and_figures(smoke_run: Path):
         c = metrics[sec]
         assert c["lookahead_collisions"] == 0 and c["lookahead_cost_ratio_median"] <= 1.3, (sec, c)
         assert 0 < c["lookahead_gpc_share"] < 1 and c["cost_ratio_p90"] >= c["cost_ratio_median"]
-        # regression guard for the imitation: with learnt inducing inputs (session 13) the GPC alone reaches
+        # regression guard for the imitation: with learnt inducing inputs (gp.learn_inducing) the GPC alone reaches
         # both held-out encounters of each split (ratio medians 1.86 and 2.15 measured) and the paper's rule
         # never collides; with the inducing inputs left at k-means it cost 4.38 (one collision) and 3.27
         assert c["gpc_collisions"] == 0 and c["cost_ratio_median"] <= 3.0, (sec, c)
@@ -125,7 +125,17 @@ def test_smoke_pipeline_writes_metrics_and_figures(smoke_run: Path):
     assert t["mpc_step_ms_mean"] > 0 and t["gpc_step_ms_mean"] > 0 and t["barrier_gpc_step_ms_mean"] > 0
     for f in ("trajectories", "mpc_all_envs", "gpc_vs_mpc_heldout", "gpc_torques_heldout", "timing_hist"):
         assert (smoke_run / "figures" / f"{f}.png").stat().st_size > 10_000, f
-    assert "closed_loop" in (smoke_run / "report.md").read_text()
+    # report.md opens with the headline: one row per split from the metrics, then the held-out encounter
+    head, details = (smoke_run / "report.md").read_text().split("# Details")
+    assert "## Headline" in head and "figures/gpc_vs_mpc_heldout.png" in head and "## closed_loop" in details
+    for sec in ("closed_loop", "closed_loop_trajectory"):
+        c = metrics[sec]
+        row = f"| {c['split']} | {c['test_envs']} | {c['cost_ratio_median']:.4g} | {c['cost_ratio_p90']:.4g} |"
+        assert row in head, (row, head)
+    # the run names its data set by absolute path and content key: readable from any directory
+    ds_ref = json.loads((smoke_run / "dataset.json").read_text())
+    assert Path(ds_ref["path"]).is_absolute() and Path(ds_ref["path"]).name == ds_ref["key"]
+    assert (Path(ds_ref["path"]) / "dataset.npz").exists()
     assert (smoke_run / "gp_checkpoint" / "gp_config.json").exists()
 
 

@@ -81,7 +81,7 @@ def test_different_settings_get_a_different_key():
 
 
 # Horizon 20 and 9 environments in blocks of 5: padded to 10, so 5 (odd) per device on two
-# devices and two blocks on one. Before the fix of issue 12
+# devices and two blocks on one. Before the fix of 2026-12-14
 # this configuration deadlocked on two devices (jaxlib's batched LAPACK Cholesky blocked both
 # pool threads); the 6-environment, horizon-10 data set never reached that code path.
 SHARDED = DS.DatasetSpec(
@@ -116,7 +116,7 @@ def test_two_devices_give_the_same_data_at_another_horizon_and_an_odd_batch(tmp_
     # extra pool thread gpcjax/__init__ adds (PJRT_NPROC), only on the solver's LAPACK-free linear algebra
     env["PJRT_NPROC"] = "2"
     # the timeout turns the deadlock (0 % CPU, forever) into a failure; a healthy subprocess ran past the 240 s this
-    # bound used to be while two sweep jobs shared the 2 cores (session 23), so it is generous
+    # bound used to be while two sweep jobs shared the 2 cores (2026-12-17), so it is generous
     subprocess.run([sys.executable, "-c", code], check=True, env=env, timeout=900)
     assert ds.x.shape == (9, 12, 10)
     np.testing.assert_allclose(np.load(tmp_path / "x.npy"), ds.x, rtol=0, atol=1e-12)

@@ -1,5 +1,5 @@
 """Our plain-XLA Cholesky and triangular solves against numpy / scipy, and the MPC inner loop
-free of LAPACK custom calls (the cause of the two-device deadlock, issue 12)."""
+free of LAPACK custom calls (the cause of the two-device deadlock found on 2026-12-14)."""
 
 import re
 

@@ -33,25 +33,26 @@ def gpc_stage(rp: RunParams, ds: dataset.Dataset, envs: scenarios.Envs, run_dir:
         figs = run_dir / "figures"
         names = scenarios.env_names(rp.scenario)
         test = res["test"]
-        r = int(test[0])
+        i = int(np.argmin(ds.min_obstacle_distance[test]))  # the held-out encounter the MPC passes closest
+        r = int(test[i])
         e = int(ds.env_id[r])
         rec = res["rec_gpc"]
         x_mpc = dataset.path(ds, r)
         plots.environment(
             ds.ref[r, :, 0],
             ds.obstacle[r],
-            {"MPC": x_mpc, "GPC": np.asarray(rec.x[0])},
+            {"MPC": x_mpc, "GPC": np.asarray(rec.x[i])},
             f"held-out env {e}: {names[e]}",
             figs / "gpc_vs_mpc_heldout.png",
             rp.scenario.collision_radius,
         )
         t = ds.time
-        sd = np.sqrt(np.asarray(rec.info["var"][0]))
+        sd = np.sqrt(np.asarray(rec.info["var"][i]))
         plots.time_series(
             t,
             [
-                ("τ1 (N·m)", {"MPC": ds.tau[r, :, 0], "GPC": np.asarray(rec.tau[0, :, 0])}),
-                ("τ2 (N·m)", {"MPC": ds.tau[r, :, 1], "GPC": np.asarray(rec.tau[0, :, 1])}),
+                ("τ1 (N·m)", {"MPC": ds.tau[r, :, 0], "GPC": np.asarray(rec.tau[i, :, 0])}),
+                ("τ2 (N·m)", {"MPC": ds.tau[r, :, 1], "GPC": np.asarray(rec.tau[i, :, 1])}),
                 ("GP variance", {"τ1": sd[:, 0] ** 2, "τ2": sd[:, 1] ** 2}),
             ],
             figs / "gpc_torques_heldout.png",
@@ -83,7 +84,45 @@ def run(rp: RunParams, run_dir: Path) -> dict:
         for k in ("gp", "closed_loop"):
             out[f"{k}_{second}"] = res2[k]
             update_metrics(run_dir, f"{k}_{second}", res2[k])
-    lines = ["# gpcjax run", "", f"experiment: `{rp.experiment.name}`", "", "## Scenario", ""]
+    write_text(run_dir / "report.md", "\n".join(report_lines(rp, out, run_dir)))
+    log(f"done in {time.perf_counter() - t0:.1f} s -> {run_dir}")
+    return out
+
+
+HEADLINE = (  # (column, closed_loop key)
+    ("GPC alone / MPC median", "cost_ratio_median"),
+    ("p90", "cost_ratio_p90"),
+    ("GPC collisions", "gpc_collisions"),
+    ("supervisor / MPC median", "supervised_cost_ratio_median"),
+    ("supervisor GPC share", "supervised_gpc_share"),
+    ("supervisor collisions", "supervised_collisions"),
+    ("GPC + filter / MPC median", "barrier_cost_ratio_median"),
+    ("GPC + filter collisions", "barrier_collisions"),
+)
+
+
+def report_lines(rp: RunParams, out: dict, run_dir: Path) -> list[str]:
+    """``report.md``: the headline (held-out closed loops per split, the speed-up, a held-out
+    encounter), then every metrics section and figure."""
+    lines = ["# gpcjax run", "", f"experiment: `{rp.experiment.name}`, seed {rp.seed}", "", "## Headline", ""]
+    splits = [(out["closed_loop"], out["gp"])]
+    second = rp.gpc.second_split
+    if second is not None and f"closed_loop_{second}" in out:
+        splits.append((out[f"closed_loop_{second}"], out[f"gp_{second}"]))
+    lines += report.table(
+        ["split", "held-out envs", *(c for c, _ in HEADLINE)],
+        [[c["split"], c["test_envs"], *(c.get(k, "—") for _, k in HEADLINE)] for c, _ in splits],
+    )
+    if "timing" in out:
+        t = out["timing"]
+        lines += [
+            f"Per-step decision: our MPC {t['mpc_step_ms_mean']:.3f} ms, the GPC {t['gpc_step_ms_mean']:.4f} ms "
+            f"({t['speedup_mean']:.1f}× faster), one environment at a time.",
+            "",
+        ]
+    if (run_dir / "figures" / "gpc_vs_mpc_heldout.png").exists():
+        lines += report.figure("gpc_vs_mpc_heldout", "the held-out environment the MPC passes closest to the obstacle")
+    lines += ["# Details", "", "## Scenario", ""]
     lines += report.kv(out["scenario"]) + report.figure("trajectories") + report.figure("environment_0")
     lines += ["## MPC data set", "", *report.kv(out["dataset"]), *report.figure("mpc_all_envs")]
     for n in SHOWCASE:
@@ -91,44 +130,10 @@ def run(rp: RunParams, run_dir: Path) -> dict:
     for sec in ("gp", "closed_loop", "timing"):
         if sec in out:
             lines += [f"## {sec}", "", *report.kv(out[sec])]
-    if second is not None and f"closed_loop_{second}" in out:
-        lines += [f"## The {second} split", ""]
-        lines += report.table(
-            [
-                "split",
-                "held-out envs",
-                "GP NRMSE",
-                "±2σ coverage",
-                "GPC/MPC median",
-                "GPC/MPC p90",
-                "GPC collisions",
-                "supervisor GPC share",
-                "supervisor/MPC median",
-                "supervisor collisions",
-                "GPC + barrier/MPC median",
-                "GPC + barrier collisions",
-            ],
-            [
-                [
-                    c["split"],
-                    c["test_envs"],
-                    g["test_nrmse"],
-                    g["test_coverage_2sigma"],
-                    c["cost_ratio_median"],
-                    c["cost_ratio_p90"],
-                    c["gpc_collisions"],
-                    c["supervised_gpc_share"],
-                    c["supervised_cost_ratio_median"],
-                    c["supervised_collisions"],
-                    c.get("barrier_cost_ratio_median", "—"),
-                    c.get("barrier_collisions", "—"),
-                ]
-                for g, c in ((out["gp"], out["closed_loop"]), (out[f"gp_{second}"], out[f"closed_loop_{second}"]))
-            ],
-        )
-    for name in ("gpc_vs_mpc_heldout", "gpc_torques_heldout", "timing_hist"):
+    if len(splits) > 1:
+        lines += [f"## The {second} split", "", "### gp", "", *report.kv(splits[1][1])]
+        lines += ["### closed_loop", "", *report.kv(splits[1][0])]
+    for name in ("gpc_torques_heldout", "timing_hist"):
         if (run_dir / "figures" / f"{name}.png").exists():
             lines += report.figure(name)
-    write_text(run_dir / "report.md", "\n".join(lines))
-    log(f"done in {time.perf_counter() - t0:.1f} s -> {run_dir}")
-    return out
+    return lines
