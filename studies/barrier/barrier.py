@@ -1,4 +1,4 @@
-"""The GPC through the control-barrier safety filter beside the GPC alone, on every set (session 20).
+"""The GPC through the control-barrier safety filter beside the GPC alone, on every set (2026-12-17).
 
 ``python benchmarks/barrier.py [--seeds 0,1,2] [--splits env,trajectory] [--gammas 2,4,8]
 [--radii 0.4,0.5] [--select-seed 1000] [--judge-seed 2000] [--cache-dir runs/cache] [--out FILE] [OVERRIDE ...]``

@@ -1,4 +1,4 @@
-"""Which (DAgger model, output gain) should drive, chosen on how many validation environments? (issue 9)
+"""Which (DAgger model, output gain) should drive, chosen on how many validation environments?
 
 ``python benchmarks/choice.py [--seeds 0,1,2] [--splits env,trajectory] [--gains 1.0,1.1,...]
 [--select-seed 1000] [--select2-seed 3000] [--judge-seed 2000] [--rounds 4] [--cache-dir runs/cache]

@@ -1,4 +1,4 @@
-"""Which of DAgger's models should be the GPC? Selection on validation environments (issue 9, session 15).
+"""Which of DAgger's models should be the GPC? Selection on validation environments (2026-12-16).
 
 ``python benchmarks/dagger_select.py [--seeds 0,1,2] [--splits env,trajectory] [--rounds 4]
 [--select-seed 1000] [--judge-seed 2000] [--cache-dir runs/cache] [--out FILE] [OVERRIDE ...]``

@@ -1,4 +1,4 @@
-"""The GPC as the average of several DAgger models (issue 9, session 19).
+"""The GPC as the average of several DAgger models (2026-12-17).
 
 ``python benchmarks/ensemble.py [--seeds 0,1,2] [--splits env,trajectory] [--members 2,3,4]
 [--also 1,2,3,4] [--gains 1.0,1.1,...] [--rounds 4] [--select-seed 1000] [--judge-seed 2000]

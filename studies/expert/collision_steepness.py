@@ -2,8 +2,8 @@
 
 The collision cost ``J_c = Q_c / (1 + exp(k (d − r_th)))`` (``eq:jc``; the paper gives no value
 for ``k``) decides how far from the obstacle the MPC starts to evade: with ``k = 20`` per metre
-(the default before session 10) the term rises within ~0.1 m of ``r_th``, so the MPC swerves late
-with saturated sub-second torque pulses — the labels the GP shrinks most (issue 9). For each ``k``
+(the default as of 2026-12-16) the term rises within ~0.1 m of ``r_th``, so the MPC swerves late
+with saturated sub-second torque pulses — the labels the GP shrinks most. For each ``k``
 this generates (or reuses from the cache) the MPC data set of all 90 environments with that cost
 and reports the expert's own quality: collisions, closest approach, tracking RMSE, its mean total
 cost under its own cost *and* rescored under the ``k = 20`` cost (the same trajectories), and how

@@ -1,4 +1,4 @@
-"""How strongly should the GPC act? An output gain on DAgger's GP, chosen on validation environments (issue 9).
+"""How strongly should the GPC act? An output gain on DAgger's GP, chosen on validation environments.
 
 ``python benchmarks/gain.py [--seeds 0,1,2] [--splits env,trajectory] [--gains 1.0,1.1,...]
 [--select-seed 1000] [--judge-seed 2000] [--cache-dir runs/cache] [--out FILE] [OVERRIDE ...]``

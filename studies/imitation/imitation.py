@@ -1,4 +1,4 @@
-"""Where the GPC fails to imitate the MPC: a diagnosis of one finished pipeline run (issue 9).
+"""Where the GPC fails to imitate the MPC: a diagnosis of one finished pipeline run.
 
 ``python benchmarks/imitation.py RUN_DIR [RUN_DIR ...] [--out benchmarks/results/imitation.md]``
 

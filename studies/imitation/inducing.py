@@ -1,4 +1,4 @@
-"""Learnt or k-means inducing inputs: what the SGPR keeps of the MPC's evasive torques (issue 9).
+"""Learnt or k-means inducing inputs: what the SGPR keeps of the MPC's evasive torques.
 
 ``python benchmarks/inducing.py RUN_DIR [--steps 50] [--final RUN_DIR ...] [--out FILE]``
 

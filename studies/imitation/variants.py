@@ -1,4 +1,4 @@
-"""Structural variants of the GPC's first fit, and the DAgger refit's budget (issue 9, session 14).
+"""Structural variants of the GPC's first fit, and the DAgger refit's budget (2026-12-16).
 
 ``python benchmarks/variants.py RUN_DIR [--steps 50] [--variants zero,tracker,...] [--first-budgets 150:6000,...]
 [--budgets 50:6000,...] [--scales 0.5,0.25] [--out FILE]``
