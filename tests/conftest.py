@@ -28,7 +28,7 @@ def composed(*overrides):
 
 @pytest.fixture(scope="session")
 def smoke_cache(tmp_path_factory):
-    """A data-set / GP / compilation cache shared by every smoke-sized run of the session."""
+    """A data-set / GP / compilation cache shared by every smoke-sized run of the test run."""
     return tmp_path_factory.mktemp("cache")
 
 
@@ -44,7 +44,7 @@ def smoke_run(tmp_path_factory, smoke_cache):
 
 def smoke_command(cache, *overrides, multirun: bool = False) -> list[str]:
     """``python -m gpcjax [-m] experiment=smoke`` on ``cache``, lean: no figures, no second split, no
-    look-ahead supervisor, no barrier filter, no timing (the session's in-process smoke run covers those); α as given
+    look-ahead supervisor, no barrier filter, no timing (the test run's in-process smoke run covers those); α as given
     (``gpc.switch_quantile=null``), so that ``gpc.alpha`` overrides apply."""
     import sys
 
@@ -69,7 +69,7 @@ def comparable(m: dict) -> dict:
 def sweep_cache(tmp_path_factory, smoke_cache):
     """The cache of the multirun tests and the resume test (filled by :func:`joblib_sweep`). Its
     compiled programs are the smoke cache's (JAX keys them by the program, the compiler and its flags,
-    so a reuse is always right): the smoke-sized runs of the session compile each program once."""
+    so a reuse is always right): the smoke-sized runs of the test run compile each program once."""
     cache = tmp_path_factory.mktemp("sweep_cache")
     (smoke_cache / "jax").mkdir(exist_ok=True)
     (cache / "jax").symlink_to(smoke_cache / "jax", target_is_directory=True)
@@ -93,7 +93,7 @@ def joblib_sweep(tmp_path_factory, sweep_cache):
     return sweep_dir, res
 
 
-# tests that share a session fixture run on one xdist worker, so the fixture is built once (the
+# tests that share a run-wide fixture run on one xdist worker, so the fixture is built once (the
 # sweep's cache shares the smoke cache's compiled programs: one group)
 GROUPS = {
     "smoke": {"smoke_run", "smoke_cache", "experiment_runs", "sweep_cache", "joblib_sweep"},
@@ -112,7 +112,7 @@ def module_fixture(item) -> str | None:
 
 def pytest_collection_modifyitems(config, items):
     """Under pytest-xdist (``--dist loadgroup``) the tests of one group (:data:`GROUPS`: those
-    that use the session's smoke run; those that use the sweep cache) go to one worker, and so do
+    that use the test run's smoke run; those that use the sweep cache) go to one worker, and so do
     the tests of a module that share a module-scoped fixture (built once, not once per worker:
     each costs 15-30 s of compiles); the other tests spread over the rest."""
     for item in items:

@@ -1,6 +1,6 @@
 """The paper's experiments at smoke size, end to end: each writes its metrics, report and figures.
 
-They share the session's smoke cache, so the data set and the pipeline's GP fit are reused
+They share the test run's smoke cache, so the data set and the pipeline's GP fit are reused
 (the fit cache is itself checked: ``table3``, ``timing`` and ``showcase`` must not refit).
 """
 
