@@ -164,13 +164,6 @@ def training_arrays(
     return X, Y
 
 
-def near_obstacle(x: np.ndarray, obstacle: np.ndarray, radius: float) -> np.ndarray:
-    """(n,) booleans, flattened like :func:`training_arrays`' rows: the robot's position in the
-    states ``x`` (..., 10) lies within ``radius`` metres of the obstacle's in ``obstacle`` (..., 4)."""
-    d = np.linalg.norm(np.asarray(x)[..., :2] - np.asarray(obstacle)[..., :2], axis=-1)
-    return d.reshape(-1) < radius
-
-
 # --------------------------------------------------------------------------- sharding
 
 
