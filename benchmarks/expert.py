@@ -1,131 +1,282 @@
-"""Is our MPC a good expert? Its closed loop against the paper's SLSQP-driven closed loop.
+"""Is our MPC a converged expert? Its closed loop against IPOPT's and SLSQP's on the same OCP.
 
-Both solve the same OCP (``eq:opt``, same horizon, weights, bounds and warm start: the shifted
-last solution) at every step of the same environments; ours with its fixed iteration budget,
-SLSQP (exact JAX gradients, ftol 1e-12) to convergence. Per-instance parity at a warm start
-does not carry over to a closed loop by itself, so the closed loops are compared: total cost
-ours / SLSQP per environment, collisions, minimum obstacle distance.
+Every solver solves the OCP of ``eq:opt`` (same horizon, weights, bounds and warm start: the
+shifted last solution) at every step of the same environments and drives the project's plant:
 
-``python benchmarks/expert.py [--envs 8] [--horizon 10] [--iters 8[,20,...]] [--r-du 0.0] [--steps N]``
-writes ``benchmarks/results/expert_h<H>_i<iters>_rdu<r_du>.md``; several iteration budgets are
-compared against the same SLSQP closed loops (solved once). SLSQP costs ~40 ms (H = 10)
-to ~0.2 s (H = 20) per step here, so 8 full environments take 2–15 min.
+* IPOPT on the OCP written independently in CasADi (:mod:`gpcjax.ipopt`, exact Hessians,
+  ``tol`` 1e-8): the reference;
+* scipy SLSQP with exact JAX gradients, at scipy's default ``ftol`` (1e-6);
+* ours (batched over the environments) at each ``--settings`` entry.
+
+Two sets of environments (``environment_sets``): the 8 default environments whose reference
+passes closest to the obstacle (``encounter``), and 8 spread over a modified scenario whose ten
+trajectories are not the default's (``other``, ``scenarios.modified`` seed 2026, scale 0.1).
+Per set: total closed-loop cost ours / IPOPT (median, max), collisions, closest approach.
+
+Speed at equal quality, on one environment (the first of ``encounter``): per-step decision time
+(one environment, one call per control step, waited on) and closed-loop cost of IPOPT and SLSQP
+at several tolerances and of ours at each setting.
+
+``python benchmarks/expert.py [--settings NAME:key=v,key=v ...] [--steps N]`` writes
+``benchmarks/results/expert.{md,json}``; the reference closed loops are cached under
+``runs/cache/expert/`` (keyed by the OCP, the environments and the steps).
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import time
+from functools import partial
 from pathlib import Path
 
 import jax
 import numpy as np
 
 import gpcjax  # noqa: F401  (float64)
-from gpcjax import mpc, scenarios, sim
+from gpcjax import ipopt, mpc, scenarios, sim
 from gpcjax.cost import CostParams
 from gpcjax.dynamics import DDMRParams
-from gpcjax.experiments.timing import slsqp_closed_loop
-from gpcjax.runio import write_text
+from gpcjax.experiments.timing import stepped_closed_loop, summary, time_policy
+from gpcjax.runio import write_json, write_text
 
 OUT = Path(__file__).resolve().parent / "results"
+CACHE = Path(__file__).resolve().parents[1] / "runs" / "cache" / "expert"
+DEFAULT_SETTINGS = ["i8:iters=8", "i20:iters=20", "i8s3:iters=8,starts=3", "i20s3:iters=20,starts=3"]
+IPOPT_TOLS = (1e-8, 1e-6, 1e-4)
+SLSQP_FTOLS = (1e-12, 1e-9, 1e-6)
+
+
+def environment_sets(sp: scenarios.ScenarioParams, robot: DDMRParams, k: int = 8) -> dict[str, scenarios.Envs]:
+    """``encounter``: the ``k`` default environments whose reference passes closest to the
+    obstacle; ``other``: ``k`` spread over a modified scenario (trajectories not the default's)."""
+    base = scenarios.make_envs(sp, robot)
+    close = np.argsort(np.asarray(scenarios.obstacle_interaction(base, sp)))[:k]
+    mod = scenarios.make_envs(scenarios.modified(sp, seed=2026, scale=0.1), robot)
+    spread = np.unique(np.linspace(0, mod.n_envs - 1, k).round().astype(int))
+    return {"encounter": scenarios.take(base, np.sort(close)), "other": scenarios.take(mod, spread)}
+
+
+def parse_setting(text: str, mp: mpc.MPCParams) -> tuple[str, mpc.MPCParams]:
+    """``NAME:key=v,key=v`` → (NAME, ``mp`` with those MPCParams fields replaced)."""
+    name, _, kv = text.partition(":")
+    fields = {}
+    for item in filter(None, kv.split(",")):
+        key, _, val = item.partition("=")
+        if key not in mpc.MPCParams._fields:
+            raise SystemExit(f"--settings {text!r}: {key!r} is not an MPCParams field")
+        fields[key] = type(mpc.MPCParams._field_defaults[key])(val)
+    out = mp._replace(**fields)
+    mpc.validate(out)
+    return name, out
+
+
+def _row(envs: scenarios.Envs, i: int) -> scenarios.Envs:
+    return jax.tree.map(lambda a: a[i], envs)
+
+
+def stepped_quality(decide, mp, robot, cp, envs, spm, radius) -> dict[str, np.ndarray]:
+    """A Python-stepped solver's closed loop on every environment: total cost, closest approach, ms/step."""
+    cost, dmin, ms = [], [], []
+    for i in range(envs.n_envs):
+        env = _row(envs, i)
+        t, xs, cs = stepped_closed_loop(decide, mp, robot, cp, env, spm, spm.n_steps)
+        d = np.linalg.norm(xs[:, :2] - np.asarray(env.obstacle[: spm.n_steps + 1, :2]), axis=1)
+        cost.append(cs.sum())
+        dmin.append(d.min())
+        ms.append(t)
+    return {
+        "total_cost": np.asarray(cost),
+        "min_dist": np.asarray(dmin),
+        "collision": np.asarray(dmin) < radius,
+        "ms": np.stack(ms),
+    }
+
+
+def cached(name: str, key: str, compute) -> dict[str, np.ndarray]:
+    path = CACHE / f"{name}-{hashlib.sha256(key.encode()).hexdigest()[:16]}.npz"
+    if path.exists():
+        with np.load(path) as z:
+            return dict(z)
+    out = compute()
+    CACHE.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp.npz")
+    np.savez(tmp, **out)
+    tmp.replace(path)
+    return out
+
+
+def ours_quality(mp, robot, cp, envs, spm, radius) -> dict[str, np.ndarray]:
+    rec = sim.rollout(mpc.mpc_policy(mp), (robot, cp), envs, robot, cp, spm)
+    s = {k: np.asarray(v) for k, v in sim.summarize(rec, radius).items()}
+    return {
+        "total_cost": s["total_cost"],
+        "min_dist": s["min_obstacle_distance"],
+        "collision": s["collision"],
+        "iters_mean": float(np.asarray(rec.info["iters"]).mean()),
+    }
 
 
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--envs", type=int, default=8, help="environments, spread over the 90")
-    ap.add_argument("--horizon", type=int, default=10)
-    ap.add_argument("--iters", default="8", help="our iterations per step; a comma list compares several")
-    ap.add_argument("--r-du", type=float, default=0.0)
+    ap.add_argument("--settings", nargs="+", default=DEFAULT_SETTINGS, help="NAME:key=v,... MPCParams overrides")
     ap.add_argument("--steps", type=int, default=None, help="closed-loop steps (default: the whole run)")
-    ap.add_argument(
-        "--encounter",
-        type=float,
-        default=None,
-        metavar="S",
-        help="start each closed loop on its reference S seconds before the obstacle meets it "
-        "(scenarios.time_shift); with --steps, a window through the encounter",
-    )
+    ap.add_argument("--no-slsqp", action="store_true", help="skip SLSQP on the environment sets")
     args = ap.parse_args(argv)
 
-    sp = scenarios.ScenarioParams()
-    robot, cp = DDMRParams(), CostParams()
-    iters = [int(v) for v in str(args.iters).split(",")]
-    mp = mpc.MPCParams(horizon=args.horizon, iters=iters[0], r_du=args.r_du, dt=sp.dt)
+    sp, robot, cp = scenarios.ScenarioParams(), DDMRParams(), CostParams()
+    base = mpc.MPCParams(dt=sp.dt)
+    settings = [parse_setting(s, base) for s in args.settings]
     T = args.steps or sp.n_steps
-    spm = sim.SimParams(dt=sp.dt, n_steps=T, preview=mp.horizon, tau_max=mp.tau_max)
-    envs_all = scenarios.make_envs(sp, robot)
-    rows = np.unique(np.linspace(0, envs_all.n_envs - 1, args.envs).round().astype(int))
-    envs = scenarios.take(envs_all, rows)
-    if args.encounter is not None:
-        start = np.maximum(0, np.round((np.asarray(envs.t_meet) - args.encounter) / sp.dt)).astype(int)
-        envs = scenarios.time_shift(envs, start, sp.dt, robot)
-    names = scenarios.env_names(sp)
+    spm = sim.SimParams(dt=sp.dt, n_steps=T, preview=base.horizon, tau_max=base.tau_max)
+    sets = environment_sets(sp, robot)
+    names = {"encounter": scenarios.env_names(sp), "other": scenarios.env_names(sp)}
+    ocp_key = repr((base._replace(iters=0, solver="", tol=0.0, starts=1, turn=0.0), robot, cp, spm))
+    R = sp.collision_radius
 
-    ours, t_ours = {}, {}
-    for it in iters:  # ours at each budget, batched over the environments
+    ref, slsqp, ours = {}, {}, {name: {} for name, _ in settings}
+    for set_name, envs in sets.items():
+        key = f"{ocp_key}|{set_name}|{np.asarray(envs.ref).tobytes().hex()[:64]}|{np.asarray(envs.obstacle).sum()!r}"
+        solver = ipopt.IpoptMPC(base, robot, cp, tol=IPOPT_TOLS[0])
         t0 = time.perf_counter()
-        rec = sim.rollout(mpc.mpc_policy(mp._replace(iters=it)), (robot, cp), envs, robot, cp, spm)
-        ours[it] = {k: np.asarray(v) for k, v in sim.summarize(rec, sp.collision_radius).items()}
-        t_ours[it] = time.perf_counter() - t0
-        print(f"our MPC, {it} iterations: {len(rows)} environments x {T} steps in {t_ours[it]:.1f} s", flush=True)
-
-    lines_env, ratios, s_coll, s_min = [], {it: [] for it in iters}, 0, np.inf
-    t_s = 0.0
-    for i in range(len(rows)):
-        env = jax.tree.map(lambda a: a[i], envs)  # noqa: B023
-        t1 = time.perf_counter()
-        ms, xs, cs = slsqp_closed_loop(mp, robot, cp, env, spm, T)
-        t_s += time.perf_counter() - t1
-        d = np.linalg.norm(xs[:, :2] - np.asarray(env.obstacle[: T + 1, :2]), axis=1)
-        s_cost = float(cs.sum())
-        s_coll += int(d.min() < sp.collision_radius)
-        s_min = min(s_min, float(d.min()))
-        cells = []
-        for it in iters:
-            ratios[it].append(float(ours[it]["total_cost"][i]) / s_cost)
-            o = ours[it]
-            cells += [f"{o['total_cost'][i]:.5g}", f"{ratios[it][-1]:.4f}", f"{o['min_obstacle_distance'][i]:.3f}"]
-        name = names[int(envs.env_id[i])].replace("|", "\\|")  # a table cell
-        lines_env.append(f"| {name} | {s_cost:.5g} | {d.min():.3f} | {np.median(ms):.1f} | " + " | ".join(cells) + " |")
-        print(lines_env[-1], flush=True)
-    tag = f"h{mp.horizon}_i{'-'.join(map(str, iters))}_rdu{mp.r_du:g}" + (
-        "_encounter" if args.encounter is not None else ""
-    )
-    head = "".join(f" ours {i}: total cost | ours {i} / SLSQP | ours {i}: min dist (m) |" for i in map(str, iters))
-    summary = []
-    for it in iters:
-        r = np.asarray(ratios[it])
-        summary.append(
-            f"- ours, {it} iterations / SLSQP: median **{np.median(r):.4f}**, range {r.min():.4f}–{r.max():.4f}; "
-            f"collisions {int(ours[it]['collision'].sum())} of {len(rows)}; closest approach "
-            f"{ours[it]['min_obstacle_distance'].min():.3f} m; wall {t_ours[it]:.1f} s (all environments at once, "
-            "compile included)"
+        ref[set_name] = cached(
+            f"ipopt-{set_name}",
+            key,
+            lambda: stepped_quality(  # noqa: B023
+                partial(ipopt.ipopt_decide, solver), base, robot, cp, envs, spm, R
+            ),
         )
+        print(f"IPOPT on {set_name}: {time.perf_counter() - t0:.0f} s", flush=True)
+        if not args.no_slsqp:
+            slsqp[set_name] = cached(
+                f"slsqp1e-6-{set_name}",
+                key,
+                lambda: stepped_quality(  # noqa: B023
+                    partial(mpc.slsqp_decide, base, robot, cp, ftol=1e-6), base, robot, cp, envs, spm, R
+                ),
+            )
+            print(f"SLSQP on {set_name} done", flush=True)
+        for name, mp in settings:
+            t0 = time.perf_counter()
+            ours[name][set_name] = ours_quality(mp, robot, cp, envs, spm, R)
+            print(f"ours {name} on {set_name}: {time.perf_counter() - t0:.1f} s", flush=True)
+
+    # speed at equal quality: one environment, one decision per step
+    env0 = _row(sets["encounter"], 0)
+    speed = []
+    for tol in IPOPT_TOLS:
+        solver = ipopt.IpoptMPC(base, robot, cp, tol=tol)
+        ms, _, cs = stepped_closed_loop(partial(ipopt.ipopt_decide, solver), base, robot, cp, env0, spm, T)
+        speed.append({"solver": f"IPOPT tol {tol:g}", "cost": float(cs.sum()), **summary(ms)})
+        print(speed[-1], flush=True)
+    for ftol in SLSQP_FTOLS:
+        ms, _, cs = stepped_closed_loop(
+            partial(mpc.slsqp_decide, base, robot, cp, ftol=ftol), base, robot, cp, env0, spm, T
+        )
+        speed.append(
+            {
+                "solver": f"SLSQP ftol {ftol:g}" + (" (scipy's default)" if ftol == 1e-6 else ""),
+                "cost": float(cs.sum()),
+                **summary(ms),
+            }
+        )
+        print(speed[-1], flush=True)
+    for name, mp in settings:
+        ms, _ = time_policy(mpc.mpc_policy(mp), (robot, cp), env0, robot, spm, T)
+        rec = sim.rollout_one(mpc.mpc_policy(mp), (robot, cp), env0, robot, cp, spm)
+        speed.append({"solver": f"ours {name}", "cost": float(np.asarray(rec.cost).sum()), **summary(ms)})
+        print(speed[-1], flush=True)
+
+    report(args, settings, sets, names, ref, slsqp, ours, speed, T)
+
+
+def _ratio_cells(num: dict, den: dict) -> tuple[float, float]:
+    r = num["total_cost"] / den["total_cost"]
+    return float(np.median(r)), float(r.max())
+
+
+def report(args, settings, sets, names, ref, slsqp, ours, speed, T) -> None:
+    env_name = lambda s, i: names[s][int(sets[s].env_id[i])].replace("|", "\\|")  # noqa: E731
+    head = (
+        "| setting | "
+        + " | ".join(f"{s}: / IPOPT median | {s}: max | {s}: collisions | {s}: closest (m)" for s in sets)
+        + " | mean iterations |"
+    )
     lines = [
-        f"# Expert check: our MPC vs SLSQP in closed loop ({tag})",
+        "# Expert check: our MPC's closed loop against IPOPT's and SLSQP's",
         "",
-        f"`python benchmarks/expert.py --envs {args.envs} --horizon {mp.horizon} --iters {args.iters} "
-        f"--r-du {mp.r_du:g}{f' --steps {T}' if args.steps else ''}"
-        f"{f' --encounter {args.encounter:g}' if args.encounter is not None else ''}` on this 2-core CPU. "
-        f"Our MPC: {mp.solver}, "
-        f"{', '.join(map(str, iters))} iterations (columns 'ours N'), batched over the environments; "
-        "SLSQP: scipy, exact JAX gradients, ftol 1e-12, "
-        f"stepped per environment. {T} steps each"
-        + (f", from {args.encounter:g} s before the meeting (on the reference)." if args.encounter is not None else ".")
-        + " Both closed loops see the same environments.",
+        f"`python benchmarks/expert.py --settings {' '.join(args.settings)}"
+        f"{f' --steps {T}' if args.steps else ''}` on this 2-core CPU, {T} steps per environment. Reference: IPOPT "
+        f"(CasADi, exact Hessian, tol {IPOPT_TOLS[0]:g}) in closed loop on the project's plant. Sets: "
+        "`encounter` (the 8 default environments whose reference passes closest to the obstacle) and `other` "
+        "(8 spread over "
+        "`scenarios.modified(seed=2026, scale=0.1)`).",
         "",
-        "| environment | SLSQP: total cost | SLSQP: min dist (m) | SLSQP ms/step (median) |" + head,
-        "|---|---|---|---|" + "---|---|---|" * len(iters),
-        *lines_env,
+        "## Closed-loop cost against IPOPT",
         "",
-        *summary,
-        f"- SLSQP: collisions {s_coll} of {len(rows)}; closest approach {s_min:.3f} m; wall {t_s:.0f} s.",
+        head,
+        "|---|" + "---|---|---|---|" * len(sets) + "---|",
+    ]
+    rows_json = {}
+    for name, mp in [*settings, ("SLSQP ftol 1e-6", None)]:
+        res = ours.get(name) or slsqp
+        if not res:
+            continue
+        cells, js = [], {}
+        for s in sets:
+            med, mx = _ratio_cells(res[s], ref[s])
+            cells += [f"{med:.4f}", f"{mx:.4f}", str(int(res[s]["collision"].sum())), f"{res[s]['min_dist'].min():.3f}"]
+            js[s] = {
+                "ratio_median": med,
+                "ratio_max": mx,
+                "collisions": int(res[s]["collision"].sum()),
+                "closest": float(res[s]["min_dist"].min()),
+            }
+        iters = np.mean([res[s]["iters_mean"] for s in sets]) if mp is not None else float("nan")
+        label = name if mp is None else f"ours {name} (iters {mp.iters}, starts {mp.starts}, tol {mp.tol:g})"
+        lines.append(f"| {label} | " + " | ".join(cells) + f" | {iters:.2f} |")
+        rows_json[name] = js
+    lines += [
+        "",
+        "IPOPT itself: "
+        + "; ".join(
+            f"{s}: collisions {int(ref[s]['collision'].sum())}, closest {ref[s]['min_dist'].min():.3f} m, "
+            f"median {np.median(ref[s]['ms']):.1f} ms/step"
+            for s in sets
+        )
+        + ".",
         "",
     ]
-    path = write_text(OUT / f"expert_{tag}.md", "\n".join(lines))
-    print("\n".join(lines[-3:]))
-    print(f"wrote {path}")
+    lines += [
+        "## Per environment (total closed-loop cost)",
+        "",
+        "| set | environment | IPOPT | "
+        + " | ".join(f"ours {n}" for n, _ in settings)
+        + (" | SLSQP 1e-6 |" if slsqp else " |"),
+        "|---|---|---|" + "---|" * len(settings) + ("---|" if slsqp else ""),
+    ]
+    for s in sets:
+        for i in range(len(ref[s]["total_cost"])):
+            cells = [f"{ours[n][s]['total_cost'][i] / ref[s]['total_cost'][i]:.4f}" for n, _ in settings]
+            if slsqp:
+                cells.append(f"{slsqp[s]['total_cost'][i] / ref[s]['total_cost'][i]:.4f}")
+            lines.append(f"| {s} | {env_name(s, i)} | {ref[s]['total_cost'][i]:.5g} | " + " | ".join(cells) + " |")
+    c_ref = speed[0]["cost"]
+    lines += [
+        "",
+        f"## Speed at equal quality: one environment ({env_name('encounter', 0)}), one decision per step",
+        "",
+        "| solver | closed-loop cost | / IPOPT 1e-8 | ms/step median | mean | p99 | IPOPT 1e-8 median / this |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in speed:
+        lines.append(
+            f"| {r['solver']} | {r['cost']:.5g} | {r['cost'] / c_ref:.4f} | {r['median']:.3f} | "
+            f"{r['mean']:.3f} | {r['p99']:.3f} | {speed[0]['median'] / r['median']:.1f} |"
+        )
+    write_text(OUT / "expert.md", "\n".join(lines) + "\n")
+    write_json(OUT / "expert.json", {"sets": rows_json, "speed": speed, "steps": T, "settings": args.settings})
+    print("\n".join(lines))
 
 
 if __name__ == "__main__":

@@ -190,6 +190,8 @@ MPC_CHECKS: dict[str, Check] = {
     "r_u": nonnegative,
     "r_du": nonnegative,
     "lr": positive,
+    "starts": one_of(1, 3),
+    "turn": nonnegative,
 }
 
 

@@ -76,6 +76,10 @@ class MPCParams(NamedTuple):
         tau_max: torque bound, U = [−tau_max, tau_max]².
         dt: control period (s); the prediction model's step.
         lr: step size of the first-order solvers (``pgd`` initial step, ``adam``).
+        starts: warm starts solved per control step, the cheapest solution kept: 1 = the shifted
+            last solution; 3 = also that start turned right and left (:func:`warm_starts`).
+        turn: the turn added to the shifted solution by the extra starts, in scaled torque
+            (equal torques on both wheels turn the robot on the spot).
     """
 
     horizon: int = 10
@@ -88,6 +92,8 @@ class MPCParams(NamedTuple):
     tau_max: float = 0.2
     dt: float = 0.1
     lr: float = 0.05
+    starts: int = 1
+    turn: float = 0.5
 
 
 class OCPData(NamedTuple):
@@ -154,7 +160,9 @@ def validate(mp: MPCParams) -> None:
         raise ValueError(f"mpc.tau_max: the bounds [-tau_max, tau_max] need tau_max > 0, got {mp.tau_max}")
     if not mp.dt > 0:
         raise ValueError(f"mpc.dt: must be > 0, got {mp.dt}")
-    for name in ("tol", "delta", "r_u", "r_du", "lr"):
+    if mp.starts not in (1, 3):
+        raise ValueError(f"mpc.starts: must be 1 (the shifted solution) or 3 (also turned each way), got {mp.starts}")
+    for name in ("tol", "delta", "r_u", "r_du", "lr", "turn"):
         if not getattr(mp, name) >= 0:
             raise ValueError(f"mpc.{name}: must be >= 0, got {getattr(mp, name)}")
 
@@ -362,6 +370,27 @@ def shift(U: Array) -> Array:
     return jnp.concatenate([U[1:], U[-1:]], axis=0)
 
 
+def warm_starts(mp: MPCParams, U0: Array) -> Array:
+    """The ``mp.starts`` warm starts (S, N, 2) of one step from the shifted solution ``U0``: itself,
+    then (``starts=3``) ``U0 ± turn·(1, 1)`` clipped to the box, the same plan turning right and
+    left, so that a local solve can find the evasion on the other side of the obstacle."""
+    if mp.starts == 1:
+        return U0[None]
+    turn = mp.turn * jnp.ones(2)
+    return jnp.clip(jnp.stack([U0, U0 + turn, U0 - turn]), -1.0, 1.0)
+
+
+def solve_multistart(
+    mp: MPCParams, robot: dynamics.DDMRParams, cp: CostParams, data: OCPData, U0: Array
+) -> tuple[Array, SolveInfo, Array]:
+    """:func:`solve` from each of :func:`warm_starts` (batched), the cheapest solution kept; ties
+    go to the earliest start (the shifted solution). ``fallback`` is the kept solve's."""
+    U, info, bad = jax.vmap(lambda u: solve(mp, robot, cp, data, u))(warm_starts(mp, U0))
+    best = jnp.argmin(info.cost)
+    pick = lambda a: a[best]  # noqa: E731
+    return pick(U), jax.tree.map(pick, info), pick(bad)
+
+
 def ocp_data(obs: Observation, u_prev: Array) -> OCPData:
     return OCPData(x0=obs.x, ref=obs.ref, obstacle=obs.obstacle, u_prev=u_prev)
 
@@ -383,7 +412,7 @@ def mpc_policy(mp: MPCParams) -> Policy:
         robot, cp = params
         data = ocp_data(obs, state.u_prev)
         U0 = shift(state.U)
-        U, info, fallback = solve(mp, robot, cp, data, U0)
+        U, info, fallback = solve_multistart(mp, robot, cp, data, U0)
         cost_warm = ocp_cost(mp, robot, cp, data, jnp.clip(U0, -1.0, 1.0))
         tau = mp.tau_max * U[0]
         new = MPCState(U=U, u_prev=U[0])
@@ -421,6 +450,8 @@ def instances_from_record(rec, mp: MPCParams, env_idx, t_idx) -> tuple[OCPData, 
 
 # --------------------------------------------------------------------------- SLSQP reference
 
+SLSQP_FTOL = 1e-12  # the tight tolerance of the SLSQP reference (scipy's own default is 1e-6)
+
 
 def solve_slsqp(
     mp: MPCParams,
@@ -428,12 +459,13 @@ def solve_slsqp(
     cp: CostParams,
     data: OCPData,
     U0: Array,
-    ftol: float = 1e-12,
+    ftol: float = SLSQP_FTOL,
     maxiter: int = 500,
 ) -> tuple[np.ndarray, float, dict]:
     """The paper's solver: scipy SLSQP with exact JAX gradients, from the same warm start.
 
-    Returns ``(U (N, 2), cost, scipy result as dict)``.
+    ``ftol`` is SLSQP's objective tolerance (scipy's default 1e-6; :data:`SLSQP_FTOL`, the
+    reference's, is tight). Returns ``(U (N, 2), cost, scipy result as dict)``.
     """
     from scipy.optimize import minimize
 
@@ -459,11 +491,16 @@ def _slsqp_fns(mp: MPCParams):
 
 
 def slsqp_decide(
-    mp: MPCParams, robot: dynamics.DDMRParams, cp: CostParams, state: MPCState, obs: Observation
+    mp: MPCParams,
+    robot: dynamics.DDMRParams,
+    cp: CostParams,
+    state: MPCState,
+    obs: Observation,
+    ftol: float = SLSQP_FTOL,
 ) -> tuple[np.ndarray, MPCState, dict]:
     """One decision of the paper's MPC (SLSQP, warm-started from the shifted last solution),
     stepped from Python as a per-environment controller: ``(tau (2,), new state, scipy info)``.
     Same OCP and state as :func:`mpc_policy`, for timing against it."""
-    U, cost, res = solve_slsqp(mp, robot, cp, ocp_data(obs, state.u_prev), shift(state.U))
+    U, cost, res = solve_slsqp(mp, robot, cp, ocp_data(obs, state.u_prev), shift(state.U), ftol=ftol)
     U = jnp.asarray(U)
     return mp.tau_max * np.asarray(U[0]), MPCState(U=U, u_prev=U[0]), {"cost": cost, **res}

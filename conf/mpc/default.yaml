@@ -7,6 +7,8 @@ delta: 0.0            # eq:pred obstacle-prediction delay (s)
 r_u: 1.0e-3           # input penalty on (tau/tau_max)^2 -- not in the paper
 r_du: 0.0             # input-rate penalty -- not in the paper
 lr: 0.05              # step size of the first-order solvers
+starts: 1             # warm starts per step, cheapest kept: 1 shifted solution | 3 also turned right and left
+turn: 0.5             # the extra starts' turn, in scaled torque (tau/tau_max)
 chunk_steps: 50       # data-set generation: steps per atomically written chunk
 stall_factor: 10      # a chunk may take 10x the last chunk's time (the first: stall_floor_s) ...
 stall_floor_s: 300    # ... and never less than this (s) before generation stops with an error

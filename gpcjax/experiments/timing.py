@@ -9,9 +9,12 @@ measured apart. The paper's Tables I–II report the same quantity summed per sc
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
+from functools import partial
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from gpcjax import dynamics, mpc, scenarios, sim
@@ -71,19 +74,37 @@ def time_decider(
 
 
 def time_slsqp(
-    mp: mpc.MPCParams, robot: dynamics.DDMRParams, cost, env: scenarios.Envs, sp: sim.SimParams, n: int
+    mp: mpc.MPCParams,
+    robot: dynamics.DDMRParams,
+    cost,
+    env: scenarios.Envs,
+    sp: sim.SimParams,
+    n: int,
+    ftol: float = mpc.SLSQP_FTOL,
 ) -> np.ndarray:
     """Decision wall times (ms, (n,)) of the SLSQP MPC (:func:`gpcjax.mpc.slsqp_decide`) over
     the first ``n`` steps of one environment; its jitted objective is compiled before timing."""
-    return slsqp_closed_loop(mp, robot, cost, env, sp, n)[0]
+    decide = partial(mpc.slsqp_decide, mp, robot, cost, ftol=ftol)
+    return stepped_closed_loop(decide, mp, robot, cost, env, sp, n)[0]
 
 
-def slsqp_closed_loop(
-    mp: mpc.MPCParams, robot: dynamics.DDMRParams, cost, env: scenarios.Envs, sp: sim.SimParams, n: int
+def stepped_closed_loop(
+    decide: Callable,
+    mp: mpc.MPCParams,
+    robot: dynamics.DDMRParams,
+    cost,
+    env: scenarios.Envs,
+    sp: sim.SimParams,
+    n: int,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The paper's MPC (SLSQP, warm-started from the shifted last solution) stepped in closed
-    loop on one environment for ``n`` steps: decision times (ms, (n,)), states (n+1, 10) and
-    running costs ``C(x_t)`` (n+1,) as :func:`gpcjax.sim.rollout` records them."""
+    """An MPC stepped from Python in closed loop on one environment for ``n`` steps.
+
+    ``decide(state, obs) -> (tau, state, info)`` with the state of :func:`gpcjax.mpc.mpc_policy`
+    (e.g. :func:`gpcjax.mpc.slsqp_decide`, :func:`gpcjax.ipopt.ipopt_decide`); the plant and the
+    recorded cost are :func:`gpcjax.sim.rollout`'s. Returns decision times (ms, (n,)), states
+    (n+1, 10) and running costs ``C(x_t)`` (n+1,). One decision is made (and discarded) before
+    the loop, so a jitted objective is compiled outside the timings.
+    """
     from gpcjax.cost import running_cost
 
     observe = jax.jit(lambda x, t: sim.observe(env, x, t, sp.preview))
@@ -93,14 +114,14 @@ def slsqp_closed_loop(
     x = env.x0
     obs = observe(x, 0)
     state = pol.init((robot, cost), obs)
-    mpc.slsqp_decide(mp, robot, cost, state, obs)  # compile the objective and its gradient
+    decide(state, obs)  # compile the objective and its gradient
     out, xs, cs = np.empty(n), [np.asarray(x)], [float(c_of(x, 0))]
     for t in range(n):
         obs = jax.block_until_ready(observe(x, t))
         t1 = time.perf_counter()
-        tau, state, _ = mpc.slsqp_decide(mp, robot, cost, state, obs)
+        tau, state, _ = decide(state, obs)
         out[t] = 1000 * (time.perf_counter() - t1)
-        x = advance(x, tau)
+        x = advance(x, jnp.asarray(tau))
         xs.append(np.asarray(x))
         cs.append(float(c_of(x, t + 1)))
     return out, np.stack(xs), np.asarray(cs)
