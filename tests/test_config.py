@@ -123,6 +123,16 @@ def test_smoke_pipeline_writes_metrics_and_figures(smoke_run: Path):
     assert 0.0 <= cl["supervised_gpc_share"] <= 1.0
     t = metrics["timing"]
     assert t["mpc_step_ms_mean"] > 0 and t["gpc_step_ms_mean"] > 0 and t["barrier_gpc_step_ms_mean"] > 0
+    # wall seconds per stage: every stage of the run, the nested ones inside their parent's time
+    st = metrics["stages"]
+    top = [k for k in st if "/" not in k and k != "total"]
+    assert top == ["scenario", "dataset", "env", "trajectory", "report"], st
+    assert sum(st[k] for k in top) <= st["total"] + 1e-3
+    for split in ("env", "trajectory"):
+        parts = [k for k in st if k.startswith(f"{split}/") and k.count("/") == 1]
+        assert {f"{split}/first_fit", f"{split}/dagger", f"{split}/closed_loops"} <= set(parts), st
+        assert sum(st[k] for k in parts) <= st[split] + 1e-3, (split, st)
+    assert "env/timing" in st and "env/figures" in st and "trajectory/timing" not in st
     for f in ("trajectories", "mpc_all_envs", "gpc_vs_mpc_heldout", "gpc_torques_heldout", "timing_hist"):
         assert (smoke_run / "figures" / f"{f}.png").stat().st_size > 10_000, f
     # report.md opens with the headline: one row per split from the metrics, then the held-out encounter

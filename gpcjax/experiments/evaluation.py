@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 
 from gpcjax import controller, dataset, features, gpc, mpc, scenarios
+from gpcjax.experiments.clock import stage
 from gpcjax.experiments.loops import (
     closed_loops,
     filtered_decide,
@@ -169,13 +170,14 @@ def evaluate(
         f"GP: {fit_cfg.kind}/{fit_cfg.kernel} on the MPC data of {len(train)} environments; "
         f"{len(test)} held out ({split} split)"
     )
-    model, gp_metrics = train_gpc(rp, ds, envs_all, train, fit_cfg, feat, gp_params, dataset_key, log)
+    model, gp_metrics = train_gpc(rp, ds, envs_all, train, fit_cfg, feat, gp_params, dataset_key, log)  # staged inside
     acc = gp_accuracy(model, Xte, Yte)
     gp_metrics.update(acc)
     log(f"GP held-out: NRMSE {acc['test_nrmse']:.3f}, ±2σ coverage {acc['test_coverage_2sigma']:.3f}")
 
     test_envs = scenarios.take(envs_all, test)
-    runs = closed_loops(rp, model, ds.cost[train], test_envs, feat, gp_params)
+    with stage("closed_loops"):
+        runs = closed_loops(rp, model, ds.cost[train], test_envs, feat, gp_params)
     mpc_cost = ds.total_cost[test]
     cl = {
         "split": split,
@@ -191,7 +193,8 @@ def evaluate(
     # per-step compute, one environment at a time, as a user would run each controller
     k = min(gp_params.timing_envs, len(test))
     n = min(gp_params.timing_steps, sp.n_steps)
-    ts = timing_runs(rp, model, feat, [row(test_envs, i) for i in range(k)], n, gp_params, runs["sup_params"])
+    with stage("timing"):
+        ts = timing_runs(rp, model, feat, [row(test_envs, i) for i in range(k)], n, gp_params, runs["sup_params"])
     timing = timing_metrics(ts, float(np.mean(runs["share"])), cl, gp_params.variance, log)
     out.update(timing=timing, t_mpc=ts["mpc"], t_gpc=ts["gpc"])
     return out

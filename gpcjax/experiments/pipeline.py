@@ -11,6 +11,7 @@ import numpy as np
 from gpcjax import controller, dataset, plots, scenarios
 from gpcjax.config import RunParams
 from gpcjax.experiments import report
+from gpcjax.experiments.clock import clocked, stage, summary
 from gpcjax.experiments.evaluation import evaluate
 from gpcjax.experiments.loops import make_controller
 from gpcjax.experiments.stages import SHOWCASE, build_envs, dataset_spec, dataset_stage, log, scenario_stage
@@ -30,6 +31,12 @@ def gpc_stage(rp: RunParams, ds: dataset.Dataset, envs: scenarios.Envs, run_dir:
         if k in res:  # no timing with gpc.timing_envs=0
             update_metrics(run_dir, k, res[k])
     if rp.figures:
+        _heldout_figures(rp, ds, res, run_dir)
+    return res
+
+
+def _heldout_figures(rp: RunParams, ds: dataset.Dataset, res: dict, run_dir: Path) -> None:
+    with stage("figures"):
         figs = run_dir / "figures"
         names = scenarios.env_names(rp.scenario)
         test = res["test"]
@@ -65,26 +72,45 @@ def gpc_stage(rp: RunParams, ds: dataset.Dataset, envs: scenarios.Envs, run_dir:
                 figs / "timing_hist.png",
                 "per-step compute, one environment at a time",
             )
-    return res
 
 
 def run(rp: RunParams, run_dir: Path) -> dict:
+    """The default run; ``metrics.json`` gets ``stages``: wall seconds per stage (``<split>/...``
+    the fits, closed loops and timing of each split; ``total``)."""
     run_dir = Path(run_dir)
     t0 = time.perf_counter()
-    envs = build_envs(rp)
-    out = {"scenario": scenario_stage(rp, envs, run_dir)}
-    ds, out["dataset"] = dataset_stage(rp, run_dir)
-    res = gpc_stage(rp, ds, envs, run_dir)
-    out.update({k: res[k] for k in ("gp", "closed_loop", "timing") if k in res})
-    second = rp.gpc.second_split
-    if second is not None and second != rp.gpc.split:
-        res2 = evaluate(
-            rp, ds, envs, rp.gp, rp.features, rp.gpc, dataset_spec(rp).key, split=second, with_timing=False, log=log
-        )
-        for k in ("gp", "closed_loop"):
-            out[f"{k}_{second}"] = res2[k]
-            update_metrics(run_dir, f"{k}_{second}", res2[k])
-    write_text(run_dir / "report.md", "\n".join(report_lines(rp, out, run_dir)))
+    with clocked() as seconds:
+        with stage("scenario"):
+            envs = build_envs(rp)
+            out = {"scenario": scenario_stage(rp, envs, run_dir)}
+        with stage("dataset"):
+            ds, out["dataset"] = dataset_stage(rp, run_dir)
+        with stage(rp.gpc.split):
+            res = gpc_stage(rp, ds, envs, run_dir)
+        out.update({k: res[k] for k in ("gp", "closed_loop", "timing") if k in res})
+        second = rp.gpc.second_split
+        if second is not None and second != rp.gpc.split:
+            with stage(second):
+                res2 = evaluate(
+                    rp,
+                    ds,
+                    envs,
+                    rp.gp,
+                    rp.features,
+                    rp.gpc,
+                    dataset_spec(rp).key,
+                    split=second,
+                    with_timing=False,
+                    log=log,
+                )
+            for k in ("gp", "closed_loop"):
+                out[f"{k}_{second}"] = res2[k]
+                update_metrics(run_dir, f"{k}_{second}", res2[k])
+        with stage("report"):
+            write_text(run_dir / "report.md", "\n".join(report_lines(rp, out, run_dir)))
+    out["stages"] = {**{k: round(v, 3) for k, v in seconds.items()}, "total": round(time.perf_counter() - t0, 3)}
+    update_metrics(run_dir, "stages", out["stages"])
+    log(f"stages: {summary(seconds)}")
     log(f"done in {time.perf_counter() - t0:.1f} s -> {run_dir}")
     return out
 

@@ -11,6 +11,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from gpcjax import controller, dataset, devices, features, gpc, scenarios, sim
+from gpcjax.experiments.clock import stage
 from gpcjax.experiments.gpcache import cached_model, dagger_material, fit_gp, fit_metrics
 from gpcjax.experiments.loops import make_controller, sim_params, versus_mpc
 from gpcjax.experiments.stages import dataset_spec
@@ -229,7 +230,8 @@ def train_gpc(
     rounds of DAgger on those environments (:func:`dagger_iterates`), the model chosen by
     :func:`dagger_choice`, then its output gain (:func:`choose_gain`, ``gpc.gains``). The first
     fit and DAgger's model are cached."""
-    model, gp_metrics, (Xtr, Ytr) = first_fit(rp, ds, train, fit_cfg, feat, dataset_key, log)
+    with stage("first_fit"):
+        model, gp_metrics, (Xtr, Ytr) = first_fit(rp, ds, train, fit_cfg, feat, dataset_key, log)
     val: list[Validation] = []  # built once, by the first choice that needs it
 
     def validation() -> Validation:
@@ -243,15 +245,19 @@ def train_gpc(
 
         def build():
             train_envs = scenarios.take(envs_all, train)
-            steps = dagger_iterates(rp, model, Xtr, Ytr, train_envs, fit_cfg, feat, gp_params, log)
-            return dagger_choice(rp, steps, gp_metrics, fit_cfg, feat, gp_params, validation, log)
+            with stage("dagger_rounds"):
+                steps = dagger_iterates(rp, model, Xtr, Ytr, train_envs, fit_cfg, feat, gp_params, log)
+            with stage("dagger_choice"):
+                return dagger_choice(rp, steps, gp_metrics, fit_cfg, feat, gp_params, validation, log)
 
         material = dagger_material(rp, dataset_key, train, fit_cfg, feat, gp_params)
-        model, metrics = cached_model(rp.cache_dir, material, Xtr.shape[1], build, log, rp.refresh_cache)
+        with stage("dagger"):
+            model, metrics = cached_model(rp.cache_dir, material, Xtr.shape[1], build, log, rp.refresh_cache)
     gains = gp_params.gains
     if tuple(gains) == (1.0,):
         return model, metrics
-    model, gain_metrics = choose_gain(rp, model, feat, gains, validation() if len(gains) > 1 else None, log)
+    with stage("gain"):
+        model, gain_metrics = choose_gain(rp, model, feat, gains, validation() if len(gains) > 1 else None, log)
     return model, {**metrics, **gain_metrics}
 
 
