@@ -207,17 +207,59 @@ def test_nan_in_environment_rejected_before_compute(tmp_path):
 
 
 def test_a_code_change_misses_the_cache(tmp_path, monkeypatch):
-    """The key holds a hash of the closed loop's source: edit a module and the key changes."""
+    """The key holds a hash of the closed loop's code: change what a module does and the key
+    changes; edit only its comments, docstrings or layout and it does not."""
     from gpcjax import fingerprint
 
     assert TINY.as_dict()["code"] == fingerprint.code(fingerprint.DATASET_MODULES)
     mod = tmp_path / "gpcjax_fp_probe.py"
-    mod.write_text("X = 1\n")
     monkeypatch.syspath_prepend(str(tmp_path))
-    before = fingerprint.code(("gpcjax_fp_probe",))
-    mod.write_text("X = 2\n")
+
+    import importlib
+
+    def key(text):
+        mod.write_text(text)
+        fingerprint.code.cache_clear()
+        importlib.invalidate_caches()
+        return fingerprint.code(("gpcjax_fp_probe",))
+
+    base = key('"""Doc."""\n\n\ndef f(x):\n    """Twice."""\n    return 2 * x  # double\n')
+    same = [
+        '"""Another doc."""\n\n\ndef f(x):\n    """Two times x."""\n    return 2 * x  # a new comment\n',
+        "def f(x):\n    return 2*x\n",  # no docstrings, other layout
+        '"""Doc."""\n# a comment line\n\n\ndef f(x):\n\n    return (2 * x)\n',
+    ]
+    changed = [
+        '"""Doc."""\n\n\ndef f(x):\n    """Twice."""\n    return 3 * x  # double\n',
+        '"""Doc."""\n\n\ndef f(y):\n    """Twice."""\n    return 2 * y  # double\n',
+        '"""Doc."""\n\n\ndef f(x):\n    """Twice."""\n    return 2.0 * x  # double\n',
+        '"""Doc."""\n\n\ndef f(x):\n    s = "Twice."\n    return 2 * x\n',  # a string that is not a docstring
+    ]
+    assert all(key(t) == base for t in same)
+    assert len({base, *(key(t) for t in changed)}) == 1 + len(changed)
     fingerprint.code.cache_clear()
-    assert fingerprint.code(("gpcjax_fp_probe",)) != before
+
+
+def test_bit_relevant_settings_and_modules_are_in_the_fingerprint(monkeypatch):
+    """The package's process settings (``gpcjax/__init__``), the device split, the jax versions,
+    XLA flags and, for a GP fit, the BLAS threads are part of the keys."""
+    import gpcjax
+    from gpcjax import fingerprint
+
+    assert {"gpcjax", "gpcjax.devices"} <= set(fingerprint.DATASET_MODULES) & set(fingerprint.GP_MODULES)
+    monkeypatch.setenv("XLA_FLAGS", "--xla_force_host_platform_device_count=2")
+    fingerprint.code.cache_clear()
+    gp0, ds0 = fingerprint.code(fingerprint.GP_MODULES), fingerprint.code(fingerprint.DATASET_MODULES)
+    monkeypatch.setattr(gpcjax, "BLAS_THREADS", gpcjax.BLAS_THREADS + 1)
+    fingerprint.code.cache_clear()
+    assert fingerprint.code(fingerprint.GP_MODULES) != gp0  # the fit's Cholesky rounds by thread count
+    assert fingerprint.code(fingerprint.DATASET_MODULES) == ds0  # the MPC uses no BLAS (gpcjax.linalg)
+    monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_enable_fast_math=true --xla_force_host_platform_device_count=7")
+    fingerprint.code.cache_clear()
+    assert fingerprint.code(fingerprint.DATASET_MODULES) != ds0
+    monkeypatch.setenv("XLA_FLAGS", "--xla_force_host_platform_device_count=7")  # the device count alone: no
+    fingerprint.code.cache_clear()
+    assert fingerprint.code(fingerprint.DATASET_MODULES) == ds0
     fingerprint.code.cache_clear()
 
 
