@@ -274,3 +274,26 @@ def test_numpy_runtime_equals_the_jax_controller_without_jax(fitted, tmp_path, v
     np.testing.assert_allclose(out["tau"], tau, rtol=0, atol=1e-9)
     # float32: the same factor in float32, summed in another order by numpy and XLA
     np.testing.assert_allclose(out["var"], var, rtol=1e-5 if variance == "float32" else 1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize("kernel", ["matern32", "matern52"])
+def test_numpy_runtime_equals_the_jax_decision_for_the_matern_kernels(kernel, tmp_path):
+    """The runtime's kernel profiles for the Matérn kernels (the default is Matérn-5/2) against the
+    compiled JAX decision, mean and variance, at random observations."""
+    from gpcjax.runtime import NumpyController
+
+    x, ref, ob = observations(120, 5)
+    X = np.asarray(features.batch(FEAT, jnp.asarray(x), jnp.asarray(ref), jnp.asarray(ob)))
+    Y = np.stack([np.tanh(X[:, 0] - X[:, -4]), 0.3 * np.sin(X[:, 2] + X[:, -3])], axis=1) * TAU
+    cfg = gpfit.FitConfig(kind="sgpr", kernel=kernel, n_inducing=24, steps=5, hyper_subset=None)
+    model, _ = gpfit.fit(X, Y, cfg, progress=False)
+    c = controller.from_model(model, FEAT, TAU, "exact")
+    controller.export_npz(c, tmp_path / "gpc.npz")
+    ctrl = NumpyController.load(tmp_path / "gpc.npz")
+    x, ref, ob = observations(30, 6)
+    dec = jax.jit(jax.vmap(lambda a, b, o: controller.decide(c, a, b, o)))
+    tau, var = (np.asarray(a) for a in dec(jnp.asarray(x), jnp.asarray(ref), jnp.asarray(ob)))
+    out = [ctrl.decide(x[i], ref[i], ob[i]) for i in range(len(x))]
+    np.testing.assert_allclose(np.array([o[0] for o in out]), tau, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(np.array([o[1] for o in out]), var, rtol=1e-9, atol=1e-12)
+    assert np.ptp(tau) > 1e-3  # not a constant controller: the kernels' shapes are compared
