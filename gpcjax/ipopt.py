@@ -11,7 +11,9 @@ as :func:`gpcjax.mpc.ocp_cost`, but built from the paper's equations, not from t
 * the running cost ``J_x + J_c`` (``eq:jx``, ``eq:jc``) against the reference rows ``t+1 … t+N``
   and the obstacle predicted at constant velocity (``eq:pred``), plus the input penalties
   ``r_u ‖u‖²``, ``r_du ‖Δu‖²`` of :class:`gpcjax.mpc.MPCParams`;
-* single shooting over the scaled torques ``u = τ / τ_max ∈ [−1, 1]²``, as the JAX MPC.
+* the scaled torques ``u = τ / τ_max ∈ [−1, 1]²`` as inputs, as the JAX MPC; the cost as a
+  function of them alone (single shooting, :func:`ocp_function`, for the tests), and the problem
+  IPOPT solves in multiple shooting (:class:`IpoptMPC`).
 
 IPOPT (interior point, exact Hessian by CasADi's AD, MUMPS) solves it from the caller's warm
 start. CasADi is an optional dependency (``pip install 'gpcjax[reference]'``).
@@ -30,7 +32,7 @@ from gpcjax.dynamics import DDMRParams
 from gpcjax.mpc import MPCParams, MPCState, OCPData, shift
 from gpcjax.sim import Observation
 
-__all__ = ["accelerations", "rk4_step", "ocp_function", "IpoptMPC", "ipopt_decide"]
+__all__ = ["accelerations", "rk4_step", "step_function", "ocp_function", "IpoptMPC", "ipopt_decide"]
 
 
 def accelerations(robot: DDMRParams, x: ca.SX, tau: ca.SX) -> ca.SX:
@@ -76,25 +78,41 @@ def _wrap(a: ca.SX) -> ca.SX:
     return ca.atan2(ca.sin(a), ca.cos(a))
 
 
+def _stage_cost(mp: MPCParams, cp: CostParams, k: int, x, u, u_last, ref, ob):
+    """Running cost (``eq:jx`` + ``eq:jc``) at predicted state ``x`` = x_{k+1} plus the input terms of ``u_k``."""
+    q = [cp.q_pos, cp.q_pos, cp.q_theta, cp.q_vel, cp.q_vel, cp.q_omega]
+    r = ref[8 * (k + 1) : 8 * (k + 2)]
+    e = [x[0] - r[0], x[1] - r[1], _wrap(x[2] - r[2]), x[5] - r[3], x[6] - r[4], x[7] - r[5]]
+    J = sum(qi * ei**2 for qi, ei in zip(q, e))
+    t = (k + 1) * mp.dt + mp.delta
+    dist = ca.sqrt((x[0] - ob[0] - t * ob[2]) ** 2 + (x[1] - ob[1] - t * ob[3]) ** 2 + 1e-12)
+    J += cp.q_c / (1 + ca.exp(cp.k * (dist - cp.r_th)))
+    return J + mp.r_u * ca.sumsqr(u) + mp.r_du * ca.sumsqr(u - u_last)
+
+
+def _symbols(N: int):
+    return ca.SX.sym("x0", 10), ca.SX.sym("ref", 8 * (N + 1)), ca.SX.sym("obstacle", 4), ca.SX.sym("u_prev", 2)
+
+
+@cache
+def step_function(mp: MPCParams, robot: DDMRParams) -> ca.Function:
+    """``F(x, u) = x⁺``: one RK4 step under the scaled input ``u`` (torques ``τ_max u``)."""
+    x, u = ca.SX.sym("x", 10), ca.SX.sym("u", 2)
+    return ca.Function("F", [x, u], [rk4_step(robot, x, mp.tau_max * u, mp.dt)])
+
+
 @cache
 def ocp_function(mp: MPCParams, robot: DDMRParams, cp: CostParams) -> ca.Function:
-    """``J(U, x0, ref, obstacle, u_prev)``: ``U`` (2N,) row-major (u_1, u_2 of step 0, …),
-    ``ref`` ((N+1)·8,) row-major rows t … t+N, ``obstacle`` (4,) at t, ``u_prev`` (2,)."""
-    N = mp.horizon
-    U, x0 = ca.SX.sym("U", 2 * N), ca.SX.sym("x0", 10)
-    ref, ob, u_prev = ca.SX.sym("ref", 8 * (N + 1)), ca.SX.sym("obstacle", 4), ca.SX.sym("u_prev", 2)
-    q = [cp.q_pos, cp.q_pos, cp.q_theta, cp.q_vel, cp.q_vel, cp.q_omega]
+    """Single shooting: ``J(U, x0, ref, obstacle, u_prev)``; ``U`` (2N,) row-major (u_1, u_2 of
+    step 0, …), ``ref`` ((N+1)·8,) row-major rows t … t+N, ``obstacle`` (4,) at t, ``u_prev`` (2,)."""
+    N, F = mp.horizon, step_function(mp, robot)
+    U = ca.SX.sym("U", 2 * N)
+    x0, ref, ob, u_prev = _symbols(N)
     x, J, u_last = x0, 0, u_prev
     for k in range(N):
         u = U[2 * k : 2 * k + 2]
-        x = rk4_step(robot, x, mp.tau_max * u, mp.dt)
-        r = ref[8 * (k + 1) : 8 * (k + 2)]
-        e = [x[0] - r[0], x[1] - r[1], _wrap(x[2] - r[2]), x[5] - r[3], x[6] - r[4], x[7] - r[5]]
-        J += sum(qi * ei**2 for qi, ei in zip(q, e))
-        t = (k + 1) * mp.dt + mp.delta
-        dist = ca.sqrt((x[0] - ob[0] - t * ob[2]) ** 2 + (x[1] - ob[1] - t * ob[3]) ** 2 + 1e-12)
-        J += cp.q_c / (1 + ca.exp(cp.k * (dist - cp.r_th)))
-        J += mp.r_u * ca.sumsqr(u) + mp.r_du * ca.sumsqr(u - u_last)
+        x = F(x, u)
+        J += _stage_cost(mp, cp, k, x, u, u_last, ref, ob)
         u_last = u
     return ca.Function("ocp_cost", [U, x0, ref, ob, u_prev], [J])
 
@@ -116,6 +134,10 @@ class IpoptResult(NamedTuple):
 class IpoptMPC:
     """The OCP as one IPOPT problem with the instance as parameters, built once and re-solved.
 
+    Multiple shooting, as an NMPC practitioner writes it for IPOPT: the decision vector holds the
+    inputs and the predicted states, ``x_{k+1} = F(x_k, u_k)`` are equality constraints (the same
+    optimum as single shooting, with a block-sparse Hessian of the Lagrangian instead of a dense
+    one through the chained rollout). The states are initialised by rolling the warm start out.
     ``tol`` is IPOPT's (scaled NLP) tolerance; ``max_iter`` its iteration cap.
     """
 
@@ -124,11 +146,15 @@ class IpoptMPC:
     ) -> None:
         self.mp = mp
         N = mp.horizon
-        J = ocp_function(mp, robot, cp)
-        U = ca.SX.sym("U", 2 * N)
-        p = ca.SX.sym("p", 10 + 8 * (N + 1) + 4 + 2)
-        split = np.cumsum([10, 8 * (N + 1), 4])
-        args = [p[a:b] for a, b in zip([0, *split], [*split, p.shape[0]])]
+        self._F = step_function(mp, robot)
+        U, X = ca.SX.sym("U", 2 * N), ca.SX.sym("X", 10 * N)
+        x0, ref, ob, u_prev = _symbols(N)
+        J, g, x, u_last = 0, [], x0, u_prev
+        for k in range(N):
+            u, xn = U[2 * k : 2 * k + 2], X[10 * k : 10 * k + 10]
+            g.append(xn - self._F(x, u))
+            J += _stage_cost(mp, cp, k, xn, u, u_last, ref, ob)
+            x, u_last = xn, u
         opts = {
             "ipopt.tol": tol,
             "ipopt.max_iter": max_iter,
@@ -136,15 +162,24 @@ class IpoptMPC:
             "ipopt.sb": "yes",
             "print_time": False,
         }
-        self._solver = ca.nlpsol("mpc", "ipopt", {"x": U, "p": p, "f": J(U, *args)}, opts)
+        nlp = {"x": ca.vertcat(U, X), "p": ca.vertcat(x0, ref, ob, u_prev), "f": J, "g": ca.vertcat(*g)}
+        self._solver = ca.nlpsol("mpc", "ipopt", nlp, opts)
+        self._lbx = np.concatenate([-np.ones(2 * N), -np.inf * np.ones(10 * N)])
+        self._ubx = -self._lbx
 
     def solve(self, data: OCPData, U0) -> IpoptResult:
         """Solve one instance from the warm start ``U0`` (N, 2) (clipped to the box)."""
         N = self.mp.horizon
-        z0 = np.clip(np.asarray(U0, float).ravel(), -1.0, 1.0)
-        sol = self._solver(x0=z0, p=_params(data, N), lbx=-1.0, ubx=1.0)
+        z0 = np.clip(np.asarray(U0, float), -1.0, 1.0)
+        xs, x = [], np.asarray(data.x0, float)
+        for k in range(N):
+            x = np.asarray(self._F(x, z0[k])).ravel()
+            xs.append(x)
+        sol = self._solver(
+            x0=np.concatenate([z0.ravel(), *xs]), p=_params(data, N), lbx=self._lbx, ubx=self._ubx, lbg=0.0, ubg=0.0
+        )
         st = self._solver.stats()
-        U = np.clip(np.asarray(sol["x"]).ravel(), -1.0, 1.0).reshape(N, 2)
+        U = np.clip(np.asarray(sol["x"]).ravel()[: 2 * N], -1.0, 1.0).reshape(N, 2)
         return IpoptResult(U, float(sol["f"]), int(st["iter_count"]), bool(st["success"]))
 
 
