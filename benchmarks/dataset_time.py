@@ -1,6 +1,7 @@
 """Wall time of the default MPC data set (90 environments x 400 steps) from an empty cache.
 
-Usage: ``GPCJAX_CPU_DEVICES=2 python benchmarks/dataset_time.py 20`` (the horizon). Prints one JSON line:
+Usage: ``GPCJAX_CPU_DEVICES=2 python benchmarks/dataset_time.py 20 [key=value ...]`` (the horizon, then
+``MPCParams`` fields, e.g. ``iters=20 starts=3``). Prints one JSON line:
 horizon, devices, wall / compute / compile seconds (the last two from the data set's manifest) and the MPC's own
 quality (collisions, mean tracking RMSE, mean total cost, minimum obstacle distance), which must not depend on
 the number of devices. The issue-12 table was measured with this script, one process per (horizon, devices).
@@ -22,8 +23,10 @@ from gpcjax import scenarios as S
 from gpcjax.cost import CostParams
 
 H = int(sys.argv[1]) if len(sys.argv) > 1 else 10
+overrides = dict(a.split("=", 1) for a in sys.argv[2:])
+fields = {k: type(mpc.MPCParams._field_defaults[k])(v) for k, v in overrides.items()}
 spec = DS.DatasetSpec(
-    robot=D.DDMRParams(), scenario=S.ScenarioParams(), cost=CostParams(), mpc=mpc.MPCParams(horizon=H)
+    robot=D.DDMRParams(), scenario=S.ScenarioParams(), cost=CostParams(), mpc=mpc.MPCParams(horizon=H, **fields)
 )
 root = tempfile.mkdtemp(prefix="gpcjax-dstime-")
 try:
@@ -37,6 +40,7 @@ print(
     json.dumps(
         dict(
             H=H,
+            **overrides,
             devices=jax.device_count(),
             wall=round(wall, 1),
             compute=round(m["compute_seconds_this_run"], 1),
