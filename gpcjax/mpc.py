@@ -84,7 +84,7 @@ class MPCParams(NamedTuple):
 
     horizon: int = 10
     solver: str = "gauss_newton"
-    iters: int = 8
+    iters: int = 40
     tol: float = 1e-5
     delta: float = 0.0
     r_u: float = 1e-3

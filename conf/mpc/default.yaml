@@ -1,7 +1,7 @@
 # Batched NMPC (eq:OCP / eq:opt). dt comes from scenario.dt, the bounds from tau_max.
 horizon: 10           # N prediction steps
 solver: gauss_newton  # gauss_newton | newton | pgd | lbfgsb | adam (see benchmarks/mpc.py)
-iters: 8              # iterations per control step (warm-started)
+iters: 40             # iterations per control step at most (warm-started; most steps stop early)
 tol: 1.0e-5           # projected-gradient tolerance for "converged"
 delta: 0.0            # eq:pred obstacle-prediction delay (s)
 r_u: 1.0e-3           # input penalty on (tau/tau_max)^2 -- not in the paper
