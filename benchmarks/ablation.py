@@ -204,8 +204,10 @@ def timing_lines(res: dict) -> list[str]:
         out.append(
             f"`experiment=timing` (seed 0, {t['envs_timed']} environments × {t['steps_per_env']} steps): our MPC "
             f"{t['mpc_step_ms_mean']:.3f} ms, the GPC {t['gpc_step_ms_mean']:.4f} ms ({t['speedup_mean']:.0f}×), "
-            f"SLSQP (the paper's solver, `ftol` 1e-12) {t['slsqp_step_ms_mean']:.1f} ms "
-            f"({t['speedup_vs_slsqp_mean']:.0f}× the GPC's)."
+            f"SLSQP (the paper's solver) {t['slsqp_step_ms_mean']:.1f} ms at `ftol` {t['slsqp_ftol']:g}, scipy's "
+            f"default ({t['speedup_vs_slsqp_mean']:.0f}× the GPC's)"
+            + (f", {t['slsqp_tight_step_ms_mean']:.1f} ms at `ftol` 1e-12" if "slsqp_tight_step_ms_mean" in t else "")
+            + "."
         )
     p = res["paper"]["table2_mean_s"]
     out.append(f"The paper's Table II: mean computation {p['MPC']} s (MPC) against {p['GPC']} s (GPC), as printed.")

@@ -72,8 +72,9 @@ def test_table3_costs_are_consistent_with_the_data_set(experiment_runs):
 def test_timing_reports_both_controllers_and_slsqp(experiment_runs):
     t = json.loads((experiment_runs["timing"] / "metrics.json").read_text())["timing"]
     assert t["steps_per_env"] == 20 and t["envs_timed"] == 1 and t["slsqp_envs_timed"] == 1
-    for k in ("mpc_step_ms_mean", "gpc_step_ms_mean", "slsqp_step_ms_mean"):
+    for k in ("mpc_step_ms_mean", "gpc_step_ms_mean", "slsqp_step_ms_mean", "slsqp_tight_step_ms_mean"):
         assert t[k] > 0
+    assert t["slsqp_ftol"] == 1e-6 and t["slsqp_tight_ftol"] == 1e-12  # scipy's default, and the reference's
     assert t["speedup_mean"] == pytest.approx(t["mpc_step_ms_mean"] / t["gpc_step_ms_mean"])
     # per-scenario totals are the per-step times summed over the 20 steps
     assert t["mpc_scenario_s_mean"] == pytest.approx(20 * t["mpc_step_ms_mean"] / 1000, rel=1e-9)

@@ -504,22 +504,36 @@ def timing_exp(rp: RunParams, run_dir: Path) -> dict:
     spm = loops.sim_params(rp, rp.features)
     out.update(timing_paths(rp, model, rows, spm, n, run_dir))
     k_s = min(rp.experiment.slsqp_envs, k)
+    slsqp_rows = []
     if k_s:
-        log(f"timing: the SLSQP MPC (the paper's solver), {n} steps in each of {k_s} environments")
-        t_s = np.concatenate([timing.time_slsqp(rp.mpc, rp.robot, rp.cost, rows[i], spm, n) for i in range(k_s)])
-        ts = timing.summary(t_s)
-        out.update(
-            slsqp_step_ms_mean=ts["mean"],
-            slsqp_step_ms_std=ts["std"],
-            slsqp_step_ms_median=ts["median"],
-            speedup_vs_slsqp_mean=ts["mean"] / tg["mean"],
-            slsqp_envs_timed=k_s,
-        )
-        samples["MPC (SLSQP)"] = t_s
+        # SLSQP at scipy's default tolerance (the keys without a suffix) and at the tight one of the reference
+        for tag, ftol in (("", 1e-6), ("_tight", mpc.SLSQP_FTOL)):
+            log(f"timing: the SLSQP MPC (the paper's solver, ftol {ftol:g}), {n} steps in each of {k_s} environments")
+            t_s = np.concatenate(
+                [timing.time_slsqp(rp.mpc, rp.robot, rp.cost, rows[i], spm, n, ftol=ftol) for i in range(k_s)]
+            )
+            ts = timing.summary(t_s)
+            out.update(
+                {
+                    f"slsqp{tag}_ftol": ftol,
+                    f"slsqp{tag}_step_ms_mean": ts["mean"],
+                    f"slsqp{tag}_step_ms_std": ts["std"],
+                    f"slsqp{tag}_step_ms_median": ts["median"],
+                    f"speedup{tag}_vs_slsqp_mean": ts["mean"] / tg["mean"],
+                }
+            )
+            samples[f"MPC (SLSQP, ftol {ftol:g})"] = t_s
+            slsqp_rows.append([f"MPC (SLSQP, ftol {ftol:g})", ts["mean"], ts["std"], ts["median"], ts["p99"]])
+        out["slsqp_envs_timed"] = k_s
     log(
         f"timing: MPC {tm['mean']:.3f} ± {tm['std']:.3f} ms, GPC {tg['mean']:.4f} ± {tg['std']:.4f} ms per step "
         f"({out['speedup_mean']:.1f}x)"
-        + (f"; SLSQP {out['slsqp_step_ms_mean']:.1f} ms ({out['speedup_vs_slsqp_mean']:.0f}x)" if k_s else "")
+        + (
+            f"; SLSQP {out['slsqp_step_ms_mean']:.1f} ms at scipy's default tolerance "
+            f"({out['speedup_vs_slsqp_mean']:.0f}x), {out['slsqp_tight_step_ms_mean']:.1f} ms at ftol 1e-12"
+            if k_s
+            else ""
+        )
         + f" [{time.perf_counter() - t0:.0f} s]"
     )
     update_metrics(run_dir, "gp", gm)
@@ -554,7 +568,7 @@ def timing_exp(rp: RunParams, run_dir: Path) -> dict:
                 ["MPC (JAX)", tm["mean"], tm["std"], tm["median"], tm["p99"]],
                 ["GPC", tg["mean"], tg["std"], tg["median"], tg["p99"]],
             ]
-            + ([["MPC (SLSQP)", ts["mean"], ts["std"], ts["median"], ts["p99"]]] if k_s else []),
+            + slsqp_rows,
         ),
         "## Every way to decide (ms per step, each along its own closed loop)",
         "",
