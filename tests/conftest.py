@@ -1,4 +1,5 @@
 import os
+from pathlib import Path
 
 # the tests run on one CPU device (the sharding test starts its own two-device process)
 os.environ.setdefault("GPCJAX_CPU_DEVICES", "1")
@@ -9,6 +10,16 @@ import pytest  # noqa: E402
 import gpcjax  # noqa: E402, F401  (switches JAX to float64)
 
 jax.config.update("jax_enable_x64", True)
+
+# JAX's persistent compilation cache for the tests and the runs they start (JAX keys a program by
+# its HLO, the compiler options and the jax version, so a reuse is always right): a second test run
+# on this machine loads the compiled MPC, GP and closed-loop programs instead of compiling them.
+# GPCJAX_TEST_JAX_CACHE= (empty) turns it off; another path moves it.
+JAX_CACHE = os.environ.get("GPCJAX_TEST_JAX_CACHE", str(Path(__file__).resolve().parents[1] / ".pytest_cache" / "jax"))
+if JAX_CACHE:
+    from gpcjax.cli import enable_compilation_cache
+
+    enable_compilation_cache(Path(JAX_CACHE))
 
 
 @pytest.fixture(scope="session")
@@ -28,8 +39,13 @@ def composed(*overrides):
 
 @pytest.fixture(scope="session")
 def smoke_cache(tmp_path_factory):
-    """A data-set / GP / compilation cache shared by every smoke-sized run of the test run."""
-    return tmp_path_factory.mktemp("cache")
+    """A data-set / GP / compilation cache shared by every smoke-sized run of the test run; its
+    compiled programs are the persistent test cache's (``JAX_CACHE``) where that is on."""
+    cache = tmp_path_factory.mktemp("cache")
+    if JAX_CACHE:
+        Path(JAX_CACHE).mkdir(parents=True, exist_ok=True)
+        (cache / "jax").symlink_to(Path(JAX_CACHE).resolve(), target_is_directory=True)
+    return cache
 
 
 @pytest.fixture(scope="session")
