@@ -18,8 +18,9 @@ split seed 0), so the GPC rows differ only in how the decision is computed:
   with numpy arrays in and the torque back as numpy (a robot's loop: the JAX rows above pass device
   arrays made in advance); and the dispatch floor: a trivial compiled call on the same three arrays;
 * the numpy-only runtime (:mod:`gpcjax.runtime`): mean only and mean + exact variance;
-* our batched JAX MPC at its default (Gauss–Newton, 8 iterations), at 3 and at 20 iterations, and the
-  paper's SLSQP MPC, stepped along their own closed loops (``gpcjax.experiments.timing``).
+* our batched JAX MPC at its default (Gauss–Newton, at most 40 iterations), at 8 and at 3 iterations, and
+  the paper's SLSQP MPC at scipy's default tolerance and at ``ftol`` 1e-12, stepped along their own closed
+  loops (``gpcjax.experiments.timing``); the "× below SLSQP" column is against scipy's default.
 
 The variance error of the approximate paths (predictive std against exact, N·m) is measured on
 every held-out point, and the numpy runtime's torques and variances against the compiled JAX
@@ -206,17 +207,18 @@ def main() -> None:
         rows.append((f"GPC compile_decide ({label}), its closed loop (as `experiment=timing`)", 1000 * ms, comp))
     ms, first = time_policy(gpc.gpc_policy(False), ctrl, env, robot, spm, n)
     rows.append(("GPC policy (gpc_policy, mean only: the controller an argument), closed loop", 1000 * ms, first))
-    for iters in (mp.iters, 3, 20):  # the default, fewer, and the budget that matches SLSQP in closed loop
+    for iters in (mp.iters, 8, 3):  # the default (a cap: most steps stop early), the old default, fewer
         m_i = mp._replace(iters=iters)
         ms, first = time_policy(mpc.mpc_policy(m_i), (robot, cp), env, robot, spm, n)
         rows.append((f"MPC JAX Gauss-Newton, {iters} iterations, closed loop", 1000 * ms, first))
-    ms = time_slsqp(mp, robot, cp, env, spm, args.slsqp_steps)
-    rows.append(("MPC scipy SLSQP (the paper's), closed loop", 1000 * ms, None))
+    for ftol, tag in ((1e-6, "scipy's default ftol 1e-6"), (mpc.SLSQP_FTOL, "ftol 1e-12")):
+        ms = time_slsqp(mp, robot, cp, env, spm, args.slsqp_steps, ftol=ftol)
+        rows.append((f"MPC scipy SLSQP (the paper's), {tag}, closed loop", 1000 * ms, None))
 
     mean_of = {label: us.mean() for label, us, _ in rows}
     floor_med = float(np.median(next(us for label, us, _ in rows if label.startswith("dispatch floor: the same"))))
     mpc_mean = mean_of[f"MPC JAX Gauss-Newton, {mp.iters} iterations, closed loop"]
-    slsqp_mean = mean_of["MPC scipy SLSQP (the paper's), closed loop"]
+    slsqp_mean = mean_of["MPC scipy SLSQP (the paper's), scipy's default ftol 1e-6, closed loop"]
     lines = [
         f"# GPC decision latency ({time.strftime('%Y-%m-%d %H:%M')}, {jax.devices()[0].platform}, "
         f"{jax.device_count()} device(s), single-device dispatch "
