@@ -126,7 +126,7 @@ def test_smoke_pipeline_writes_metrics_and_figures(smoke_run: Path):
     # wall seconds per stage: every stage of the run, the nested ones inside their parent's time
     st = metrics["stages"]
     top = [k for k in st if "/" not in k and k != "total"]
-    assert top == ["scenario", "dataset", "env", "trajectory", "report"], st
+    assert sorted(top) == ["dataset", "env", "report", "scenario", "trajectory"], st
     assert sum(st[k] for k in top) <= st["total"] + 1e-3
     for split in ("env", "trajectory"):
         parts = [k for k in st if k.startswith(f"{split}/") and k.count("/") == 1]

@@ -209,13 +209,14 @@ def test_lookahead_supervisor_limits_and_hands_over_no_later_than_the_paper_rule
 
 @pytest.mark.slow
 def test_gpc_imitates_the_mpc_in_sample_through_the_encounter():
-    """Regression guard for the imitation itself: an exact GP of the MPC's decisions in six
-    smoke-sized environments (each through its obstacle encounter, 60 steps), driving those same
-    environments alone, stays within a few per cent of the MPC's closed-loop cost in most of
-    them and collides in none. A broken label alignment, feature or torque convention breaks it.
-    (Measured: ratios 1.0007-1.02 in four environments, 1.13 and 1.74 in the other two; with a
-    Matérn kernel every one of the six stays within 1.07: ``studies/imitation/insample.py``.)"""
-    r = in_sample("rbf")
+    """Regression guard for the imitation itself: an exact GP (the default Matérn-5/2 kernel) of the
+    MPC's decisions in six smoke-sized environments (each through its obstacle encounter, 60 steps),
+    driving those same environments alone, stays within a few per cent of the MPC's closed-loop cost
+    in most of them and collides in none. A broken label alignment, feature or torque convention
+    breaks it. (Measured 2026-12-20 with the 40-iteration expert: ratios 0.9965-1.0095 in five
+    environments, 1.113 in the sixth, closest 0.62 m; the RBF kernel: median 1.053, three of six
+    within 1.05; with the 8-iteration expert RBF gave 1.0007-1.02 in four: ``studies/imitation``.)"""
+    r = in_sample("matern52")
     assert not r["mpc_collision"].any()
     ratio = r["ratio"]
     assert not r["gpc_collision"].any(), ratio

@@ -16,6 +16,9 @@ scenario:
   trajectories: [lemniscate_1, ellipse_1, sine_1]
 mpc:
   chunk_steps: 30    # two equal chunks of the 60 steps: one compiled chunk, not a 50 and a 10
+  iters: 8           # the tiny run's expert: the tests' guards on this GPC were measured with it; with the
+                     #   default cap of 40 the 4-environment GPC alone cost 4.47x its MPC on the env split
+                     #   (measured 2026-12-20), a coin toss at this size, not a measure of the imitation
 gp:
   n_inducing: 32
   steps: 20

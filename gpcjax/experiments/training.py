@@ -245,10 +245,8 @@ def train_gpc(
 
         def build():
             train_envs = scenarios.take(envs_all, train)
-            with stage("dagger_rounds"):
-                steps = dagger_iterates(rp, model, Xtr, Ytr, train_envs, fit_cfg, feat, gp_params, log)
-            with stage("dagger_choice"):
-                return dagger_choice(rp, steps, gp_metrics, fit_cfg, feat, gp_params, validation, log)
+            steps = dagger_iterates(rp, model, Xtr, Ytr, train_envs, fit_cfg, feat, gp_params, log)  # lazy: run
+            return dagger_choice(rp, steps, gp_metrics, fit_cfg, feat, gp_params, validation, log)  # as chosen
 
         material = dagger_material(rp, dataset_key, train, fit_cfg, feat, gp_params)
         with stage("dagger"):
