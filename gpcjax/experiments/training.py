@@ -158,7 +158,8 @@ def dagger_iterates(
     R = gp_params.dagger_rounds
     for r in range(1, R + 1):
         t0 = time.perf_counter()
-        Xa, Ya, summ = aggregate(rp, make_controller(rp, model, feat), train_envs, gp_params.dagger_keep)
+        with stage("aggregate"):
+            Xa, Ya, summ = aggregate(rp, make_controller(rp, model, feat), train_envs, gp_params.dagger_keep)
         X, Y = np.concatenate([X, Xa]), np.concatenate([Y, Ya])
         out[f"dagger_{r}_train_collisions"] = int(summ["collision"].sum())
         out[f"dagger_{r}_train_cost"] = float(summ["total_cost"].sum())
@@ -167,7 +168,8 @@ def dagger_iterates(
             f"({out[f'dagger_{r}_train_collisions']} collisions), {len(Xa)} states labelled by the MPC; refitting on "
             f"{len(X)} points"
         )
-        model, rep = gpfit.fit(X, Y, refit_cfg, init=model.predictor.raw)
+        with stage("refit"):
+            model, rep = gpfit.fit(X, Y, refit_cfg, init=model.predictor.raw)
         out["seconds"] += time.perf_counter() - t0
         yield model, dict(out), rep
 
@@ -193,7 +195,8 @@ def dagger_choice(
     for i, (m, out, rep) in enumerate(steps):
         models.append((m, out, rep))
         if scored:
-            scores.append(gpc_alone_score(rp, make_controller(rp, m, feat), validation()))
+            with stage("validation"):
+                scores.append(gpc_alone_score(rp, make_controller(rp, m, feat), validation()))
             log(
                 f"DAgger model {i}/{R} on {validation().envs.n_envs} validation envs: "
                 f"{scores[-1]['collisions']} collisions, median cost ratio "
@@ -236,7 +239,8 @@ def train_gpc(
 
     def validation() -> Validation:
         if not val:
-            val.append(validation_set(rp, ds, train, gp_params.validation_seed, log))
+            with stage("validation_set"):
+                val.append(validation_set(rp, ds, train, gp_params.validation_seed, log))
         return val[0]
 
     if gp_params.dagger_rounds == 0:
