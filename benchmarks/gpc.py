@@ -14,13 +14,17 @@ split seed 0), so the GPC rows differ only in how the decision is computed:
   ``kᵀw`` in float32, alone and with the low-rank variance; its torque error against float64 on
   every held-out point is reported); the mean only through the barrier safety filter
   (:mod:`gpcjax.barrier`, compiled into the same call); against it the same decision jitted with the controller as an
-  argument, and as a policy through ``gpcjax.gpc.gpc_policy``; the mean-only decision once more
+  argument, and as a policy through ``gpcjax.gpc.gpc_policy`` (compiled for the controller, as the MPC
+  rows are compiled for their parameters: ``timing.time_policy``); the mean-only decision once more
   with numpy arrays in and the torque back as numpy (a robot's loop: the JAX rows above pass device
   arrays made in advance); and the dispatch floor: a trivial compiled call on the same three arrays;
 * the numpy-only runtime (:mod:`gpcjax.runtime`): mean only and mean + exact variance;
 * our batched JAX MPC at its default (Gauss–Newton, at most 40 iterations), at 8 and at 3 iterations, and
   the paper's SLSQP MPC at scipy's default tolerance and at ``ftol`` 1e-12, stepped along their own closed
-  loops (``gpcjax.experiments.timing``); the "× below SLSQP" column is against scipy's default.
+  loops (``gpcjax.experiments.timing``); the "× below SLSQP" column is against scipy's default;
+* the default run's own timing (:func:`gpcjax.experiments.evaluation.timing_runs`, also
+  ``experiment=timing``'s): our MPC and the GPC on the first ``gpc.timing_envs`` held-out
+  environments for ``gpc.timing_steps`` steps, so the three timing paths can be compared.
 
 The variance error of the approximate paths (predictive std against exact, N·m) is measured on
 every held-out point, and the numpy runtime's torques and variances against the compiled JAX
@@ -40,8 +44,11 @@ import numpy as np
 
 import gpcjax  # noqa: F401
 from gpcjax import barrier, controller, dataset, gpc, mpc, scenarios, sim
+from gpcjax.cli import composed
+from gpcjax.config import parse
 from gpcjax.cost import CostParams
 from gpcjax.dynamics import DDMRParams
+from gpcjax.experiments.evaluation import timing_runs
 from gpcjax.experiments.timing import time_calls, time_decider, time_policy, time_slsqp, us_stats
 from gpcjax.experiments.training import split_rows
 from gpcjax.features import FeatureSpec
@@ -206,7 +213,7 @@ def main() -> None:
         ms, _ = time_decider(f, env, robot, spm, n)
         rows.append((f"GPC compile_decide ({label}), its closed loop (as `experiment=timing`)", 1000 * ms, comp))
     ms, first = time_policy(gpc.gpc_policy(False), ctrl, env, robot, spm, n)
-    rows.append(("GPC policy (gpc_policy, mean only: the controller an argument), closed loop", 1000 * ms, first))
+    rows.append(("GPC policy (gpc_policy, mean only, compiled for it as the MPC), closed loop", 1000 * ms, first))
     for iters in (mp.iters, 8, 3):  # the default (a cap: most steps stop early), the old default, fewer
         m_i = mp._replace(iters=iters)
         ms, first = time_policy(mpc.mpc_policy(m_i), (robot, cp), env, robot, spm, n)
@@ -214,6 +221,18 @@ def main() -> None:
     for ftol, tag in ((1e-6, "scipy's default ftol 1e-6"), (mpc.SLSQP_FTOL, "ftol 1e-12")):
         ms = time_slsqp(mp, robot, cp, env, spm, args.slsqp_steps, ftol=ftol)
         rows.append((f"MPC scipy SLSQP (the paper's), {tag}, closed loop", 1000 * ms, None))
+
+    # the default run's and experiment=timing's own timing (evaluation.timing_runs): the same function on the
+    # same environments (the first gpc.timing_envs held-out ones) for the same steps
+    rp = parse(composed())
+    k_run, n_run = min(rp.gpc.timing_envs, len(test)), min(rp.gpc.timing_steps, ds.n_steps)
+    envs_all = spec.make_envs()
+    ts = timing_runs(rp, model, feat, [jax.tree.map(lambda a, i=int(i): a[i], envs_all) for i in test[:k_run]], n_run)
+    run_rows = [
+        ("MPC JAX Gauss-Newton (default)", ts["mpc"]),
+        ("GPC, mean only", ts["gpc"]),
+        (f"GPC, mean + variance ({rp.gpc.variance})", ts["gpc_var"]),
+    ]
 
     mean_of = {label: us.mean() for label, us, _ in rows}
     floor_med = float(np.median(next(us for label, us, _ in rows if label.startswith("dispatch floor: the same"))))
@@ -244,6 +263,18 @@ def main() -> None:
             f"| {label} | {med:.1f} | {mean:.1f} | {std:.1f} | {p99:.1f} | {fc} | "
             f"{mpc_mean / mean:.1f} | {slsqp_mean / mean:.0f} | {med - floor_med:.1f} |"
         )
+    lines += [
+        "",
+        f"As the default run and `experiment=timing` time them (`evaluation.timing_runs`: the first {k_run} held-out "
+        f"environments, {n_run} steps each, every controller along its own closed loop, compiled for it), ms per step:",
+        "",
+        "| controller | mean ms | median ms | std ms | mean × below the MPC |",
+        "|---|---|---|---|---|",
+        *[
+            f"| {label} | {ms.mean():.4f} | {np.median(ms):.4f} | {ms.std():.4f} | {ts['mpc'].mean() / ms.mean():.1f} |"
+            for label, ms in run_rows
+        ],
+    ]
     lines += [
         "",
         f"Variance paths against exact, predictive std (N·m) on all {len(Xte)} held-out points:",

@@ -273,7 +273,7 @@ def parse_gpc(section: Mapping[str, Any] | None):
             "std_gate": lambda v: None if v is None or v > 0 else "must be > 0 or null",
             "switch_quantile": lambda v: None if v is None or 0 < v < 1 else "must be in (0, 1) or null",
             "dagger_rounds": nonnegative,
-            "dagger_steps": positive,
+            "dagger_steps": nonnegative,
             "dagger_keep": one_of(*DAGGER_KEEP),
             "dagger_select": one_of(*DAGGER_SELECT),
             "gains": lambda v: None if v and min(v) > 0 else "needs one or more gains > 0",

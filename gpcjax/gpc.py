@@ -56,7 +56,9 @@ class GPCParams:
     ``lowrank``. ``dagger_rounds``: after the first fit, this many rounds of DAgger on the
     training environments: the GPC drives, the MPC labels every state it visits
     (:func:`shadow_policy`), the labelled states join the data and the GP is refitted from the
-    previous hyperparameters with ``dagger_steps`` ML-II steps. ``dagger_keep``: which of the
+    previous hyperparameters with ``dagger_steps`` ML-II steps (0: the previous hyperparameters
+    kept, the inducing inputs placed afresh and the posterior computed on all the data, one
+    O(n m²) pass). ``dagger_keep``: which of the
     visited states are labelled and kept (:data:`DAGGER_KEEP`): ``all``, or ``until_collision``
     (the default, chosen on the training environments' DAgger collisions over three seeds in
     ``studies/ablation/ablation.md``): each environment's states up to and including its first
@@ -112,8 +114,8 @@ class GPCParams:
     barrier_offset: float = BarrierParams().offset
     barrier_gamma: float = BarrierParams().gamma
     test_fraction: float = 0.2
-    timing_envs: int = 3
-    timing_steps: int = 100
+    timing_envs: int = 10
+    timing_steps: int = 400
 
 
 def switch_alpha(gp_params: GPCParams, train_costs) -> float:

@@ -3,6 +3,3 @@
 experiment:
   name: timing
   slsqp_envs: 1      # environments the SLSQP MPC is timed on (each step ~20-50 ms here)
-gpc:
-  timing_envs: 10
-  timing_steps: 400

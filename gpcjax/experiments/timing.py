@@ -24,21 +24,25 @@ def time_policy(
     policy: sim.Policy, params: Any, env: scenarios.Envs, robot: dynamics.DDMRParams, sp: sim.SimParams, n: int
 ) -> tuple[np.ndarray, float]:
     """Decision wall times (ms, (n,)) of a JAX ``policy`` over the first ``n`` steps of ONE
-    environment (an unbatched ``Envs`` row), and the compile time (s) of its first call."""
-    decide = jax.jit(lambda p, s, o: policy.apply(p, s, o)[:2])
+    environment (an unbatched ``Envs`` row), and the compile time (s) of its first call.
+
+    The decision is compiled for this ``params`` (its arrays constants of the program, as
+    :func:`gpcjax.controller.compile_decide` compiles the GPC's): a call passes the policy's
+    state and the observation only, so the MPC and the GPC are timed the same way."""
+    decide = jax.jit(lambda s, o: policy.apply(params, s, o)[:2])
     observe = jax.jit(lambda x, t: sim.observe(env, x, t, sp.preview))
     advance = jax.jit(lambda x, tau: sim.advance(robot, sp, x, tau)[0])
     carry = sim.init_one(policy, params, env, sp)
     x, state = carry.x, carry.policy_state
     obs = observe(x, 0)
     t0 = time.perf_counter()
-    jax.block_until_ready(decide(params, state, obs))
+    jax.block_until_ready(decide(state, obs))
     compile_s = time.perf_counter() - t0
     out = np.empty(n)
     for t in range(n):
         obs = jax.block_until_ready(observe(x, t))
         t1 = time.perf_counter()
-        tau, state = jax.block_until_ready(decide(params, state, obs))
+        tau, state = jax.block_until_ready(decide(state, obs))
         out[t] = 1000 * (time.perf_counter() - t1)
         x = advance(x, tau)
     return out, compile_s
