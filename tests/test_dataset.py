@@ -94,6 +94,7 @@ SHARDED = DS.DatasetSpec(
 )
 
 
+@pytest.mark.slow  # a two-device subprocess (its own JAX start and compiles); the split itself: the next test
 def test_two_devices_give_the_same_data_at_another_horizon_and_an_odd_batch(tmp_path):
     ds = DS.generate(SHARDED, tmp_path / "one", chunk_steps=12, progress=False)
     code = textwrap.dedent(

@@ -255,6 +255,7 @@ print(hashlib.sha256(b"".join(a.tobytes() for a in leaves)).hexdigest(), max(lib
 """
 
 
+@pytest.mark.slow  # three subprocesses, each starting JAX and compiling the bound
 def test_fit_bits_do_not_depend_on_inherited_blas_thread_settings():
     """jaxlib's Cholesky / triangular solves run in scipy's OpenBLAS, whose rounding depends on its
     thread count; launchers set it through the environment (joblib's loky workers: 1). gpcjax pins
