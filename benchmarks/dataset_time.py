@@ -4,7 +4,8 @@ Usage: ``GPCJAX_CPU_DEVICES=2 python benchmarks/dataset_time.py 20 [key=value ..
 ``MPCParams`` fields, e.g. ``iters=20 starts=3``). Prints one JSON line:
 horizon, devices, wall / compute / compile seconds (the last two from the data set's manifest) and the MPC's own
 quality (collisions, mean tracking RMSE, mean total cost, minimum obstacle distance), which must not depend on
-the number of devices. The issue-12 table was measured with this script, one process per (horizon, devices).
+the number of devices. The one- against two-device timings (2026-12-14) were measured with this script, one
+process per (horizon, devices).
 """
 
 import json
