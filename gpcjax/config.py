@@ -257,7 +257,7 @@ def parse_gp(section: Mapping[str, Any] | None):
 
 def parse_gpc(section: Mapping[str, Any] | None):
     from gpcjax.controller import VARIANCE_PATHS
-    from gpcjax.gpc import DAGGER_INDUCING, DAGGER_KEEP, DAGGER_SELECT, LOOKAHEAD_COSTS, GPCParams
+    from gpcjax.gpc import DAGGER_KEEP, DAGGER_SELECT, LOOKAHEAD_COSTS, GPCParams
 
     p = build(
         GPCParams,
@@ -274,7 +274,6 @@ def parse_gpc(section: Mapping[str, Any] | None):
             "switch_quantile": lambda v: None if v is None or 0 < v < 1 else "must be in (0, 1) or null",
             "dagger_rounds": nonnegative,
             "dagger_steps": nonnegative,
-            "dagger_inducing": one_of(*DAGGER_INDUCING),
             "dagger_keep": one_of(*DAGGER_KEEP),
             "dagger_select": one_of(*DAGGER_SELECT),
             "gains": lambda v: None if v and min(v) > 0 else "needs one or more gains > 0",

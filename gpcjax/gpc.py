@@ -43,7 +43,6 @@ Array = jax.Array
 
 
 DAGGER_KEEP = ("all", "until_collision")
-DAGGER_INDUCING = ("kmeans", "previous")
 DAGGER_SELECT = ("last", "validation")
 LOOKAHEAD_COSTS = ("running", "collision")
 
@@ -59,9 +58,7 @@ class GPCParams:
     (:func:`shadow_policy`), the labelled states join the data and the GP is refitted from the
     previous hyperparameters with ``dagger_steps`` ML-II steps (0: the previous hyperparameters
     kept, the inducing inputs placed afresh and the posterior computed on all the data, one
-    O(n m²) pass). ``dagger_inducing`` (:data:`DAGGER_INDUCING`): where a refit's inducing inputs
-    start: ``kmeans`` (placed afresh on all the data by ``gp.inducing_init``) or ``previous`` (the
-    previous model's, learnt further by the refit's steps). ``dagger_keep``: which of the
+    O(n m²) pass). ``dagger_keep``: which of the
     visited states are labelled and kept (:data:`DAGGER_KEEP`): ``all``, or ``until_collision``
     (the default, chosen on the training environments' DAgger collisions over three seeds in
     ``studies/ablation/ablation.md``): each environment's states up to and including its first
@@ -108,7 +105,6 @@ class GPCParams:
     second_split: str | None = "trajectory"
     dagger_rounds: int = 4
     dagger_steps: int = 50
-    dagger_inducing: str = "kmeans"
     dagger_keep: str = "until_collision"
     dagger_select: str = "validation"
     validation_seed: int = 1000

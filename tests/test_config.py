@@ -73,7 +73,6 @@ def test_soft_cost_changes_only_the_collision_steepness():
         ("gpc.switch_quantile=1.5", r"gpc.switch_quantile: must be in \(0, 1\) or null"),
         ("gpc.dagger_keep=some", "gpc.dagger_keep: must be one of"),
         ("gpc.dagger_select=best", "gpc.dagger_select: must be one of"),
-        ("gpc.dagger_inducing=random", "gpc.dagger_inducing: must be one of"),
         ("gpc.dagger_steps=-1", "gpc.dagger_steps: must be >= 0"),
         ("gpc.gains=[]", "gpc.gains: needs one or more gains > 0"),
         ("gpc.gains=[1.0,0]", "gpc.gains: needs one or more gains > 0"),

@@ -12,8 +12,6 @@ split: env          # env | trajectory (no test reference curve in training)
 dagger_rounds: 4    # DAgger: GPC drives on the training envs, the MPC labels its states, refit
 dagger_steps: 50    # ML-II steps of each refit, from the previous round's hyperparameters (0: the posterior
                     #   alone at those hyperparameters, inducing inputs placed afresh)
-dagger_inducing: kmeans   # a refit's inducing inputs start: kmeans (placed afresh on all the data) | previous
-                          #   (the previous model's)
 dagger_keep: until_collision   # until_collision: label each DAgger rollout up to its first collision only | all
 dagger_select: validation # which DAgger model is the GPC: last (the final refit) | validation (fewest collisions,
                           #   then lowest median cost ratio, of the GPC alone on validation environments)

@@ -150,8 +150,7 @@ def dagger_iterates(
     for the first fit (``report`` None) and after each of the ``gp_params.dagger_rounds`` rounds:
     the GPC drives on ``train_envs`` with the MPC labelling in its shadow (:func:`aggregate`), the
     states join the data and the GP is refitted with ``gp_params.dagger_steps`` ML-II steps from
-    the previous hyperparameters (and, with ``gp_params.dagger_inducing="previous"``, from the
-    previous inducing inputs). ``metrics``: the rounds so far' ``dagger_<r>_train_collisions`` /
+    the previous hyperparameters. ``metrics``: the rounds so far' ``dagger_<r>_train_collisions`` /
     ``_train_cost`` and ``seconds`` (rounds only)."""
     out: dict[str, Any] = {"seconds": 0.0}
     yield model, dict(out), None
@@ -169,10 +168,8 @@ def dagger_iterates(
             f"({out[f'dagger_{r}_train_collisions']} collisions), {len(Xa)} states labelled by the MPC; refitting on "
             f"{len(X)} points"
         )
-        warm = gp_params.dagger_inducing == "previous" and fit_cfg.kind == "sgpr"
         with stage("refit"):
-            Z = gpfit.inducing_raw(model) if warm else None
-            model, rep = gpfit.fit(X, Y, refit_cfg, init=model.predictor.raw, inducing=Z)
+            model, rep = gpfit.fit(X, Y, refit_cfg, init=model.predictor.raw)
         out["seconds"] += time.perf_counter() - t0
         yield model, dict(out), rep
 
