@@ -49,6 +49,7 @@ from gpcjax.config import parse
 from gpcjax.cost import CostParams
 from gpcjax.dynamics import DDMRParams
 from gpcjax.experiments.evaluation import timing_runs
+from gpcjax.experiments.loops import row
 from gpcjax.experiments.timing import time_calls, time_decider, time_policy, time_slsqp, us_stats
 from gpcjax.experiments.training import split_rows
 from gpcjax.features import FeatureSpec
@@ -226,8 +227,8 @@ def main() -> None:
     # same environments (the first gpc.timing_envs held-out ones) for the same steps
     rp = parse(composed())
     k_run, n_run = min(rp.gpc.timing_envs, len(test)), min(rp.gpc.timing_steps, ds.n_steps)
-    envs_all = spec.make_envs()
-    ts = timing_runs(rp, model, feat, [jax.tree.map(lambda a, i=int(i): a[i], envs_all) for i in test[:k_run]], n_run)
+    heldout = scenarios.take(spec.make_envs(), test[:k_run])
+    ts = timing_runs(rp, model, feat, [row(heldout, i) for i in range(k_run)], n_run)
     run_rows = [
         ("MPC JAX Gauss-Newton (default)", ts["mpc"]),
         ("GPC, mean only", ts["gpc"]),

@@ -212,31 +212,6 @@ def test_learnt_inducing_inputs_raise_the_bound():
         F.inducing_raw(F.fit(X[:30], Y[:30], F.FitConfig(kind="exact", steps=1), progress=False)[0])
 
 
-def test_a_refit_starts_from_the_inducing_inputs_given():
-    """``fit(..., inducing=Z)`` starts output j at ``Z[j]`` (raw units, mapped into the new data's
-    standardisation): with no step the model keeps them exactly and its bound equals the SGPR bound
-    at those inputs and hyperparameters, computed independently; a wrong shape names both."""
-    X, y = data(n=400, noise=0.05)
-    Y = np.stack([y, np.cos(2 * X[:, 1])], 1)
-    cfg = F.FitConfig(n_inducing=6, steps=40, lr=0.05, hyper_subset=None)
-    first, _ = F.fit(X, Y, cfg, progress=False)
-    Z = F.inducing_raw(first)
-    X2, Y2 = np.concatenate([X, X[:100] + 0.3]), np.concatenate([Y, Y[:100]])  # new data: a new scaler
-    kept, rep = F.fit(X2, Y2, F.FitConfig(**{**F.config_dict(cfg), "steps": 0}), False, first.predictor.raw, Z)
-    np.testing.assert_allclose(F.inducing_raw(kept), Z, rtol=0, atol=1e-12)
-    sc = kept.scaler
-    Xs, Ys = (X2 - np.asarray(sc.x_mean)) / np.asarray(sc.x_std), (Y2 - np.asarray(sc.y_mean)) / np.asarray(sc.y_std)
-    for j in range(2):
-        raw_j = jax.tree.map(lambda a: a[j], first.predictor.raw)
-        Zs = (Z[j] - np.asarray(sc.x_mean)) / np.asarray(sc.x_std)
-        bound = float(M.sgpr_elbo("matern52", raw_j, jnp.asarray(Zs), jnp.asarray(Xs), jnp.asarray(Ys[:, j])))
-        np.testing.assert_allclose(rep.objective[-1, j], bound / len(X2), rtol=1e-10)
-    moved, _ = F.fit(X2, Y2, cfg, False, first.predictor.raw, Z)  # with steps they are learnt further
-    assert np.abs(F.inducing_raw(moved) - Z).max() > 1e-3
-    with pytest.raises(ValueError, match=r"\(2, 6, 3\)"):
-        F.fit(X2, Y2, cfg, False, None, Z[:, :4])
-
-
 _BLAS_PROBE = """
 import hashlib, os, sys, jax, jax.numpy as jnp, numpy as np, threadpoolctl
 import gpcjax

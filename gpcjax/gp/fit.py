@@ -251,15 +251,12 @@ def fit(
     cfg: FitConfig = FitConfig(),
     progress: bool = True,
     init: M.RawParams | None = None,
-    inducing: np.ndarray | None = None,
 ) -> tuple[GPModel, FitReport]:
     """Fit an independent GP per output column of ``Y`` (n, o) on inputs ``X`` (n, d).
 
     ``init``: hyperparameters to start ML-II from (``RawParams`` stacked over the o outputs,
     e.g. ``previous_model.predictor.raw`` — their standardised units change slightly with the
-    data's scaler); default :func:`init_raw`. ``inducing`` (``sgpr``): the inducing inputs to
-    start output j from, ``inducing[j]`` (o, m, d) in raw input units (e.g.
-    :func:`inducing_raw` of a previous model); default: placed by ``cfg.inducing_init``.
+    data's scaler); default :func:`init_raw`.
     """
     check_training_data(X, Y)
     _validate(cfg, X.shape[0])
@@ -268,17 +265,10 @@ def fit(
     Xs = (jnp.asarray(X) - sc.x_mean) / sc.x_std
     Ys = (jnp.asarray(Y) - sc.y_mean) / sc.y_std
     d, o = Xs.shape[1], Ys.shape[1]
-    if inducing is not None:
-        if cfg.kind != "sgpr" or np.shape(inducing) != (o, cfg.n_inducing, d):
-            raise ValueError(
-                f"fit: inducing inputs {np.shape(inducing)} given; an sgpr fit of {o} outputs with m = "
-                f"{cfg.n_inducing} on {d} inputs needs ({o}, {cfg.n_inducing}, {d}) (kind {cfg.kind!r})"
-            )
-        Zj = (jnp.asarray(inducing) - sc.x_mean) / sc.x_std  # (o, m, d), this fit's standardised units
-    elif cfg.kind == "sgpr":
-        Zj = jnp.broadcast_to(inducing_inputs(cfg, Xs), (o, cfg.n_inducing, d))
+    if cfg.kind == "sgpr":
+        Z = inducing_inputs(cfg, Xs)
     else:
-        Zj = jnp.zeros((o, 0, d))
+        Z = jnp.zeros((0, d))
     n = Xs.shape[0]
     Xh, Yh = Xs, Ys
     subset = cfg.hyper_subset is not None and cfg.hyper_subset < n
@@ -291,7 +281,7 @@ def fit(
     preds, hists = [], []
     for j in range(o):  # an independent GP per output, each with its own hyperparameters
         raw0 = jax.tree.map(lambda a: a[j], raw_init)
-        params, hist = _optimise(cfg, (raw0, Zj[j]), Xh, Yh[:, j], cfg.steps, progress, f" output {j}")
+        params, hist = _optimise(cfg, (raw0, Z), Xh, Yh[:, j], cfg.steps, progress, f" output {j}")
         if subset and cfg.refine_steps > 0:
             refine = dataclasses.replace(cfg, optimizer="adam")
             params, h2 = _optimise(refine, params, Xs, Ys[:, j], cfg.refine_steps, progress, f" output {j} (all)")
