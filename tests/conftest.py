@@ -30,6 +30,26 @@ def paper_envs():
     return sp, scenarios.make_envs(sp)
 
 
+@pytest.fixture(scope="module")
+def encounter_closed_loop(paper_envs):
+    """Closed-loop runs of the default MPC through an obstacle encounter in 8 environments (from 30 steps
+    before the meeting, 45 steps): the OCP instances and warm starts the MPC met (``mpc.instances_from_record``)."""
+    import numpy as np
+
+    from gpcjax import dynamics, mpc, sim
+    from gpcjax import scenarios as S
+    from gpcjax.cost import CostParams
+
+    robot, mp = dynamics.DDMRParams(), mpc.MPCParams()
+    _, envs = paper_envs
+    rows = np.linspace(0, 89, 8).astype(int)
+    k = np.round(np.asarray(envs.t_meet)[rows] / 0.1).astype(int) - 30
+    shifted = S.time_shift(S.select(envs, rows.tolist()), k, 0.1, robot)
+    spm = sim.SimParams(dt=0.1, n_steps=45, preview=mp.horizon, tau_max=mp.tau_max)
+    rec = sim.rollout(mpc.mpc_policy(mp), (robot, CostParams()), shifted, robot, CostParams(), spm)
+    return rec
+
+
 def composed(*overrides):
     """The Hydra-composed config (a plain dict) with ``overrides``."""
     from gpcjax.cli import composed as compose

@@ -24,20 +24,6 @@ def encounter_instances(envs, n, lead_steps=8, horizon=MP.horizon):
     )
 
 
-@pytest.fixture(scope="module")
-def encounter_closed_loop(paper_envs):
-    """Closed-loop MPC runs through an obstacle encounter in 8 environments (instances + warm starts)."""
-    from gpcjax import sim
-
-    _, envs = paper_envs
-    rows = np.linspace(0, 89, 8).astype(int)
-    k = np.round(np.asarray(envs.t_meet)[rows] / 0.1).astype(int) - 30
-    shifted = S.time_shift(S.select(envs, rows.tolist()), k, 0.1, ROBOT)
-    spm = sim.SimParams(dt=0.1, n_steps=45, preview=MP.horizon, tau_max=MP.tau_max)
-    rec = sim.rollout(mpc.mpc_policy(MP), (ROBOT, COST), shifted, ROBOT, COST, spm)
-    return rec
-
-
 def test_cost_gradient_matches_finite_differences(paper_envs):
     _, envs = paper_envs
     data = jax.tree.map(lambda a: a[0], encounter_instances(envs, 1))

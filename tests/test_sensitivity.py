@@ -1,0 +1,140 @@
+"""Sensitivities of the MPC's decision against finite differences of re-solved OCPs (our tight
+Newton solve and scipy's SLSQP) and the features' chain rule against finite differences."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from gpcjax import dynamics as D
+from gpcjax import mpc
+from gpcjax import sensitivity as SE
+from gpcjax.cost import CostParams
+from gpcjax.features import FeatureSpec, features
+
+ROBOT, COST = D.DDMRParams(), CostParams()
+MP = mpc.MPCParams()
+TIGHT = MP._replace(solver="newton", iters=100, tol=1e-11)  # the same OCP, solved to round-off
+FIELDS = ("x0", "obstacle", "ref")
+
+
+def directions(data: mpc.OCPData, seed: int) -> dict[str, np.ndarray]:
+    """A random perturbation direction per parameter field and instance (not the wheel angles of
+    x0, which nothing depends on)."""
+    rng = np.random.default_rng(seed)
+    out = {f: rng.normal(size=np.shape(getattr(data, f))) for f in FIELDS}
+    out["x0"][..., 3:5] = 0.0
+    return out
+
+
+def along(J: jax.Array, v: np.ndarray) -> np.ndarray:
+    """The Jacobians ``J`` (K, N, 2, *p) applied to directions ``v`` (K, *p): (K, N, 2)."""
+    K = v.shape[0]
+    return np.einsum("knap,kp->kna", np.asarray(J).reshape(K, *J.shape[1:3], -1), v.reshape(K, -1))
+
+
+@pytest.fixture(scope="module")
+def solved(encounter_closed_loop):
+    """40 instances the closed-loop MPC met through an encounter, re-solved to round-off from the
+    MPC's own solution, with their sensitivities."""
+    e, t = np.meshgrid(np.arange(8), [10, 22, 26, 30, 34], indexing="ij")
+    data, _ = mpc.instances_from_record(encounter_closed_loop, MP, e.ravel(), t.ravel() + 1)
+    U0 = encounter_closed_loop.info["U"][e.ravel(), t.ravel() + 1]
+    U, _, fb = mpc.solve_batch(TIGHT, ROBOT, COST, data, U0)
+    assert not bool(fb.any())
+    sens = jax.jit(jax.vmap(lambda d, u: SE.solution_sensitivity(MP, ROBOT, COST, d, u)))(data, U)
+    return data, U, sens
+
+
+def test_sensitivity_matches_finite_differences_of_resolved_ocps(solved):
+    """Directional derivatives of the re-solved solution (central differences, h = 1e-5) in x0,
+    the obstacle and the reference agree with the implicit-function theorem's to 1e-3 on every
+    instance where the active set is strict (the bound-held variables have a clear multiplier),
+    including instances with bounds active."""
+    data, U, sens = solved
+    K = U.shape[0]
+    strict = np.asarray((sens.min_multiplier > 1e-3) & (sens.min_curvature > 0))
+    assert strict.sum() >= 30 and np.asarray(sens.active.any(axis=(1, 2)) & strict).sum() >= 3
+    assert float(jnp.max(sens.stationarity)) < 1e-6
+    h, v = 1e-5, directions(data, 0)
+    plus = [data._replace(**{f: getattr(data, f) + h * v[f]}) for f in FIELDS]
+    minus = [data._replace(**{f: getattr(data, f) - h * v[f]}) for f in FIELDS]
+    cat = lambda ds: jax.tree.map(lambda *a: jnp.concatenate(a), *ds)  # noqa: E731
+    warm = jnp.tile(U, (len(FIELDS), 1, 1))
+    Up, _, _ = mpc.solve_batch(TIGHT, ROBOT, COST, cat(plus), warm)
+    Um, _, _ = mpc.solve_batch(TIGHT, ROBOT, COST, cat(minus), warm)
+    for j, f in enumerate(FIELDS):
+        fd = np.asarray(Up[j * K : (j + 1) * K] - Um[j * K : (j + 1) * K]) / (2 * h)
+        pred = along(getattr(sens.dz, f), v[f])
+        err = np.linalg.norm((pred - fd).reshape(K, -1), axis=1) / np.linalg.norm(fd.reshape(K, -1), axis=1)
+        assert np.all(err[strict] < 1e-3), (f, np.sort(err[strict])[-3:])
+    # at the default r_du = 0 the last applied input enters no term: its sensitivity is zero
+    assert float(jnp.abs(sens.dz.u_prev).max()) == 0.0
+
+
+def test_bound_held_variables_do_not_move(solved):
+    _, _, sens = solved
+    for leaf in jax.tree.leaves(sens.dz):
+        moved = jnp.abs(leaf.reshape(*leaf.shape[:3], -1)).max(axis=-1)
+        assert float(jnp.where(sens.active, moved, 0.0).max()) == 0.0
+
+
+def test_decision_sensitivity_agrees_with_slsqp_resolves(solved):
+    """The applied torque's derivative in x0 against SLSQP (exact gradients, ftol 1e-14)
+    re-solved at x0 ± h v from the same warm start, on instances with and without active bounds."""
+    data, U, sens = solved
+    dtau = SE.decision_sensitivity(sens, MP.tau_max)
+    has_active = np.asarray(sens.active.any(axis=(1, 2)) & (sens.min_multiplier > 1e-3))
+    picks = [*np.flatnonzero(has_active)[:2], *np.flatnonzero(~np.asarray(sens.active.any(axis=(1, 2))))[:2]]
+    assert len(picks) == 4
+    h, v = 1e-4, directions(data, 1)["x0"]
+    for k in picks:
+        d = jax.tree.map(lambda a: a[k], data)
+        up, _, rp = mpc.solve_slsqp(MP, ROBOT, COST, d._replace(x0=d.x0 + h * v[k]), U[k], ftol=1e-14)
+        um, _, rm = mpc.solve_slsqp(MP, ROBOT, COST, d._replace(x0=d.x0 - h * v[k]), U[k], ftol=1e-14)
+        assert rp["success"] and rm["success"]
+        fd = MP.tau_max * (up[0] - um[0]) / (2 * h)
+        np.testing.assert_allclose(np.asarray(dtau.x0[k]) @ v[k], fd, rtol=5e-3, atol=1e-4 * np.abs(fd).max())
+
+
+def test_vmap_changes_nothing(solved):
+    data, U, sens = solved
+    one = jax.jit(lambda d, u: SE.solution_sensitivity(MP, ROBOT, COST, d, u))(jax.tree.map(lambda a: a[3], data), U[3])
+    for a, b in zip(jax.tree.leaves(one), jax.tree.leaves(jax.tree.map(lambda a: a[3], sens)), strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-12)
+    batched, single = SE.decision_sensitivity(sens, MP.tau_max), SE.decision_sensitivity(one, MP.tau_max)
+    for a, b in zip(jax.tree.leaves(single), jax.tree.leaves(batched), strict=True):
+        np.testing.assert_array_equal(a, b[3])
+
+
+def test_feature_slope_chain_rule(solved):
+    """``∂f/∂p`` against central differences of the features; a decision sensitivity that is an
+    exact linear function of the features' (``J_τ = A J_f``) is recovered with zero residual."""
+    spec = FeatureSpec()
+    data, _, sens = solved
+    d = jax.tree.map(lambda a: a[5], data)
+    jf = jax.jacfwd(lambda x: features(spec, x, d.ref, d.obstacle))(d.x0)
+    h = 1e-6
+    f = jax.jit(lambda x: features(spec, x, d.ref, d.obstacle))
+    fd = np.stack([(f(d.x0.at[i].add(h)) - f(d.x0.at[i].add(-h))) / (2 * h) for i in range(10)], axis=1)
+    np.testing.assert_allclose(jf, fd, rtol=1e-6, atol=1e-8)
+    A = jax.random.normal(jax.random.PRNGKey(0), (2, spec.dim))
+    jo = jax.jacfwd(lambda o: features(spec, d.x0, d.ref, o))(d.obstacle)
+    dtau = SE.decision_sensitivity(jax.tree.map(lambda a: a[5], sens), MP.tau_max)
+    G, res = SE.feature_slope(spec, d, dtau._replace(x0=A @ jf, obstacle=A @ jo))
+    assert float(res) < 1e-10
+    Jf = jnp.concatenate([jf, jo], axis=1)
+    np.testing.assert_allclose(G @ Jf, A @ Jf, atol=1e-9)
+    # the real decision: the features see its dependence on the state and the obstacle
+    _, res = SE.feature_slope(spec, d, dtau)
+    assert 0.0 <= float(res) < 0.1
+
+
+def test_feature_slope_rejects_bad_input(solved):
+    data, _, sens = solved
+    d = jax.tree.map(lambda a: a[0], data)
+    dtau = SE.decision_sensitivity(jax.tree.map(lambda a: a[0], sens), MP.tau_max)
+    with pytest.raises(ValueError, match="wrt"):
+        SE.feature_slope(FeatureSpec(), d, dtau, wrt=("u_prev",))
+    with pytest.raises(ValueError, match="preview"):
+        SE.feature_slope(FeatureSpec(preview=(0, 20)), d, dtau)
