@@ -97,7 +97,8 @@ def test_smoke_pipeline_writes_metrics_and_figures(smoke_run: Path):
     # 240 MPC samples of the 4 training envs, plus 240 states of one DAgger round labelled by the MPC
     assert gp["kind"] == "sgpr" and gp["dagger_rounds"] == 1 and gp["n_train"] == 480
     assert 0 <= gp["dagger_1_train_collisions"] <= 4
-    assert 0.0 <= metrics["gp"]["test_coverage_2sigma"] <= 1.0
+    assert 0.0 <= gp["test_coverage_1sigma"] <= gp["test_coverage_2sigma"] <= 1.0
+    assert gp["test_coverage_1sigma_tracking"] <= gp["test_coverage_2sigma_tracking"]
     cl = metrics["closed_loop"]
     assert cl["test_envs"] == 2 and cl["cost_ratio_median"] > 0 and cl["split"] == "env"
     assert metrics["closed_loop_trajectory"]["split"] == "trajectory"  # the second split, reported too

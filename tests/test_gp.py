@@ -252,3 +252,26 @@ def test_fit_bits_do_not_depend_on_inherited_blas_thread_settings():
     assert plain[1] == loky_like[1] == gpcjax.BLAS_THREADS
     assert plain[0] == loky_like[0]
     assert probe(GPCJAX_BLAS_THREADS="1", PROBE_THREADS_ONLY="1")[1] == 1  # the knob is honoured
+
+
+def test_calibration_coverage_against_normal_quantiles():
+    """Labels drawn from the GP's own predictive distribution are covered at the Gaussian rates
+    (scipy's normal CDF); labels with twice the spread at the rates of ±σ/2 and ±σ."""
+    from scipy.stats import norm
+
+    from gpcjax.experiments.evaluation import calibration
+
+    X, y = data()
+    model, _ = F.fit(X, y[:, None], F.FitConfig(kind="exact", steps=5), progress=False)
+    rng = np.random.default_rng(1)
+    Xt = rng.uniform(-2, 2, (20000, 3))
+    mu, _, var = (np.asarray(a) for a in F.predict(model, Xt))
+    near = Xt[:, 0] > 0
+    for spread, (c1, c2) in ((1.0, (1.0, 2.0)), (2.0, (0.5, 1.0))):
+        Y = mu + spread * np.sqrt(var) * rng.standard_normal(mu.shape)
+        cal = calibration(model, Xt, Y, near)
+        for key in ("", "_encounter", "_tracking"):
+            assert abs(cal[f"test_coverage_1sigma{key}"] - (2 * norm.cdf(c1) - 1)) < 0.015
+            if key:
+                assert abs(cal[f"test_coverage_2sigma{key}"] - (2 * norm.cdf(c2) - 1)) < 0.015
+    assert "test_coverage_1sigma_encounter" not in calibration(model, Xt, Y, np.zeros(len(Xt), bool))
