@@ -278,6 +278,7 @@ def parse_gpc(section: Mapping[str, Any] | None):
             "dagger_select": one_of(*DAGGER_SELECT),
             "gains": lambda v: None if v and min(v) > 0 else "needs one or more gains > 0",
             "lookahead_cost": one_of(*LOOKAHEAD_COSTS),
+            "lookahead_distance": positive,
             "barrier_radius": lambda v: None if v is None or v > 0 else "must be > 0 or null (the cost's r_th)",
             "barrier_offset": nonnegative,
             "barrier_gamma": positive,

@@ -44,7 +44,7 @@ Array = jax.Array
 
 DAGGER_KEEP = ("all", "until_collision")
 DAGGER_SELECT = ("last", "validation")
-LOOKAHEAD_COSTS = ("running", "collision")
+LOOKAHEAD_COSTS = ("running", "collision", "distance")
 
 
 @dataclass(frozen=True)
@@ -82,7 +82,10 @@ class GPCParams:
     rule (0: not evaluated); ``lookahead_cost``: what it checks ahead (:data:`LOOKAHEAD_COSTS`):
     the ``running`` cost ``J_x + J_c`` or the ``collision`` term ``J_c`` alone (the default, chosen
     on the training environments: the same safety and cost at a larger GPC share,
-    ``studies/supervisors/supervisors.md``). ``switch_quantile``: if set (default 0.91: the smallest of
+    ``studies/supervisors/supervisors.md``), both against the paper's threshold; or the predicted
+    ``distance`` to the obstacle, against a threshold of its own, ``lookahead_distance`` (m): the MPC
+    decides wherever the GPC's predicted rollout comes nearer than that. ``switch_quantile``: if set
+    (default 0.91: the smallest of
     0.9 / 0.91 / 0.92 whose GPC share on the training environments' supervised closed loops is at
     least 0.9 for seeds 0–2, ``studies/supervisors/supervisors_quantile.md``; ``None``: α =
     ``alpha``, the paper's rule as stated), α is not taken from ``alpha`` but derived from the
@@ -99,6 +102,7 @@ class GPCParams:
     std_gate: float | None = None
     lookahead: int = 10
     lookahead_cost: str = "collision"
+    lookahead_distance: float = 0.5
     variance: str = "exact"
     variance_rank: int = 32
     split: str = "env"
@@ -158,7 +162,8 @@ class SupervisorParams(NamedTuple):
     """``gp``: the GPC's :class:`~gpcjax.controller.Controller`; ``mpc``: (robot, cost) of the MPC;
     ``mu_m``, ``sigma_m``: MPC cost statistics of the training data; ``alpha``
     (eq:switch_condition); ``std_gate``: largest GP predictive std (N·m) the GPC may act with
-    (``inf``: no gate)."""
+    (``inf``: no gate); ``d_ahead``: the closest predicted robot–obstacle distance (m) the GPC may
+    drive into, for the look-ahead on ``distance``."""
 
     gp: Controller
     mpc: tuple
@@ -166,6 +171,7 @@ class SupervisorParams(NamedTuple):
     sigma_m: Array
     alpha: Array
     std_gate: Array
+    d_ahead: Array = 0.0
 
 
 class ShadowParams(NamedTuple):
@@ -189,8 +195,10 @@ def supervisor_policy(mp: mpc.MPCParams, lookahead: int = 0, lookahead_cost: str
     """The switching supervisor over the MPC and the GPC; info: ``use_gpc``, ``c_g``, ``var``,
     ``tau_mpc``. ``lookahead > 0``: the rule applies to the largest of ``C_g`` and the
     ``lookahead_cost`` costs (:data:`LOOKAHEAD_COSTS`) of the GPC's predicted rollout over that
-    many steps (:func:`predicted_costs`; info adds ``c_ahead``); 0 is the paper's rule on ``C_g``
-    alone."""
+    many steps (:func:`predicted_costs`; info adds ``c_ahead``) or, with ``lookahead_cost="distance"``,
+    the paper's rule on ``C_g`` holds and the predicted rollout keeps at least ``d_ahead`` from the
+    obstacle (info adds ``closest_ahead``, the closest predicted distance); 0 is the paper's rule on
+    ``C_g`` alone."""
     _check_lookahead_cost(lookahead_cost)
     mpc_pol = mpc.mpc_policy(mp)
 
@@ -200,12 +208,15 @@ def supervisor_policy(mp: mpc.MPCParams, lookahead: int = 0, lookahead_cost: str
     def apply(p: SupervisorParams, state, obs):
         c_g = running_cost(p.mpc[1], obs.x, obs.ref[0], obs.obstacle[:2])  # eq:cg
         extra = {}
-        c_rule = c_g
-        if lookahead > 0:
+        c_rule, clear = c_g, jnp.asarray(True)
+        if lookahead > 0 and lookahead_cost == "distance":
+            extra["closest_ahead"] = closest = jnp.min(predicted_costs(p, mp, obs, lookahead, lookahead_cost))
+            clear = closest >= p.d_ahead
+        elif lookahead > 0:
             ahead = predicted_costs(p, mp, obs, lookahead, lookahead_cost)
             c_rule = extra["c_ahead"] = jnp.maximum(c_g, jnp.max(ahead))
         tau_g, var, tau_m, state_g, state_m = _both(p, mpc_pol, mp, state, obs)
-        use_gpc = (c_rule < p.mu_m - p.alpha * p.sigma_m) & (jnp.sqrt(jnp.max(var)) <= p.std_gate)
+        use_gpc = (c_rule < p.mu_m - p.alpha * p.sigma_m) & clear & (jnp.sqrt(jnp.max(var)) <= p.std_gate)
         tau = jnp.where(use_gpc, tau_g, tau_m)
         new = jax.tree.map(lambda a, b: jnp.where(use_gpc, a, b), state_g, state_m)
         return tau, new, {"use_gpc": use_gpc, "c_g": c_g, "var": var, "tau_mpc": tau_m, **extra}
@@ -224,8 +235,9 @@ def predicted_costs(
     """Costs (steps,) of the GPC rolled out ``steps`` steps from ``obs`` with the prediction
     model: the GPC decides at each predicted state (mean only) on the reference preview from
     there and the obstacle predicted at constant velocity (``eq:pred``, delay δ). ``which``
-    (:data:`LOOKAHEAD_COSTS`): the ``running`` cost ``J_x + J_c`` of each predicted state or its
-    ``collision`` term ``J_c`` alone. Preview rows past the observed ones repeat the last (the
+    (:data:`LOOKAHEAD_COSTS`): the ``running`` cost ``J_x + J_c`` of each predicted state, its
+    ``collision`` term ``J_c`` alone, or the robot–obstacle ``distance`` (m) there. Preview rows
+    past the observed ones repeat the last (the
     scenario's padding does the same)."""
     _check_lookahead_cost(which)
     robot, cost = p.mpc
@@ -241,6 +253,8 @@ def predicted_costs(
         xn = dynamics.step(robot, x, tau, mp.dt)
         if which == "collision":
             return xn, collision_cost(cost, xn, pos[i + 1])
+        if which == "distance":
+            return xn, jnp.linalg.norm(xn[:2] - pos[i + 1])
         return xn, running_cost(cost, xn, ref[i + 1], pos[i + 1])
 
     return jax.lax.scan(body, obs.x, jnp.arange(steps))[1]

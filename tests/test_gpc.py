@@ -35,7 +35,7 @@ def ctrl(model):
     return controller.from_model(model, FEAT, MP.tau_max)
 
 
-def sup_params(model, robot, cp, alpha, gate=np.inf, mu=1.0, sigma=1.0):
+def sup_params(model, robot, cp, alpha, gate=np.inf, mu=1.0, sigma=1.0, d_ahead=0.0):
     return gpc.SupervisorParams(
         gp=ctrl(model),
         mpc=(robot, cp),
@@ -43,6 +43,7 @@ def sup_params(model, robot, cp, alpha, gate=np.inf, mu=1.0, sigma=1.0):
         sigma_m=jnp.asarray(sigma),
         alpha=jnp.asarray(alpha),
         std_gate=jnp.asarray(gate),
+        d_ahead=jnp.asarray(d_ahead),
     )
 
 
@@ -154,9 +155,10 @@ def test_predicted_costs_equal_an_explicit_rollout(setup):
     steps = 6
     got = np.asarray(gpc.predicted_costs(p, MP, obs, steps))
     got_c = np.asarray(gpc.predicted_costs(p, MP, obs, steps, "collision"))
+    got_d = np.asarray(gpc.predicted_costs(p, MP, obs, steps, "distance"))
     x, ref = obs.x, np.asarray(obs.ref)
     ref = np.concatenate([ref, np.repeat(ref[-1:], steps + 1, axis=0)])
-    want, want_c = [], []
+    want, want_c, want_d = [], [], []
     for i in range(steps):
         pos = np.asarray(obs.obstacle[:2]) + i * MP.dt * np.asarray(obs.obstacle[2:])
         ob = jnp.asarray(np.concatenate([pos, np.asarray(obs.obstacle[2:])]))
@@ -165,8 +167,10 @@ def test_predicted_costs_equal_an_explicit_rollout(setup):
         nxt = np.asarray(obs.obstacle[:2]) + (i + 1) * MP.dt * np.asarray(obs.obstacle[2:])
         want.append(float(running_cost(cp, x, jnp.asarray(ref[i + 1]), jnp.asarray(nxt))))
         want_c.append(float(collision_cost(cp, x, jnp.asarray(nxt))))
+        want_d.append(float(np.hypot(*(np.asarray(x[:2]) - nxt))))
     np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(got_c, want_c, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(got_d, want_d, rtol=1e-12, atol=1e-12)
     assert (got_c < got).all() and (got_c > 0).all()
     with pytest.raises(ValueError, match="gpc.lookahead_cost"):
         gpc.predicted_costs(p, MP, obs, steps, "tracking")
@@ -176,7 +180,7 @@ def first_mpc_step(use_gpc: np.ndarray) -> int:
     return int(np.argmin(use_gpc)) if not use_gpc.all() else len(use_gpc)
 
 
-@pytest.mark.parametrize("cost", gpc.LOOKAHEAD_COSTS)
+@pytest.mark.parametrize("cost", ["running", "collision"])
 def test_lookahead_supervisor_limits_and_hands_over_no_later_than_the_paper_rule(setup, cost):
     envs, robot, cp, spm, rec_m, model = setup
     pol = gpc.lookahead_supervisor_policy(MP, 5, cost)
@@ -205,6 +209,28 @@ def test_lookahead_supervisor_limits_and_hands_over_no_later_than_the_paper_rule
             assert first_mpc_step(np.asarray(running.info["use_gpc"][e])) <= first_mpc_step(
                 np.asarray(look.info["use_gpc"][e])
             )
+
+
+def test_lookahead_on_distance_is_the_paper_rule_plus_a_clearance_ahead(setup):
+    """At clearance 0 the paper's rule to the bit; beyond any distance the MPC alone; between, the
+    recorded decisions are the paper's rule and the recorded clearance, and the first hand-over comes
+    no later than the paper rule's."""
+    envs, robot, cp, spm, rec_m, model = setup
+    pol = gpc.lookahead_supervisor_policy(MP, 5, "distance")
+    mu = float(np.median(np.asarray(rec_m.cost)[:, :T]))
+    paper = sim.rollout(gpc.supervisor_policy(MP), sup_params(model, robot, cp, 0.0, mu=mu), envs, robot, cp, spm)
+    zero = sim.rollout(pol, sup_params(model, robot, cp, 0.0, mu=mu), envs, robot, cp, spm)
+    np.testing.assert_array_equal(zero.x, paper.x)
+    np.testing.assert_array_equal(zero.info["use_gpc"], paper.info["use_gpc"])
+    far = sim.rollout(pol, sup_params(model, robot, cp, -1e9, d_ahead=1e3), envs, robot, cp, spm)
+    np.testing.assert_allclose(far.x, rec_m.x, atol=1e-12)
+    d = float(np.median(np.asarray(zero.info["closest_ahead"])))
+    mid = sim.rollout(pol, sup_params(model, robot, cp, 0.0, mu=mu, d_ahead=d), envs, robot, cp, spm)
+    use, c_g = np.asarray(mid.info["use_gpc"]), np.asarray(mid.info["c_g"])
+    np.testing.assert_array_equal(use, (c_g < mu) & (np.asarray(mid.info["closest_ahead"]) >= d))
+    assert use.any() and not use.all()
+    for e in range(envs.n_envs):
+        assert first_mpc_step(use[e]) <= first_mpc_step(np.asarray(paper.info["use_gpc"][e]))
 
 
 @pytest.mark.slow

@@ -36,7 +36,7 @@ def sim_params(rp, feat: features.FeatureSpec, n_steps: int | None = None) -> si
 def supervisor_params(rp, ctrl: controller.Controller, train_costs, gp_params: GPCParams) -> gpc.SupervisorParams:
     """The supervisors' parameters for ``ctrl``: μ_m, σ_m of the MPC's training running costs
     ``train_costs`` (any shape), α of ``gp_params`` (:func:`gpcjax.gpc.switch_alpha`) and its
-    variance gate (none: ``inf``)."""
+    variance gate (none: ``inf``); ``gpc.lookahead_distance`` for the look-ahead on distance."""
     c = np.asarray(train_costs).ravel()
     return gpc.SupervisorParams(
         gp=ctrl,
@@ -45,6 +45,7 @@ def supervisor_params(rp, ctrl: controller.Controller, train_costs, gp_params: G
         sigma_m=jnp.asarray(c.std()),
         alpha=jnp.asarray(gpc.switch_alpha(gp_params, c)),
         std_gate=jnp.asarray(np.inf if gp_params.std_gate is None else gp_params.std_gate),
+        d_ahead=jnp.asarray(gp_params.lookahead_distance),
     )
 
 
