@@ -131,6 +131,9 @@ def verdict() -> None:
     if d is None:
         print("no clearance keeps the share >= 0.9 in every select cell: not adopted")
         return
+    if not all((SCORES / f"judge_seed{s}_{sp}.json").exists() for s in SEEDS for sp in SPLITS):
+        print("judge not scored yet: python studies/lookahead_distance/score.py judge")
+        return
     judge = load("judge")
     name = f"d{d}"
     summary = {}
@@ -144,6 +147,17 @@ def verdict() -> None:
             "share_min": min(c["share"] for c in cs),
         }
         print(f"  judge {rule}: {summary[rule]}")
+    print("\n| seed | split | rule | collisions | GPC share | median | p90 | closest p10 / min |")
+    print("|---|---|---|---|---|---|---|---|")
+    for (seed, split), c in judge.items():
+        for rule in ("paper", "collision", name):
+            r = c[rule]
+            q = np.quantile(r["closest"], 0.1)
+            print(
+                f"| {seed} | {split} | {rule} | {r['collisions']} | {r['share']:.4f} | {r['cost_ratio_median']:.4f} | "
+                f"{r['cost_ratio_p90']:.4f} | {q:.3f} / {min(r['closest']):.3f} |"
+            )
+    print()
     acts = any(c[name]["share"] != c["paper"]["share"] for c in judge.values())
     noop = all(c["collision"]["share"] == c["paper"]["share"] for c in judge.values())
     p, cur, new = summary["paper"], summary["collision"], summary[name]
