@@ -80,11 +80,14 @@ class GPCParams:
     value is applied as it is, ``[1.0]`` is the paper's GPC. ``lookahead``: steps of the
     look-ahead supervisor (:func:`lookahead_supervisor_policy`), evaluated beside the paper's
     rule (0: not evaluated); ``lookahead_cost``: what it checks ahead (:data:`LOOKAHEAD_COSTS`):
-    the ``running`` cost ``J_x + J_c`` or the ``collision`` term ``J_c`` alone (the default, chosen
-    on the training environments: the same safety and cost at a larger GPC share,
-    ``studies/supervisors/supervisors.md``), both against the paper's threshold; or the predicted
-    ``distance`` to the obstacle, against a threshold of its own, ``lookahead_distance`` (m): the MPC
-    decides wherever the GPC's predicted rollout comes nearer than that. ``switch_quantile``: if set
+    the ``running`` cost ``J_x + J_c`` or the ``collision`` term ``J_c`` alone (chosen on the training
+    environments over the running cost, ``studies/supervisors/supervisors.md``), both against the
+    paper's threshold, which ``J_c`` crosses only at a predicted distance of ~0.37 m; or the predicted
+    ``distance`` to the obstacle against a threshold of its own, ``lookahead_distance`` (m): the MPC
+    decides wherever the GPC's predicted rollout comes nearer than that (the default, 0.6 m, chosen on
+    validation environments and adopted on a second set by ``studies/lookahead_distance/RULE.md``;
+    at the defaults it changes the GPC share by less than 0.0004 against the paper's rule, whose
+    closed loops keep 0.53 m or more from the obstacle there). ``switch_quantile``: if set
     (default 0.91: the smallest of
     0.9 / 0.91 / 0.92 whose GPC share on the training environments' supervised closed loops is at
     least 0.9 for seeds 0–2, ``studies/supervisors/supervisors_quantile.md``; ``None``: α =
@@ -101,8 +104,8 @@ class GPCParams:
     switch_quantile: float | None = 0.91
     std_gate: float | None = None
     lookahead: int = 10
-    lookahead_cost: str = "collision"
-    lookahead_distance: float = 0.5
+    lookahead_cost: str = "distance"
+    lookahead_distance: float = 0.6
     variance: str = "exact"
     variance_rank: int = 32
     split: str = "env"

@@ -4,8 +4,8 @@ switch_quantile: 0.91  # q in (0, 1): alpha from the training data instead, the 
                        #   q-quantile of the MPC's training running costs (metrics: supervisor_alpha);
                        #   null: alpha as given (the paper's rule with alpha = 0)
 lookahead: 10       # steps of the look-ahead supervisor evaluated beside the paper's rule; 0: not evaluated
-lookahead_cost: collision   # what it checks ahead: collision (J_c alone) | running (J_x + J_c), both against the paper's threshold | distance
-lookahead_distance: 0.5     # m: with lookahead_cost=distance the MPC decides where the GPC's predicted rollout comes nearer
+lookahead_cost: distance    # what it checks ahead: distance (the predicted clearance) | collision (J_c) | running (J_x + J_c), these two against the paper's threshold
+lookahead_distance: 0.6     # m: with lookahead_cost=distance the MPC decides where the GPC's predicted rollout comes nearer (studies/lookahead_distance)
 std_gate: null      # optional: back to the MPC where the GP's predictive std (N m) exceeds this
 variance: exact     # the controller's variance path: exact | float32 | lowrank (gate, records)
 variance_rank: 32   # rank of W for variance=lowrank
