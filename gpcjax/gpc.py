@@ -86,8 +86,8 @@ class GPCParams:
     ``distance`` to the obstacle against a threshold of its own, ``lookahead_distance`` (m): the MPC
     decides wherever the GPC's predicted rollout comes nearer than that (the default, 0.6 m, chosen on
     validation environments and adopted on a second set by ``studies/lookahead_distance/RULE.md``;
-    at the defaults it changes the GPC share by less than 0.0004 against the paper's rule, whose
-    closed loops keep 0.53 m or more from the obstacle there). ``switch_quantile``: if set
+    at the defaults it changes the GPC share by less than 0.0001 against the paper's rule, whose
+    closed loops keep 0.52 m or more from the obstacle there). ``switch_quantile``: if set
     (default 0.91: the smallest of
     0.9 / 0.91 / 0.92 whose GPC share on the training environments' supervised closed loops is at
     least 0.9 for seeds 0–2, ``studies/supervisors/supervisors_quantile.md``; ``None``: α =
