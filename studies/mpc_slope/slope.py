@@ -24,10 +24,10 @@ from gpcjax import controller, dynamics, features, mpc, scenarios, sim
 from gpcjax import sensitivity as SE
 from gpcjax.cli import composed
 from gpcjax.config import parse
+from gpcjax.experiments.evaluation import ENCOUNTER_DISTANCE as ENCOUNTER_M
 from gpcjax.experiments.loops import sim_params
 from gpcjax.experiments.stages import build_envs
 
-ENCOUNTER_M = 1.5  # robot–obstacle distance below which a state is an encounter state
 AGREE_NM = 1e-3  # the re-solved torque must match the closed loop's to this (N·m)
 STRICT = 1e-3  # the smallest multiplier of a bound-held variable for a strict active set
 DIRECTIONS = ("longitudinal", "lateral", "heading", "speed", "yaw_rate")  # m, m, rad, m/s, rad/s
