@@ -30,7 +30,7 @@ def paper_envs():
     return sp, scenarios.make_envs(sp)
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def encounter_closed_loop(paper_envs):
     """Closed-loop runs of the default MPC through an obstacle encounter in 8 environments (from 30 steps
     before the meeting, 45 steps): the OCP instances and warm starts the MPC met (``mpc.instances_from_record``)."""
@@ -130,9 +130,11 @@ def joblib_sweep(tmp_path_factory, sweep_cache):
 
 
 # tests that share a run-wide fixture run on one xdist worker, so the fixture is built once (the
-# sweep's cache shares the smoke cache's compiled programs: one group)
+# sweep's cache shares the smoke cache's compiled programs: one group; the MPC's and the
+# sensitivities' tests share the closed loop through an encounter)
 GROUPS = {
     "smoke": {"smoke_run", "smoke_cache", "experiment_runs", "sweep_cache", "joblib_sweep"},
+    "encounter": {"encounter_closed_loop"},
 }
 
 

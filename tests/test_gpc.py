@@ -180,7 +180,8 @@ def first_mpc_step(use_gpc: np.ndarray) -> int:
     return int(np.argmin(use_gpc)) if not use_gpc.all() else len(use_gpc)
 
 
-@pytest.mark.parametrize("cost", ["running", "collision"])
+# the look-ahead's non-default checks (the default, distance, is tested below in the fast tier)
+@pytest.mark.parametrize("cost", [pytest.param(c, marks=pytest.mark.slow) for c in ("running", "collision")])
 def test_lookahead_supervisor_limits_and_hands_over_no_later_than_the_paper_rule(setup, cost):
     envs, robot, cp, spm, rec_m, model = setup
     pol = gpc.lookahead_supervisor_policy(MP, 5, cost)

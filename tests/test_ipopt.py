@@ -112,10 +112,9 @@ def test_ipopt_and_our_solver_reach_the_same_optimum(paper_envs):
     assert np.all(np.asarray(pg) < 1e-3 * np.asarray(pg0)), (pg, pg0)
 
 
-def test_multistart_keeps_the_cheapest_start(paper_envs):
-    """``starts=3`` returns the cheapest of the three single-start solves, never worse than the
-    shifted start alone; ``starts=1`` is the single solve itself."""
-    _, envs = paper_envs
+def multistart_case(envs):
+    """Three random instances and warm starts, the jitted multi-start solve and the single-start
+    solves from each of the three starts of ``starts=3`` (9 solves)."""
     rng = np.random.default_rng(3)
     mp3 = MP._replace(starts=3)
     data = batch([random_instance(rng, envs) for _ in range(3)])
@@ -126,11 +125,22 @@ def test_multistart_keeps_the_cheapest_start(paper_envs):
     starts = jax.vmap(lambda u: mpc.warm_starts(mp3, u))(U0)  # (3 instances, 3 starts, N, 2)
     rep = jax.tree.map(lambda a: jnp.repeat(a, 3, axis=0), data)
     U_s, info_s, _ = mpc.solve_batch(MP, ROBOT, COST, rep, starts.reshape(9, MP.horizon, 2))
-    single = info_s.cost.reshape(3, 3)
-    U3, info3, _ = multi(data, U0, mp3)
+    return data, U0, multi, U_s.reshape(3, 3, MP.horizon, 2), info_s.cost.reshape(3, 3)
+
+
+def test_multistart_keeps_the_cheapest_start(paper_envs):
+    """``starts=3`` returns the cheapest of the three single-start solves, never worse than the
+    shifted start alone."""
+    data, U0, multi, _, single = multistart_case(paper_envs[1])
+    _, info3, _ = multi(data, U0, MP._replace(starts=3))
     np.testing.assert_allclose(np.asarray(info3.cost), np.asarray(single.min(axis=1)), rtol=1e-12)
     assert np.all(np.asarray(info3.cost) <= np.asarray(single[:, 0]) + 1e-12)
-    U1, _, _ = multi(data, U0, MP)  # the first start is U0 itself (inside the box)
-    np.testing.assert_allclose(np.asarray(U1), np.asarray(U_s.reshape(3, 3, MP.horizon, 2)[:, 0]), atol=1e-12)
-    s = mpc.warm_starts(mp3, jnp.full((MP.horizon, 2), 0.8))
+    s = mpc.warm_starts(MP._replace(starts=3), jnp.full((MP.horizon, 2), 0.8))
     assert s.shape == (3, MP.horizon, 2) and float(s.max()) == 1.0 and float(s.min()) >= -1.0
+
+
+@pytest.mark.slow  # a third trace of the solver for the degenerate case
+def test_one_start_is_the_single_solve(paper_envs):
+    data, U0, multi, U_s, _ = multistart_case(paper_envs[1])
+    U1, _, _ = multi(data, U0, MP)  # the first start is U0 itself (inside the box)
+    np.testing.assert_allclose(np.asarray(U1), np.asarray(U_s[:, 0]), atol=1e-12)

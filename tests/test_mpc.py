@@ -75,7 +75,11 @@ def test_closed_loop_passes_obstacles_without_collision(encounter_closed_loop):
     assert float(jnp.abs(rec.tau).max()) <= MP.tau_max + 1e-12
 
 
-@pytest.mark.parametrize("solver", ["newton", "pgd", "lbfgsb", "adam"])
+# newton re-solves OCPs to round-off in the sensitivity tests (fast tier); the first-order solvers,
+# used by benchmarks/mpc.py only, are in the full suite (jaxopt's L-BFGS-B alone traces for ~15 s)
+@pytest.mark.parametrize(
+    "solver", ["newton", *(pytest.param(s, marks=pytest.mark.slow) for s in ("pgd", "lbfgsb", "adam"))]
+)
 def test_other_solvers_decrease_cost_and_respect_bounds(paper_envs, solver):
     _, envs = paper_envs
     data = encounter_instances(envs, 3)

@@ -57,14 +57,10 @@ def test_sensitivity_matches_finite_differences_of_resolved_ocps(solved):
     assert strict.sum() >= 30 and np.asarray(sens.active.any(axis=(1, 2)) & strict).sum() >= 3
     assert float(jnp.max(sens.stationarity)) < 1e-6
     h, v = 1e-5, directions(data, 0)
-    plus = [data._replace(**{f: getattr(data, f) + h * v[f]}) for f in FIELDS]
-    minus = [data._replace(**{f: getattr(data, f) - h * v[f]}) for f in FIELDS]
-    cat = lambda ds: jax.tree.map(lambda *a: jnp.concatenate(a), *ds)  # noqa: E731
-    warm = jnp.tile(U, (len(FIELDS), 1, 1))
-    Up, _, _ = mpc.solve_batch(TIGHT, ROBOT, COST, cat(plus), warm)
-    Um, _, _ = mpc.solve_batch(TIGHT, ROBOT, COST, cat(minus), warm)
-    for j, f in enumerate(FIELDS):
-        fd = np.asarray(Up[j * K : (j + 1) * K] - Um[j * K : (j + 1) * K]) / (2 * h)
+    for f in FIELDS:  # batches of the fixture's shape: the tight solve traced once
+        Up, _, _ = mpc.solve_batch(TIGHT, ROBOT, COST, data._replace(**{f: getattr(data, f) + h * v[f]}), U)
+        Um, _, _ = mpc.solve_batch(TIGHT, ROBOT, COST, data._replace(**{f: getattr(data, f) - h * v[f]}), U)
+        fd = np.asarray(Up - Um) / (2 * h)
         pred = along(getattr(sens.dz, f), v[f])
         err = np.linalg.norm((pred - fd).reshape(K, -1), axis=1) / np.linalg.norm(fd.reshape(K, -1), axis=1)
         assert np.all(err[strict] < 1e-3), (f, np.sort(err[strict])[-3:])
