@@ -15,6 +15,7 @@ the one of the solution the label came from. The reference and the obstacle stay
 
 from __future__ import annotations
 
+from functools import cache
 from typing import NamedTuple
 
 import jax
@@ -107,6 +108,12 @@ def copies(mp, robot, cp, spec, x, ref, obstacle, tau, warm, u_prev, s):
     return xs, feats, labels, ok
 
 
+@cache
+def _compiled(mp, robot, cp, spec):
+    """:func:`copies` over a block of states, jitted once per setting (one trace for every round)."""
+    return jax.jit(jax.vmap(lambda *a: copies(mp, robot, cp, spec, *a)[1:]))
+
+
 def augment(
     ap: AugmentParams,
     mp: mpc.MPCParams,
@@ -127,7 +134,7 @@ def augment(
         return np.zeros((0, d)), np.zeros((0, 2)), stats
     rng = np.random.default_rng(ap.seed)
     s = rng.normal(size=(rows.size, ap.copies, len(DIRECTIONS))) * np.asarray(ap.scales)
-    fn = jax.jit(jax.vmap(lambda *a: copies(mp, robot, cp, spec, *a)[1:]))
+    fn = _compiled(mp, robot, cp, spec)
     X, Y, ok = [], [], []
     pad = (-rows.size) % BLOCK
     idx = np.concatenate([rows, np.repeat(rows[:1], pad)])  # whole blocks; the padding is dropped below

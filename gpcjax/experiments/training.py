@@ -292,6 +292,7 @@ def train_gpc(
         material = dagger_material(rp, dataset_key, train, fit_cfg, feat, gp_params)
         with stage("dagger"):
             model, metrics = cached_model(rp.cache_dir, material, Xtr.shape[1], build, log, rp.refresh_cache)
+    metrics = {**metrics, **{k: v for k, v in gp_metrics.items() if k.startswith("augment_")}}  # the first fit's
     gains = gp_params.gains
     if tuple(gains) == (1.0,):
         return model, metrics
