@@ -20,8 +20,9 @@ import jax.numpy as jnp
 import numpy as np
 
 import gpcjax  # noqa: F401  (float64)
-from gpcjax import controller, dynamics, features, mpc, scenarios, sim
+from gpcjax import controller, features, mpc, scenarios, sim
 from gpcjax import sensitivity as SE
+from gpcjax.augment import DIRECTIONS, lift  # the manifold perturbation (the same code this study ran with)
 from gpcjax.cli import composed
 from gpcjax.config import parse
 from gpcjax.experiments.evaluation import ENCOUNTER_DISTANCE as ENCOUNTER_M
@@ -30,18 +31,6 @@ from gpcjax.experiments.stages import build_envs
 
 AGREE_NM = 1e-3  # the re-solved torque must match the closed loop's to this (N·m)
 STRICT = 1e-3  # the smallest multiplier of a bound-held variable for a strict active set
-DIRECTIONS = ("longitudinal", "lateral", "heading", "speed", "yaw_rate")  # m, m, rad, m/s, rad/s
-
-
-def lift(robot: dynamics.DDMRParams, x: jax.Array, s: jax.Array) -> jax.Array:
-    """The state ``x`` moved along the constraint manifold by ``s`` = (longitudinal, lateral) offset
-    in the robot's frame, heading, forward speed and yaw rate (wheel angles kept): the public state
-    stays consistent (``q̇ = S(q) η``), which the MPC (wheel rates) and the GP (body velocities) read
-    through different coordinates."""
-    c, sn = jnp.cos(x[2]), jnp.sin(x[2])
-    pose = jnp.stack([x[0] + c * s[0] - sn * s[1], x[1] + sn * s[0] + c * s[1], x[2] + s[2]])
-    v, w = dynamics.body_rates(robot, x[8:10])
-    return dynamics.state_on_manifold(robot, pose, v + s[3], w + s[4], wheels=x[3:5])
 
 
 BATCH = 1024
