@@ -83,7 +83,15 @@ def main() -> None:
         worst = max(p[1][0] for p in pairs)
         passed = cs <= bs and worst <= 1.02
         print(f"4. supervisor collisions {cs} <= {bs}, every median <= 1.02 (largest {worst:.3f}): {passed}")
-    if len(done) < len(keys):
+    failed = False
+    for st in ("held out", "judge"):  # the stopping rule: already above the baseline's six-cell sum
+        cc, bc = sum(cand[k][st]["collisions"] for k in done), sum(base[k][st]["collisions"] for k in keys)
+        if cc > bc:
+            failed = True
+            print(f"stopping rule: {st} collisions in the scored cells {cc} > the baseline's six-cell sum {bc}: fails")
+    if failed:
+        print("\nrejected (criterion 2, whatever the remaining cells give); the default stays")
+    elif len(done) < len(keys):
         print("\nthe rule needs all six cells: a pilot, the default stays")
 
 
