@@ -279,13 +279,6 @@ def parse_gpc(section: Mapping[str, Any] | None):
             "gains": lambda v: None if v and min(v) > 0 else "needs one or more gains > 0",
             "lookahead_cost": one_of(*LOOKAHEAD_COSTS),
             "lookahead_distance": positive,
-            "augment_copies": nonnegative,
-            "augment_distance": positive,
-            "augment_scales": lambda v: (
-                None
-                if len(v) == 5 and min(v) >= 0
-                else "needs 5 values >= 0 (longitudinal, lateral m; heading rad; speed m/s; yaw rate rad/s)"
-            ),
             "barrier_radius": lambda v: None if v is None or v > 0 else "must be > 0 or null (the cost's r_th)",
             "barrier_offset": nonnegative,
             "barrier_gamma": positive,

@@ -45,8 +45,6 @@ GP_MODULES = (
     "gpcjax.controller",
     "gpcjax.gpc",
     "gpcjax.barrier",  # the barrier features' look-ahead point
-    "gpcjax.augment",  # sensitivity-augmented data (and the sensitivities it uses)
-    "gpcjax.sensitivity",
     "gpcjax.experiments.gpcache",
     "gpcjax.experiments.loops",
     "gpcjax.experiments.training",

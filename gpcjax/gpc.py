@@ -98,9 +98,6 @@ class GPCParams:
     beside the GPC alone, never chosen by it): ``barrier_radius`` ``R`` (m; ``None``: the collision
     cost's ``r_th``), ``barrier_offset`` ``l`` (m, < ``R``), ``barrier_gamma`` ``γ`` (1/s); the
     defaults are :class:`gpcjax.barrier.BarrierParams`' (chosen on validation environments).
-    ``augment_copies`` (0: off, the default), ``augment_distance``, ``augment_scales``: perturbed copies
-    of every labelled encounter state, the MPC's data and DAgger's, labelled to first order with the
-    MPC's sensitivity (:mod:`gpcjax.augment`, :class:`gpcjax.augment.AugmentParams`).
     """
 
     alpha: float = 0.0
@@ -118,9 +115,6 @@ class GPCParams:
     dagger_keep: str = "until_collision"
     dagger_select: str = "validation"
     validation_seed: int = 1000
-    augment_copies: int = 0
-    augment_distance: float = 1.5
-    augment_scales: tuple[float, ...] = (0.05, 0.05, 0.05, 0.02, 0.05)
     gains: tuple[float, ...] = (1.0, 1.1, 1.2, 1.3, 1.4, 1.5)
     barrier: bool = True
     barrier_radius: float | None = BarrierParams().radius

@@ -16,7 +16,8 @@ the first-order prediction is valid.
 
 :func:`feature_slope` carries the sensitivity into the GP's input space by the chain rule: the
 slope ``G`` (2 × d) with ``G ∂f/∂p ≈ ∂τ*/∂p`` in the least-squares sense over chosen parameters,
-and the share of the sensitivity the features cannot express.
+and the share of the sensitivity the features cannot express. :func:`lift` moves a state along the
+constraint manifold in the robot's frame, the coordinates in which state directions are compared.
 """
 
 from __future__ import annotations
@@ -33,10 +34,11 @@ from gpcjax.mpc import MPCParams, OCPData, ocp_cost
 
 Array = jax.Array
 
-__all__ = ["Sensitivity", "active_set", "solution_sensitivity", "decision_sensitivity", "feature_slope"]
+__all__ = ["Sensitivity", "active_set", "solution_sensitivity", "decision_sensitivity", "feature_slope", "lift"]
 
 ACTIVE_TOL = 1e-9  # a variable within this of a bound is at the bound
 _PARAM_NDIM = {"x0": 1, "ref": 2, "obstacle": 1, "u_prev": 1}  # axes of each OCPData field, in field order
+DIRECTIONS = ("longitudinal", "lateral", "heading", "speed", "yaw_rate")  # lift's directions: m, m, rad, m/s, rad/s
 
 
 class Sensitivity(NamedTuple):
@@ -146,3 +148,14 @@ def feature_slope(
     G = jnp.linalg.lstsq(Jf.T, Jt.T)[0].T
     residual = jnp.linalg.norm(Jt - G @ Jf) / jnp.maximum(jnp.linalg.norm(Jt), 1e-300)
     return G, residual
+
+
+def lift(robot: dynamics.DDMRParams, x: Array, s: Array) -> Array:
+    """The state ``x`` moved along the constraint manifold by ``s`` (:data:`DIRECTIONS`: longitudinal and
+    lateral offset in the robot's frame, heading, forward speed, yaw rate; wheel angles kept): the public
+    state stays consistent (``q̇ = S(q) η``), which the MPC (wheel rates) and the GP (body velocities) read
+    through different coordinates."""
+    c, sn = jnp.cos(x[2]), jnp.sin(x[2])
+    pose = jnp.stack([x[0] + c * s[0] - sn * s[1], x[1] + sn * s[0] + c * s[1], x[2] + s[2]])
+    v, w = dynamics.body_rates(robot, x[8:10])
+    return dynamics.state_on_manifold(robot, pose, v + s[3], w + s[4], wheels=x[3:5])

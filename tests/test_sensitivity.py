@@ -134,3 +134,18 @@ def test_feature_slope_rejects_bad_input(solved):
         SE.feature_slope(FeatureSpec(), d, dtau, wrt=("u_prev",))
     with pytest.raises(ValueError, match="preview"):
         SE.feature_slope(FeatureSpec(preview=(0, 20)), d, dtau)
+
+
+def test_lift_stays_on_the_manifold_and_moves_as_asked(solved):
+    x = solved[0].x0[:20]
+    s = jnp.asarray(np.random.default_rng(0).normal(size=(20, 5)) * 0.1)
+    xs = jax.vmap(lambda a, b: SE.lift(ROBOT, a, b))(x, s)
+    np.testing.assert_allclose(jax.vmap(lambda a: SE.lift(ROBOT, a, jnp.zeros(5)))(x), x, atol=1e-12)
+    want = jax.vmap(lambda a: D.velocity_map(ROBOT, a[:5]) @ a[8:10])(xs)  # q̇ = S(q) η
+    np.testing.assert_allclose(xs[:, 5:10], want, atol=1e-12)
+    rates = lambda a: jnp.stack(D.body_rates(ROBOT, a[8:10]))  # noqa: E731
+    np.testing.assert_allclose(jax.vmap(rates)(xs) - jax.vmap(rates)(x), s[:, 3:5], atol=1e-12)
+    th = x[:, 2]
+    lateral = -jnp.sin(th) * (xs[:, 0] - x[:, 0]) + jnp.cos(th) * (xs[:, 1] - x[:, 1])
+    np.testing.assert_allclose(lateral, s[:, 1], atol=1e-12)
+    np.testing.assert_allclose(xs[:, 2] - th, s[:, 2], atol=1e-12)

@@ -17,9 +17,6 @@ dagger_keep: until_collision   # until_collision: label each DAgger rollout up t
 dagger_select: validation # which DAgger model is the GPC: last (the final refit) | validation (fewest collisions,
                           #   then lowest median cost ratio, of the GPC alone on validation environments)
 validation_seed: 1000     # validation environments: the training pairs in scenarios.modified(seed=this)
-augment_copies: 0         # sensitivity-augmented data (gpcjax.augment; 0: off): perturbed copies of every labelled
-augment_distance: 1.5     #   state with the obstacle within this (m), labelled tau + J dx with the MPC's sensitivity;
-augment_scales: [0.05, 0.05, 0.05, 0.02, 0.05]  # their std: longitudinal, lateral (m), heading (rad), speed (m/s), yaw rate (rad/s)
 gains: [1.0, 1.1, 1.2, 1.3, 1.4, 1.5]  # the GPC applies clip(gain * mu) with the gain of this list whose GPC
                           #   alone does best on the validation environments (as dagger_select ranks);
                           #   one value: that gain; [1.0]: the paper's GPC

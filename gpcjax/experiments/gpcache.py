@@ -71,34 +71,18 @@ def fit_metrics(cfg: gpfit.FitConfig, rep: gpfit.FitReport) -> dict[str, Any]:
     return m
 
 
-def fit_material(
-    dataset_key: str, rows: Any, cfg: gpfit.FitConfig, feat: features.FeatureSpec, augment: dict | None = None
-) -> dict:
-    """Everything that determines a first fit: data set, rows, fit config, features, and the
-    sensitivity augmentation where it is on (``augment``: its parameters and the labelling MPC)."""
-    out = {"dataset": dataset_key, "rows": np.asarray(rows).tolist(), "fit": asdict(cfg), "features": feat._asdict()}
-    return out if augment is None else {**out, "augment": augment}
+def fit_material(dataset_key: str, rows: Any, cfg: gpfit.FitConfig, feat: features.FeatureSpec) -> dict:
+    """Everything that determines a first fit: data set, rows, fit config, features."""
+    return {"dataset": dataset_key, "rows": np.asarray(rows).tolist(), "fit": asdict(cfg), "features": feat._asdict()}
 
 
 def dagger_material(rp, dataset_key: str, rows: Any, cfg, feat, gp_params: GPCParams) -> dict:
     """Everything that determines a DAgger-trained model: the first fit's material, the rounds
     and refit steps, the model choice, and the labelling MPC with its robot and cost."""
     return {
-        **fit_material(dataset_key, rows, cfg, feat, augment_material(rp, gp_params)),
+        **fit_material(dataset_key, rows, cfg, feat),
         "dagger": [gp_params.dagger_rounds, gp_params.dagger_steps, gp_params.dagger_keep],
         "select": [gp_params.dagger_select, gp_params.validation_seed if gp_params.dagger_select != "last" else None],
-        "mpc": rp.mpc._asdict(),
-        "robot": rp.robot._asdict(),
-        "cost": rp.cost._asdict(),
-    }
-
-
-def augment_material(rp, gp_params: GPCParams) -> dict | None:
-    """The sensitivity augmentation's part of a cache key (None where it is off)."""
-    if gp_params.augment_copies == 0:
-        return None
-    return {
-        "augment": [gp_params.augment_copies, gp_params.augment_distance, list(gp_params.augment_scales)],
         "mpc": rp.mpc._asdict(),
         "robot": rp.robot._asdict(),
         "cost": rp.cost._asdict(),
@@ -115,16 +99,14 @@ def fit_gp(
     rows: Any,
     log=print,
     refresh: bool = False,
-    augment: dict | None = None,
 ) -> tuple[gpfit.GPModel, dict]:
-    """Fit (or reuse) the GP on ``X, Y`` = the data set's ``rows`` with features ``feat`` (and the
-    augmentation ``augment``, :func:`augment_material`); cached by (data set, rows, fit config,
-    features, augmentation) so experiments and sweep jobs that train the same GP fit it once.
-    ``seconds`` in the metrics is the time of the fit that made it."""
+    """Fit (or reuse) the GP on ``X, Y`` = the data set's ``rows`` with features ``feat``; cached
+    by (data set, rows, fit config, features) so experiments and sweep jobs that train the same
+    GP fit it once. ``seconds`` in the metrics is the time of the fit that made it."""
 
     def build():
         model, rep = gpfit.fit(X, Y, cfg)
         return model, fit_metrics(cfg, rep)
 
-    material = fit_material(dataset_key, rows, cfg, feat, augment)
+    material = fit_material(dataset_key, rows, cfg, feat)
     return cached_model(cache_dir, material, X.shape[1], build, log, refresh)

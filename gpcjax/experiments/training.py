@@ -10,9 +10,9 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from gpcjax import augment, controller, dataset, devices, features, gpc, scenarios, sim
+from gpcjax import controller, dataset, devices, features, gpc, scenarios, sim
 from gpcjax.experiments.clock import stage
-from gpcjax.experiments.gpcache import augment_material, cached_model, dagger_material, fit_gp, fit_metrics
+from gpcjax.experiments.gpcache import cached_model, dagger_material, fit_gp, fit_metrics
 from gpcjax.experiments.loops import make_controller, sim_params, versus_mpc
 from gpcjax.experiments.stages import dataset_spec
 from gpcjax.gp import fit as gpfit
@@ -91,43 +91,12 @@ def chosen_model(scores: list[dict[str, float]]) -> int:
     return min(range(len(scores)), key=lambda i: selection_key(scores[i]))
 
 
-def augment_params(gp_params: GPCParams, round_: int) -> augment.AugmentParams:
-    """The sensitivity augmentation of the data of DAgger round ``round_`` (0: the MPC's data set),
-    each round with its own perturbations."""
-    return augment.AugmentParams(
-        gp_params.augment_copies, gp_params.augment_distance, tuple(gp_params.augment_scales), seed=round_
-    )
-
-
-def augmented(rp, states: augment.Labelled, X, Y, feat, gp_params: GPCParams, round_: int, log=print):
-    """``X, Y`` with the sensitivity-augmented copies of ``states`` appended (unchanged where the
-    augmentation is off) and its counts."""
-    if gp_params.augment_copies == 0:
-        return X, Y, {}
-    with stage("augment"):
-        Xg, Yg, st = augment.augment(augment_params(gp_params, round_), rp.mpc, rp.robot, rp.cost, feat, states)
-    log(
-        f"sensitivity augmentation: {st['augment_used']} of {st['augment_states']} encounter states agree with "
-        f"their re-solve, {st['augment_points']} points added"
-    )
-    return np.concatenate([X, Xg]), np.concatenate([Y, Yg]), st
-
-
-def dataset_states(ds: dataset.Dataset, rows: np.ndarray, mp) -> augment.Labelled:
-    """The labelled states of the data set's ``rows`` (environment-major, as :func:`dataset.training_arrays`)."""
-    return augment.from_closed_loops(ds.x[rows], ds.ref[rows], ds.obstacle[rows], ds.tau[rows], mp.horizon, mp.tau_max)
-
-
-def first_fit(rp, ds: dataset.Dataset, train: np.ndarray, fit_cfg, feat, dataset_key: str, gp_params=None, log=print):
-    """The GPC's first fit on the MPC data of the ``train`` rows (cached, :func:`fit_gp`), with the
-    sensitivity augmentation of ``gp_params`` where it is on: ``(model, gp metrics, (X, Y))`` with
-    the data it saw."""
-    gp_params = gp_params or GPCParams()
+def first_fit(rp, ds: dataset.Dataset, train: np.ndarray, fit_cfg, feat, dataset_key: str, log=print):
+    """The GPC's first fit on the MPC data of the ``train`` rows (cached, :func:`fit_gp`):
+    ``(model, gp metrics, (X, Y))`` with the data it saw."""
     X, Y = dataset.training_arrays(ds, feat, train)
-    X, Y, st = augmented(rp, dataset_states(ds, train, rp.mpc), X, Y, feat, gp_params, 0, log)
-    aug = augment_material(rp, gp_params)
-    model, gp_metrics = fit_gp(rp.cache_dir, dataset_key, X, Y, fit_cfg, feat, train, log, rp.refresh_cache, aug)
-    return model, {**gp_metrics, **st}, (X, Y)
+    model, gp_metrics = fit_gp(rp.cache_dir, dataset_key, X, Y, fit_cfg, feat, train, log, rp.refresh_cache)
+    return model, gp_metrics, (X, Y)
 
 
 def keep_until_collision(dist: np.ndarray, radius: float) -> np.ndarray:
@@ -140,12 +109,12 @@ def keep_until_collision(dist: np.ndarray, radius: float) -> np.ndarray:
 
 def aggregate(
     rp, ctrl: controller.Controller, envs: scenarios.Envs, keep: str = "all"
-) -> tuple[np.ndarray, np.ndarray, dict, augment.Labelled]:
+) -> tuple[np.ndarray, np.ndarray, dict]:
     """One DAgger round's data: the GPC ``ctrl`` in closed loop on ``envs`` with the MPC deciding in
     its shadow; returns features of the visited states (n, d), the MPC's torques there (n, 2)
     (rows with a non-finite value dropped; with ``keep="until_collision"`` also every state after
-    an environment's first collision, :func:`keep_until_collision`), the rollouts' summary
-    (collisions, cost) and the kept states as :class:`gpcjax.augment.Labelled`."""
+    an environment's first collision, :func:`keep_until_collision`) and the rollouts' summary
+    (collisions, cost)."""
     feat = ctrl.spec
     params = gpc.ShadowParams(gp=ctrl, mpc=(rp.robot, rp.cost))
     spm = sim_params(rp, feat)
@@ -163,11 +132,7 @@ def aggregate(
     elif keep != "all":
         raise ValueError(f"gpc.dagger_keep: must be one of {list(gpc.DAGGER_KEEP)}, got {keep!r}")
     summ = {k: np.asarray(v) for k, v in sim.summarize(rec, rp.scenario.collision_radius).items()}
-    tau = np.asarray(rec.info["tau_mpc"])  # the labels as (E, T, 2)
-    mp = rp.mpc
-    closed = augment.from_closed_loops(rec.x[:, :T], rec.obs_ref, rec.obstacle[:, :T], tau, mp.horizon, mp.tau_max)
-    states = augment.Labelled(*(np.asarray(a)[ok] for a in closed))
-    return X[ok], Y[ok], summ, states
+    return X[ok], Y[ok], summ
 
 
 def dagger_iterates(
@@ -194,9 +159,7 @@ def dagger_iterates(
     for r in range(1, R + 1):
         t0 = time.perf_counter()
         with stage("aggregate"):
-            Xa, Ya, summ, states = aggregate(rp, make_controller(rp, model, feat), train_envs, gp_params.dagger_keep)
-        Xa, Ya, st = augmented(rp, states, Xa, Ya, feat, gp_params, r, log)
-        out.update({f"dagger_{r}_{k}": v for k, v in st.items()})
+            Xa, Ya, summ = aggregate(rp, make_controller(rp, model, feat), train_envs, gp_params.dagger_keep)
         X, Y = np.concatenate([X, Xa]), np.concatenate([Y, Ya])
         out[f"dagger_{r}_train_collisions"] = int(summ["collision"].sum())
         out[f"dagger_{r}_train_cost"] = float(summ["total_cost"].sum())
@@ -271,7 +234,7 @@ def train_gpc(
     :func:`dagger_choice`, then its output gain (:func:`choose_gain`, ``gpc.gains``). The first
     fit and DAgger's model are cached."""
     with stage("first_fit"):
-        model, gp_metrics, (Xtr, Ytr) = first_fit(rp, ds, train, fit_cfg, feat, dataset_key, gp_params, log)
+        model, gp_metrics, (Xtr, Ytr) = first_fit(rp, ds, train, fit_cfg, feat, dataset_key, log)
     val: list[Validation] = []  # built once, by the first choice that needs it
 
     def validation() -> Validation:
@@ -292,7 +255,6 @@ def train_gpc(
         material = dagger_material(rp, dataset_key, train, fit_cfg, feat, gp_params)
         with stage("dagger"):
             model, metrics = cached_model(rp.cache_dir, material, Xtr.shape[1], build, log, rp.refresh_cache)
-    metrics = {**metrics, **{k: v for k, v in gp_metrics.items() if k.startswith("augment_")}}  # the first fit's
     gains = gp_params.gains
     if tuple(gains) == (1.0,):
         return model, metrics
