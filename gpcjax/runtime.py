@@ -63,13 +63,14 @@ def _unit_profile(kernel: str, s: np.ndarray, alpha: np.ndarray) -> np.ndarray:
 
 
 def feature_function(spec: dict) -> Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]:
-    """:func:`features` for one ``spec``, traced once into straight-line Python on floats
+    """``gpcjax.features.features`` for the exported ``spec`` (a dict), traced once into straight-line Python on floats
     (:mod:`gpcjax.straightline`; ~10x faster than numpy on this small vector, same arithmetic)."""
     shapes = [(10,), (max(spec["preview"]) + 1, 8), (4,)]
     return straightline.compile_function(lambda xp, x, r, o: _featuremath(xp, spec, x, r, o), shapes)
 
 
 def _featuremath(xp: Any, spec: dict, x: Any, ref_rows: Any, obstacle: Any) -> Any:
+    """``gpcjax.features.features`` with the exported ``FeatureSpec`` as a dict (``xp``: the tracer's)."""
     return featuremath.features(
         xp,
         tuple(spec["preview"]),
@@ -83,12 +84,6 @@ def _featuremath(xp: Any, spec: dict, x: Any, ref_rows: Any, obstacle: Any) -> A
         ref_rows,
         obstacle,
     )
-
-
-def features(spec: dict, x: np.ndarray, ref_rows: np.ndarray, obstacle: np.ndarray) -> np.ndarray:
-    """``gpcjax.features.features`` in numpy (the same :mod:`gpcjax.featuremath` code): ``spec``
-    is the exported ``FeatureSpec`` as a dict; ``x`` (10,), ``ref_rows`` (P+1, 8), ``obstacle`` (4,)."""
-    return _featuremath(np, spec, x, ref_rows, obstacle)
 
 
 class NumpyController:

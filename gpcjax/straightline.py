@@ -69,30 +69,6 @@ class _Sym:
         operands = (other, self) if swap else (self, other)
         return self.tape.emit(template, operands)
 
-    def __add__(self, o):
-        return self._binary(o, "{} + {}")
-
-    def __radd__(self, o):
-        return self._binary(o, "{} + {}", swap=True)
-
-    def __sub__(self, o):
-        return self._binary(o, "{} - {}")
-
-    def __rsub__(self, o):
-        return self._binary(o, "{} - {}", swap=True)
-
-    def __mul__(self, o):
-        return self._binary(o, "{} * {}")
-
-    def __rmul__(self, o):
-        return self._binary(o, "{} * {}", swap=True)
-
-    def __truediv__(self, o):
-        return self._binary(o, "{} / {}")
-
-    def __rtruediv__(self, o):
-        return self._binary(o, "{} / {}", swap=True)
-
     def __neg__(self):
         return self.tape.emit("-{}", (self,))
 
@@ -105,6 +81,11 @@ class _Sym:
 
     def __bool__(self):
         raise TypeError("straightline: a traced value has no truth value (branch on settings, not on data)")
+
+
+for _name, _op in (("add", "+"), ("sub", "-"), ("mul", "*"), ("truediv", "/")):  # x op y and y op x
+    setattr(_Sym, f"__{_name}__", lambda self, o, t=f"{{}} {_op} {{}}": self._binary(o, t))
+    setattr(_Sym, f"__r{_name}__", lambda self, o, t=f"{{}} {_op} {{}}": self._binary(o, t, swap=True))
 
 
 def _elementwise(fn: Callable[[Any], Any], a: Any) -> Any:
