@@ -5,10 +5,9 @@ a *tracking* state (:func:`encounter_mask`). With ``z = |y − μ| / σ`` the st
 label ``y`` under the predictive ``N(μ, σ²)``, a calibrated Gaussian has ``P(z ≤ 1) = 0.683`` and
 ``P(z ≤ 2) = 0.954`` (:data:`GAUSSIAN_COVERAGE`); :func:`coverage` reports both per class.
 
-:func:`variance_scale` chooses, per class and output, the factor ``s²`` on the variance that puts
-the ``0.683`` quantile of ``z`` at 1 on the data it is given (quantile matching: the bulk of the
-errors, not the few largest, sets it), row 0 tracking, row 1 encounter — the
-:class:`gpcjax.controller.Controller`'s ``var_scale``. Numpy only, like :mod:`gpcjax.runtime`.
+:func:`variance_scale` chooses, per class and output, a factor ``s²`` on the variance from the data
+it is given (row 0 tracking, row 1 encounter): by quantile matching at ±1σ or by maximum
+likelihood. Numpy only, like :mod:`gpcjax.runtime`.
 """
 
 from __future__ import annotations
@@ -53,16 +52,29 @@ def coverage(mu, var, Y, near, prefix: str = "test_coverage") -> dict[str, float
     return out
 
 
-def variance_scale(mu, var, Y, near, min_states: int = 50) -> np.ndarray:
-    """The post-hoc variance scale (2, o) — rows :data:`CLASSES` — that calibrates ±1σ on this
-    data: per class and output ``s² = q²`` with ``q`` the 0.683 quantile of ``z = |y − μ| / σ``.
-    A class with fewer than ``min_states`` states keeps 1 (too few to set a quantile)."""
+SCALE_METHODS = ("quantile", "likelihood")
+
+
+def variance_scale(mu, var, Y, near, method: str = "quantile", min_states: int = 50) -> np.ndarray:
+    """The post-hoc variance scale (2, o) — rows :data:`CLASSES` — chosen on this data, per class
+    and output, from ``z = |y − μ| / σ``:
+
+    * ``"quantile"``: ``s² = q²`` with ``q`` the 0.683 quantile of ``z`` (±1σ calibrated here);
+    * ``"likelihood"``: ``s² = mean(z²)``, the factor that minimises the Gaussian negative log
+      density here (σ-scaling, Levi et al. 2019).
+
+    A class with fewer than ``min_states`` states keeps 1 (too few to set a scale)."""
+    if method not in SCALE_METHODS:
+        raise ValueError(f"variance scale method: must be one of {list(SCALE_METHODS)}, got {method!r}")
     z, near = _checked(mu, var, Y, near)
     scale = np.ones((2, z.shape[1]))
     for i, mask in enumerate((~near, near)):
         if mask.sum() >= min_states:
-            q = np.quantile(z[mask], GAUSSIAN_COVERAGE[1], axis=0)
-            scale[i] = np.maximum(q, 1e-6) ** 2  # a label set the GP matches exactly still keeps a variance
+            if method == "quantile":
+                s2 = np.quantile(z[mask], GAUSSIAN_COVERAGE[1], axis=0) ** 2
+            else:
+                s2 = np.mean(z[mask] ** 2, axis=0)
+            scale[i] = np.maximum(s2, 1e-12)  # a label set the GP matches exactly still keeps a variance
     return scale
 
 

@@ -10,7 +10,8 @@ chosen DAgger model at its output gain). On the MPC's closed-loop states and tor
 split's test environments), *judge* (the training pairs in ``scenarios.modified(seed=--judge-seed)``)
 — it reports per class (``gpcjax.calibration``: tracking, encounter) the ±1σ and ±2σ coverage and the
 mean Gaussian negative log density, with the GP's own variance and with the variance times the
-scale :func:`gpcjax.calibration.variance_scale` chose on *select*.
+scale :func:`gpcjax.calibration.variance_scale` chose on *select* by each of its methods (``quantile``:
+the rule's candidate 1, ``likelihood``: candidate 2).
 """
 
 from __future__ import annotations
@@ -62,13 +63,16 @@ def one(rp, split: str, judge_seed: int) -> dict:
         mds = dataset.generate(replace(spec, modified_seed=int(seed)), rp.cache_dir / "datasets", progress=False)
         sets[name] = (mds, np.nonzero(np.isin(mds.env_id, ds.env_id[train]))[0])
     data = {name: labelled(model, rp.features, d, rows) for name, (d, rows) in sets.items()}
-    scale = calibration.variance_scale(*data["select"])
-    out = {"scale": scale.tolist(), "gain": metrics.get("gain"), "dagger_selected": metrics.get("dagger_selected")}
+    scale = {m: calibration.variance_scale(*data["select"], method=m) for m in calibration.SCALE_METHODS}
+    out = {
+        "scale": {m: s.tolist() for m, s in scale.items()},
+        "gain": metrics.get("gain"),
+        "dagger_selected": metrics.get("dagger_selected"),
+    }
     for name, (mu, var, Y, near) in data.items():
-        out[name] = {
-            "before": scores(mu, var, Y, near),
-            "after": scores(mu, calibration.scaled(var, near, scale), Y, near),
-        }
+        out[name] = {"before": scores(mu, var, Y, near)}
+        for m, s in scale.items():
+            out[name][m] = scores(mu, calibration.scaled(var, near, s), Y, near)
     return out
 
 
