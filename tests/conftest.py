@@ -31,23 +31,31 @@ def paper_envs():
 
 
 @pytest.fixture(scope="session")
-def encounter_closed_loop(paper_envs):
-    """Closed-loop runs of the default MPC through an obstacle encounter in 8 environments (from 30 steps
-    before the meeting, 45 steps): the OCP instances and warm starts the MPC met (``mpc.instances_from_record``)."""
+def encounter_envs(paper_envs):
+    """8 of the paper's environments (rows spread over the 90), each started 30 steps before its
+    meeting (``scenarios.time_shift``): ``(rows, shifted envs)``."""
     import numpy as np
 
-    from gpcjax import dynamics, mpc, sim
+    from gpcjax import dynamics
     from gpcjax import scenarios as S
-    from gpcjax.cost import CostParams
 
-    robot, mp = dynamics.DDMRParams(), mpc.MPCParams()
     _, envs = paper_envs
     rows = np.linspace(0, 89, 8).astype(int)
     k = np.round(np.asarray(envs.t_meet)[rows] / 0.1).astype(int) - 30
-    shifted = S.time_shift(S.select(envs, rows.tolist()), k, 0.1, robot)
+    return rows, S.time_shift(S.select(envs, rows.tolist()), k, 0.1, dynamics.DDMRParams())
+
+
+@pytest.fixture(scope="session")
+def encounter_closed_loop(encounter_envs):
+    """Closed-loop runs of the default MPC through an obstacle encounter in the 8 environments of
+    ``encounter_envs`` (45 steps): the OCP instances and warm starts the MPC met (``mpc.instances_from_record``)."""
+    from gpcjax import dynamics, mpc, sim
+    from gpcjax.cost import CostParams
+
+    robot, mp = dynamics.DDMRParams(), mpc.MPCParams()
+    _, shifted = encounter_envs
     spm = sim.SimParams(dt=0.1, n_steps=45, preview=mp.horizon, tau_max=mp.tau_max)
-    rec = sim.rollout(mpc.mpc_policy(mp), (robot, CostParams()), shifted, robot, CostParams(), spm)
-    return rec
+    return sim.rollout(mpc.mpc_policy(mp), (robot, CostParams()), shifted, robot, CostParams(), spm)
 
 
 def composed(*overrides):

@@ -14,25 +14,21 @@ from gpcjax.dynamics import DDMRParams
 from gpcjax.gp import fit as gpfit
 
 FEAT = features.FeatureSpec(obstacle_scale=1.0, cpa=False, barrier=False)
-MP = mpc.MPCParams(iters=4)
-T = 30
+T = 30  # steps of the session's 45-step closed loop used here
 
 
 @pytest.fixture(scope="module")
-def setup(paper_envs):
-    """The MPC through three encounters (from 20 steps before the meeting, 30 steps) and a small
-    exact GP of its decisions: the controller to refine."""
-    sp, envs_all = paper_envs
-    robot, cp = DDMRParams(), CostParams()
-    rows = [5, 40, 77]
-    k = np.round(np.asarray(envs_all.t_meet)[rows] / sp.dt).astype(int) - 20
-    envs = scenarios.time_shift(scenarios.select(envs_all, rows, sp), k, sp.dt, robot)
-    spm = sim.SimParams(dt=sp.dt, n_steps=T, preview=MP.horizon, tau_max=MP.tau_max)
-    rec = sim.rollout(mpc.mpc_policy(MP), (robot, cp), envs, robot, cp, spm)
-    X = np.asarray(features.batch(FEAT, rec.x[:, :T], rec.obs_ref, rec.obstacle[:, :T]))
-    Y = np.asarray(rec.tau).reshape(-1, 2)
+def setup(encounter_envs, encounter_closed_loop):
+    """The default MPC through 8 encounters (the session's closed loop, from 30 steps before each
+    meeting) and a small exact GP of its decisions: the controller to refine."""
+    _, envs = encounter_envs
+    rec = encounter_closed_loop
+    robot, cp, mp = DDMRParams(), CostParams(), mpc.MPCParams()
+    spm = sim.SimParams(dt=0.1, n_steps=T, preview=mp.horizon, tau_max=mp.tau_max)
+    X = np.asarray(features.batch(FEAT, rec.x[:, :T], rec.obs_ref[:, :T], rec.obstacle[:, :T]))
+    Y = np.asarray(rec.tau[:, :T]).reshape(-1, 2)
     model, _ = gpfit.fit(X, Y, gpfit.FitConfig(kind="exact", kernel="rbf", steps=10, hyper_subset=None), progress=False)
-    ctrl = controller.from_model(model, FEAT, MP.tau_max)
+    ctrl = controller.from_model(model, FEAT, mp.tau_max)
     return envs, robot, cp, spm, rec, ctrl, X
 
 
@@ -60,8 +56,8 @@ def test_window_starts_lead_the_closest_approach_and_stay_in_the_run():
 
 def test_loss_at_the_fit_is_the_cost_ratio_of_an_independent_closed_loop(setup):
     envs, robot, cp, spm, rec, ctrl, X = setup
-    rows, starts, win = windows_of(setup, lead=5, window=10)
-    spw = spm._replace(n_steps=10)
+    rows, starts, win = windows_of(setup, lead=3, window=6)  # the gradient test's windows: one compile for both
+    spw = spm._replace(n_steps=6)
     K_a = refine.anchor_kernels(ctrl, X[:20])
     loss = float(refine.window_loss(ctrl.w, ctrl, win, K_a, robot, cp, spw, reg=5.0))  # w = w₀: no change to pay
     # the same windows by hand: each environment shifted to its start, the robot put at the MPC's state there
@@ -70,7 +66,7 @@ def test_loss_at_the_fit_is_the_cost_ratio_of_an_independent_closed_loop(setup):
         e = scenarios.time_shift(scenarios.take(envs, [r]), jnp.asarray([s]), spm.dt, robot)
         e = e._replace(x0=rec.x[r, s][None])
         g = sim.rollout(gpc.gpc_policy(False), ctrl, e, robot, cp, spw)
-        ratios.append(float(np.asarray(g.cost)[0, :10].sum() / np.asarray(rec.cost)[r, s : s + 10].sum()))
+        ratios.append(float(np.asarray(g.cost)[0, :6].sum() / np.asarray(rec.cost)[r, s : s + 6].sum()))
     assert loss == pytest.approx(np.mean(ratios), rel=1e-12)
     dw = 0.01 * np.random.default_rng(0).normal(size=ctrl.w.shape)  # the regulariser: the mean's change
     mu0 = np.asarray(controller.predict_batch(ctrl, jnp.asarray(X[:20]))[0])
@@ -95,6 +91,7 @@ def test_gradient_matches_central_finite_differences(setup):
     assert np.abs(g).max() > 0
 
 
+@pytest.mark.slow
 def test_rounds_start_at_the_fit_and_lower_the_objective(setup):
     envs, robot, cp, spm, rec, ctrl, X = setup
     p = refine.RefineParams(window=10, lead=5, rounds=2, steps=5, step=0.02, reg=1.0)
