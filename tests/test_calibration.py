@@ -23,45 +23,14 @@ def test_gaussian_coverage_constants_match_scipy():
         assert p == pytest.approx(stats.norm.cdf(k) - stats.norm.cdf(-k), abs=1e-15)
 
 
-@pytest.mark.parametrize("method", C.SCALE_METHODS)
-def test_scale_recovers_the_true_spread_per_class(method):
+def test_coverage_of_too_wide_and_too_narrow_variances_per_class():
+    """Errors of std ``k σ`` are covered at ``2Φ(1/k) − 1`` by ``μ ± σ`` (scipy's normal CDF), class by class."""
     mu, var, Y, near = sample()
-    s = C.variance_scale(mu, var, Y, near, method)
-    assert s.shape == (2, 2)
-    np.testing.assert_allclose(s[0], 0.3**2, rtol=0.05)  # tracking: over-wide by 1/0.3
-    np.testing.assert_allclose(s[1], 1.5**2, rtol=0.05)  # encounter: too narrow
-
-
-@pytest.mark.parametrize("method", C.SCALE_METHODS)
-def test_scaled_variance_is_calibrated_on_new_draws(method):
-    mu, var, Y, near = sample(seed=0)
-    s = C.variance_scale(mu, var, Y, near, method)
-    mu2, var2, Y2, near2 = sample(seed=1)
-    before = C.coverage(mu2, var2, Y2, near2)
-    after = C.coverage(mu2, C.scaled(var2, near2, s), Y2, near2)
-    assert before["test_coverage_1sigma_tracking"] > 0.99 and before["test_coverage_1sigma_encounter"] < 0.5
-    for cls in C.CLASSES:
-        assert after[f"test_coverage_1sigma_{cls}"] == pytest.approx(C.GAUSSIAN_COVERAGE[1], abs=0.015)
-        assert after[f"test_coverage_2sigma_{cls}"] == pytest.approx(C.GAUSSIAN_COVERAGE[2], abs=0.01)
-    nll_b, nll_a = C.gaussian_nll(mu2, var2, Y2, near2), C.gaussian_nll(mu2, C.scaled(var2, near2, s), Y2, near2)
-    assert all(nll_a[c] < nll_b[c] for c in C.CLASSES)
-
-
-def test_on_its_own_data_the_scale_puts_the_quantile_at_one():
-    mu, var, Y, near = sample(n=3_000)
-    s = C.variance_scale(mu, var, Y, near)
-    z = np.abs(Y - mu) / np.sqrt(C.scaled(var, near, s))
-    for mask in (~near, near):
-        np.testing.assert_allclose(np.quantile(z[mask], C.GAUSSIAN_COVERAGE[1], axis=0), 1.0, rtol=1e-12)
-
-
-def test_the_likelihood_scale_minimises_the_nll_on_its_data():
-    mu, var, Y, near = sample(n=3_000)
-    s = C.variance_scale(mu, var, Y, near, "likelihood")
-    best = C.gaussian_nll(mu[:, :1], C.scaled(var, near, s)[:, :1], Y[:, :1], near)
-    for f in (0.9, 1.1):  # a factor either way of the optimum scores worse, class by class
-        worse = C.gaussian_nll(mu[:, :1], f * C.scaled(var, near, s)[:, :1], Y[:, :1], near)
-        assert all(worse[c] > best[c] for c in C.CLASSES)
+    cov = C.coverage(mu, var, Y, near)
+    for cls, k in zip(C.CLASSES, (0.3, 1.5)):
+        for j in (1, 2):
+            assert cov[f"test_coverage_{j}sigma_{cls}"] == pytest.approx(2 * stats.norm.cdf(j / k) - 1, abs=0.015)
+    assert not any(k.endswith("_encounter") for k in C.coverage(mu, var, Y, np.zeros(len(mu), bool)))
 
 
 def test_coverage_counts_and_nll_match_scipy():
@@ -77,17 +46,6 @@ def test_coverage_counts_and_nll_match_scipy():
     assert nll["encounter"] == pytest.approx(-stats.norm.logpdf(Y[2:, 0], scale=2.0).mean(), rel=1e-14)
 
 
-def test_a_class_without_states_has_no_key_and_a_small_one_keeps_scale_one():
-    mu, var, Y, near = sample(n=500)
-    none = np.zeros(500, bool)
-    assert not any(k.endswith("_encounter") for k in C.coverage(mu, var, Y, none))
-    few = none.copy()
-    few[:10] = True
-    s = C.variance_scale(mu, var, Y, few)
-    np.testing.assert_array_equal(s[1], 1.0)
-    assert np.all(s[0] != 1.0)
-
-
 def test_encounter_mask_at_the_threshold():
     x = np.array([[0.0, 0.0], [1.4, 0.0], [1.5, 0.0], [0.0, 2.0]])
     ob = np.zeros((4, 4))
@@ -96,10 +54,8 @@ def test_encounter_mask_at_the_threshold():
 
 def test_bad_input_fails_early():
     mu, var, Y, near = sample(n=100)
-    with pytest.raises(ValueError, match="method"):
-        C.variance_scale(mu, var, Y, near, "isotonic")
     with pytest.raises(ValueError, match="one shape"):
-        C.variance_scale(mu, var[:, :1], Y, near)
+        C.coverage(mu, var[:, :1], Y, near)
     with pytest.raises(ValueError, match="boolean"):
         C.coverage(mu, var, Y, near.astype(int))
     bad = var.copy()

@@ -259,7 +259,7 @@ def test_calibration_coverage_against_normal_quantiles():
     (scipy's normal CDF); labels with twice the spread at the rates of ±σ/2 and ±σ."""
     from scipy.stats import norm
 
-    from gpcjax.experiments.evaluation import calibration
+    from gpcjax.calibration import coverage
 
     X, y = data()
     model, _ = F.fit(X, y[:, None], F.FitConfig(kind="exact", steps=5), progress=False)
@@ -269,9 +269,9 @@ def test_calibration_coverage_against_normal_quantiles():
     near = Xt[:, 0] > 0
     for spread, (c1, c2) in ((1.0, (1.0, 2.0)), (2.0, (0.5, 1.0))):
         Y = mu + spread * np.sqrt(var) * rng.standard_normal(mu.shape)
-        cal = calibration(model, Xt, Y, near)
+        cal = coverage(mu, var, Y, near)
         for key in ("", "_encounter", "_tracking"):
             assert abs(cal[f"test_coverage_1sigma{key}"] - (2 * norm.cdf(c1) - 1)) < 0.015
             if key:
                 assert abs(cal[f"test_coverage_2sigma{key}"] - (2 * norm.cdf(c2) - 1)) < 0.015
-    assert "test_coverage_1sigma_encounter" not in calibration(model, Xt, Y, np.zeros(len(Xt), bool))
+    assert "test_coverage_1sigma_encounter" not in coverage(mu, var, Y, np.zeros(len(Xt), bool))

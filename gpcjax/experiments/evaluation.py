@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from gpcjax import controller, dataset, features, gpc, mpc, scenarios
+from gpcjax import calibration, controller, dataset, features, gpc, mpc, scenarios
 from gpcjax.experiments.clock import stage
 from gpcjax.experiments.loops import (
     closed_loops,
@@ -24,21 +24,15 @@ from gpcjax.gp import fit as gpfit
 from gpcjax.gpc import GPCParams
 
 RATIO = ("total_cost", "cost_ratio_median", "cost_ratio_p90", "collisions")  # the supervisors' keys
-ENCOUNTER_DISTANCE = 1.5  # m: a state with the obstacle nearer than this is an encounter state (3 r_th)
 
 
-def calibration(model: gpfit.GPModel, X: np.ndarray, Y: np.ndarray, encounter: np.ndarray) -> dict[str, float]:
-    """The GP's predictive calibration on held-out labels ``Y`` (n, 2) at features ``X``: the share
-    of torques inside ``μ ± σ`` and ``μ ± 2σ`` (a calibrated Gaussian: 0.683, 0.954), over all
-    states and per class (``encounter`` (n,) True: obstacle nearer than :data:`ENCOUNTER_DISTANCE`;
-    else tracking). A class with no state has no key."""
-    mu, _, var = (np.asarray(a) for a in gpfit.predict(model, X))
-    z = np.abs(mu - Y) / np.sqrt(var)
-    out = {"test_coverage_1sigma": float(np.mean(z <= 1.0))}
-    for name, mask in (("encounter", encounter), ("tracking", ~encounter)):
-        if mask.any():
-            out[f"test_coverage_1sigma_{name}"] = float(np.mean(z[mask] <= 1.0))
-            out[f"test_coverage_2sigma_{name}"] = float(np.mean(z[mask] <= 2.0))
+def held_out_calibration(mu, var, Y, near) -> dict[str, float]:
+    """The GP's predictive calibration on held-out labels ``Y`` (n, 2) under the predictive ``mu``,
+    ``var`` (n, 2) (:mod:`gpcjax.calibration`): the ±σ / ±2σ coverage over all states and per class
+    (``near`` (n,): encounter states), ``test_coverage_…``, and the mean Gaussian negative log
+    density per class, ``test_nll_<class>``. A class with no state has no key."""
+    out = calibration.coverage(mu, var, Y, near)
+    out.update({f"test_nll_{k}": v for k, v in calibration.gaussian_nll(mu, var, Y, near).items()})
     return out
 
 
@@ -188,8 +182,9 @@ def evaluate(
     )
     model, gp_metrics = train_gpc(rp, ds, envs_all, train, fit_cfg, feat, gp_params, dataset_key, log)  # staged inside
     acc = gp_accuracy(model, Xte, Yte)
-    near = np.linalg.norm(ds.x[test, :, :2] - ds.obstacle[test, :, :2], axis=-1).ravel() < ENCOUNTER_DISTANCE
-    gp_metrics.update(acc, **calibration(model, Xte, Yte, near))
+    mu, _, var = (np.asarray(a) for a in gpfit.predict(model, Xte))
+    near = calibration.encounter_mask(ds.x[test], ds.obstacle[test]).ravel()
+    gp_metrics.update(acc, **held_out_calibration(mu, var, Yte, near))
     log(
         f"GP held-out: NRMSE {acc['test_nrmse']:.3f}, ±σ / ±2σ coverage {gp_metrics['test_coverage_1sigma']:.3f} / "
         f"{acc['test_coverage_2sigma']:.3f} (Gaussian: 0.683 / 0.954)"

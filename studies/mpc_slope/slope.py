@@ -22,9 +22,9 @@ import numpy as np
 import gpcjax  # noqa: F401  (float64)
 from gpcjax import controller, features, mpc, scenarios, sim
 from gpcjax import sensitivity as SE
+from gpcjax.calibration import ENCOUNTER_DISTANCE as ENCOUNTER_M
 from gpcjax.cli import composed
 from gpcjax.config import parse
-from gpcjax.experiments.evaluation import ENCOUNTER_DISTANCE as ENCOUNTER_M
 from gpcjax.experiments.loops import sim_params
 from gpcjax.experiments.stages import build_envs
 from gpcjax.sensitivity import DIRECTIONS, lift  # the manifold perturbation (the same code this study ran with)
