@@ -100,6 +100,7 @@ def test_smoke_pipeline_writes_metrics_and_figures(smoke_run: Path):
     assert 0.0 <= gp["test_coverage_1sigma"] <= gp["test_coverage_2sigma"] <= 1.0
     assert gp["test_coverage_1sigma_tracking"] <= gp["test_coverage_2sigma_tracking"]
     assert abs(gp["test_nll_tracking"]) < 1e3  # the held-out Gaussian NLL per class is reported
+    cl = metrics["closed_loop"]
     assert cl["test_envs"] == 2 and cl["cost_ratio_median"] > 0 and cl["split"] == "env"
     assert metrics["closed_loop_trajectory"]["split"] == "trajectory"  # the second split, reported too
     # regression guard: the look-ahead supervisor hands over before every encounter, on both splits
