@@ -5,7 +5,8 @@
 
 For each seed and split: the default run's deployed GP (``training.train_gpc`` with the GP cache; with
 ``--models`` saved there on first use and loaded after, so later code changes need no refit), the
-MPC's training data, ``gpcjax.refine.refine`` at ``RefineParams()``, the round chosen on *select*,
+MPC's training data, ``gpcjax.refine.refine`` at ``RefineParams()``, the round chosen on *select* (by the
+GPC alone: candidate 1; ``--select supervisor``: with the supervisor in view, candidate 2),
 and the GPC alone of round 0 (the baseline) and of the chosen round on *held out*, *select* and
 *judge*, with the paper's supervisor on held out.
 """
@@ -53,7 +54,14 @@ def supervisor(rp, model, ds, train, test_envs, mpc_cost) -> dict:
     return {"median": s["cost_ratio_median"], "collisions": s["collisions"], "share": float(np.mean(runs["share"]))}
 
 
-def one(rp, split: str, judge_seed: int, models: Path | None) -> dict:
+def eligible(sup: list[dict]) -> list[int]:
+    """Candidate 2's rounds: the supervisor on select no worse than with round 0 in collisions, its
+    median no higher than max(1.02, round 0's) (round 0 always)."""
+    cap = max(1.02, sup[0]["median"])
+    return [i for i, s in enumerate(sup) if i == 0 or (s["collisions"] <= sup[0]["collisions"] and s["median"] <= cap)]
+
+
+def one(rp, split: str, judge_seed: int, models: Path | None, select: str = "gpc") -> dict:
     t0 = time.perf_counter()
     envs = build_envs(rp)
     spec = dataset_spec(rp)
@@ -75,8 +83,16 @@ def one(rp, split: str, judge_seed: int, models: Path | None) -> dict:
     }
     models_r = [refine.with_weights(model, w) for w in ws]
     sel = [score(rp, loops.make_controller(rp, m, rp.features), sets["select"]) for m in models_r]
-    chosen = training.chosen_model(sel)
-    out = {"chosen_round": chosen, "select_by_round": sel, "refine_seconds": t_refine}
+    out = {"select_by_round": sel, "refine_seconds": t_refine}
+    if select == "gpc":  # candidate 1: the GPC alone's ranking
+        chosen = training.chosen_model(sel)
+    else:  # candidate 2: of the rounds whose supervisor on select is no worse (eligible), the GPC alone's best
+        val = sets["select"]
+        sup = [supervisor(rp, m, ds, train, val.envs, val.mpc_total_cost) for m in models_r]
+        ok = eligible(sup)
+        chosen = ok[training.chosen_model([sel[i] for i in ok])]
+        out.update(select_supervisor_by_round=sup, eligible=ok)
+    out["chosen_round"] = chosen
     for name, r in (("baseline", 0), ("refined", chosen)):
         c = loops.make_controller(rp, models_r[r], rp.features)
         out[name] = {"select": sel[r], "held out": score(rp, c, sets["held out"]), "judge": score(rp, c, sets["judge"])}
@@ -92,6 +108,7 @@ def main() -> None:
     ap.add_argument("--judge-seed", type=int, default=2000)
     ap.add_argument("--cache-dir", default="runs/cache")
     ap.add_argument("--models", type=Path, default=None)
+    ap.add_argument("--select", choices=("gpc", "supervisor"), default="gpc", help="the round's choice: candidate 1 or 2")
     ap.add_argument("overrides", nargs="*")
     a = ap.parse_args()
     cache = Path(a.cache_dir).resolve()
@@ -103,7 +120,7 @@ def main() -> None:
             if key in results["cells"]:  # resume: a scored cell is kept
                 continue
             rp = parse(composed(f"seed={seed}", f"cache_dir={cache}", *a.overrides))
-            results["cells"][key] = cell = one(rp, split, a.judge_seed, a.models)
+            results["cells"][key] = cell = one(rp, split, a.judge_seed, a.models, a.select)
             print(key, json.dumps({k: cell[k] for k in ("chosen_round", "baseline", "refined")}), flush=True)
             a.out.parent.mkdir(parents=True, exist_ok=True)
             tmp = a.out.with_suffix(".tmp")
