@@ -108,7 +108,7 @@ def main() -> None:
     ap.add_argument("--judge-seed", type=int, default=2000)
     ap.add_argument("--cache-dir", default="runs/cache")
     ap.add_argument("--models", type=Path, default=None)
-    ap.add_argument("--select", choices=("gpc", "supervisor"), default="gpc", help="the round's choice: candidate 1 or 2")
+    ap.add_argument("--select", choices=("gpc", "supervisor"), default="gpc", help="candidate 1 (gpc) or 2")
     ap.add_argument("overrides", nargs="*")
     a = ap.parse_args()
     cache = Path(a.cache_dir).resolve()
