@@ -52,6 +52,14 @@ def score(rp, ctrl, val: training.Validation) -> dict:
     }
 
 
+def supervisor(rp, model, train_costs, val: training.Validation) -> dict:
+    """The paper's supervisor with ``model``'s GPC on ``val``: median cost ratio, collisions, GPC share
+    (``train_costs``: the MPC's training running costs, its threshold's statistics)."""
+    runs = loops.closed_loops(rp, model, train_costs, val.envs, rp.features, rp.gpc, lookahead=False, filtered=False)
+    s = loops.versus_mpc(runs["sup"], val.mpc_total_cost)
+    return {"median": s["cost_ratio_median"], "collisions": s["collisions"], "share": float(np.mean(runs["share"]))}
+
+
 def one(rp, split: str, judge_seed: int) -> dict:
     envs = build_envs(rp)
     spec = dataset_spec(rp)
