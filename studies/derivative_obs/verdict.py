@@ -84,9 +84,8 @@ def main() -> None:
     for name, (passed, text) in ok.items():
         print(f"criterion {name}: {text} {'ok' if passed else 'FAIL'}")
     verdict = all(p for p, _ in ok.values())
-    print(
-        f"\n{'ADOPTED' if verdict and len(cells) == 6 else 'not adopted' if not verdict or 'stopped' in results else 'incomplete'}"
-    )
+    done = len(cells) == 6 or "stopped" in results
+    print("\n" + ("ADOPTED" if verdict and len(cells) == 6 else "not adopted" if not verdict or done else "incomplete"))
 
 
 if __name__ == "__main__":
