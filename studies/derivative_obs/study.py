@@ -1,5 +1,6 @@
 """The MPC's slope as derivative observations in the deployed GP's final posterior, per seed and split (RULE.md).
 
+    git checkout derivative-obs-study   # gpcjax.gp.derivatives left the package with the rejection
     python studies/derivative_obs/study.py --out studies/derivative_obs/scores.json [--seeds 0,1,2]
 
 For each seed and split: the default run's deployed GP (``training.train_gpc`` from the GP cache: the
