@@ -33,8 +33,8 @@ def arms() -> dict[str, dict[str, dict]]:
     out["default"] = {
         k: {**c["baseline"], "supervisor held out": c["baseline"]["supervisor"]} for k, c in refine.items()
     }
-    for k, c in own.items():  # the default's judge supervisor and filtered arms come from this ablation's run
-        out["default"].setdefault(k, {}).update({n: v for n, v in c["default"].items() if n not in ("select",)})
+    for k, c in own.items():  # the default's judge supervisor comes from this ablation's run
+        out["default"].setdefault(k, {})["supervisor judge"] = c["default"]["supervisor judge"]
     out["default + filter"] = {
         k: {"held out": c["default"]["filter held out"], "judge": c["default"]["filter judge"]} for k, c in own.items()
     }
@@ -98,12 +98,14 @@ def main() -> None:
         "select | supervisor held out: mean median / collisions | supervisor judge |"
     )
     print("|---|---|---|---|---|---|---|")
+    shown = {tuple(table["default"])}
     for arm, cells in table.items():
         if not cells:
             continue
-        mean_line(arm, cells)
-        if len(cells) < len(table["default"]) and set(cells) <= set(table["default"]):
+        if tuple(cells) not in shown and set(cells) <= set(table["default"]):  # the default on the same cells
+            shown.add(tuple(cells))
             mean_line(f"default on {', '.join(cells)}", {k: table["default"][k] for k in cells})
+        mean_line(arm, cells)
     print(
         f"\n## Per seed and split\n\n| cell | arm | held out: {head} | judge | supervisor held out | supervisor judge |"
     )
