@@ -35,11 +35,9 @@ from gpcjax.experiments.stages import build_envs, dataset_spec
 SPLITS = ("env", "trajectory")
 
 
-def score(rp, ctrl, val: training.Validation) -> dict:
-    """The GPC ``ctrl`` alone on ``val``: ratio median / p90, collisions, closest distances."""
-    spm = loops.sim_params(rp, ctrl.spec)
-    rec = sim.rollout(gpc.gpc_policy(False), ctrl, val.envs, rp.robot, rp.cost, spm)
-    summ = sim.summarize(rec, rp.scenario.collision_radius)
+def summary_scores(summ: dict, val: training.Validation) -> dict:
+    """A closed loop's per-environment summary (:func:`gpcjax.sim.summarize`) against the MPC on ``val``:
+    ratio median / p90, collisions, closest distances."""
     s = loops.versus_mpc(summ, val.mpc_total_cost)
     closest = np.asarray(summ["min_obstacle_distance"])
     return {
@@ -50,6 +48,30 @@ def score(rp, ctrl, val: training.Validation) -> dict:
         "closest_min": float(closest.min()),
         "closest_p10": float(np.quantile(closest, 0.1)),
     }
+
+
+def score(rp, ctrl, val: training.Validation) -> dict:
+    """The GPC ``ctrl`` alone on ``val`` (:func:`summary_scores`)."""
+    spm = loops.sim_params(rp, ctrl.spec)
+    rec = sim.rollout(gpc.gpc_policy(False), ctrl, val.envs, rp.robot, rp.cost, spm)
+    return summary_scores(sim.summarize(rec, rp.scenario.collision_radius), val)
+
+
+def score_sets(rp, ds, envs, train, test, judge_seed: int) -> dict[str, training.Validation]:
+    """The three sets every study scores on: *held out* (the split's test environments), *select* and *judge*."""
+    return {
+        "held out": training.Validation(scenarios.take(envs, test), ds.total_cost[test]),
+        "select": training.validation_set(rp, ds, train, rp.gpc.validation_seed, log=lambda *_: None),
+        "judge": training.validation_set(rp, ds, train, judge_seed, log=lambda *_: None),
+    }
+
+
+def save_results(path: Path, results: dict) -> None:
+    """``results`` as JSON at ``path``, written to a temporary name and renamed."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(results, indent=1))
+    tmp.replace(path)
 
 
 def supervisor(rp, model, train_costs, val: training.Validation) -> dict:
@@ -67,11 +89,7 @@ def one(rp, split: str, judge_seed: int) -> dict:
     train, test = training.split_rows(ds, rp.scenario, split, rp.gpc.test_fraction, rp.seed)
     model, metrics = training.train_gpc(rp, ds, envs, train, rp.gp, rp.features, rp.gpc, spec.key, log=lambda *_: None)
     ctrl = loops.make_controller(rp, model, rp.features)
-    sets = {
-        "held out": training.Validation(scenarios.take(envs, test), ds.total_cost[test]),
-        "select": training.validation_set(rp, ds, train, rp.gpc.validation_seed, log=lambda *_: None),
-        "judge": training.validation_set(rp, ds, train, judge_seed, log=lambda *_: None),
-    }
+    sets = score_sets(rp, ds, envs, train, test, judge_seed)
     out = {name: score(rp, ctrl, val) for name, val in sets.items()}
     out["dagger_selected"] = metrics.get("dagger_selected")
     out["gain"] = metrics.get("gain")
@@ -95,10 +113,7 @@ def main() -> None:
             cell = one(rp, split, a.judge_seed)
             results["cells"][f"{seed}/{split}"] = cell
             print(seed, split, json.dumps(cell), flush=True)
-            a.out.parent.mkdir(parents=True, exist_ok=True)
-            tmp = a.out.with_suffix(".tmp")
-            tmp.write_text(json.dumps(results, indent=1))
-            tmp.replace(a.out)
+            save_results(a.out, results)
 
 
 if __name__ == "__main__":

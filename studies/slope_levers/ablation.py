@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 import gpcjax  # noqa: F401  (float64)
-from gpcjax import dataset, scenarios
+from gpcjax import dataset
 from gpcjax.cli import composed, enable_compilation_cache
 from gpcjax.config import parse
 from gpcjax.experiments import loops, training
@@ -27,7 +27,7 @@ from gpcjax.gp import checkpoint
 
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "studies" / "fast_dagger"))
-from score import score  # noqa: E402  (the studies' scorer)
+from score import save_results, score, score_sets, summary_scores  # noqa: E402  (the studies' scorers)
 
 SPLITS = ("env", "trajectory")
 MODELS = ROOT / "runs" / "study_models"  # the deployed default models (closed-loop refinement study)
@@ -40,28 +40,14 @@ def _paper_overrides() -> list[str]:
     return list(mod.ROWS["paper"])
 
 
-def summary(summ: dict, val: training.Validation) -> dict:
-    """A closed loop's per-environment summary against the MPC on ``val``, the scorer's keys."""
-    s = loops.versus_mpc(summ, val.mpc_total_cost)
-    closest = np.asarray(summ["min_obstacle_distance"])
-    return {
-        "envs": int(val.envs.n_envs),
-        "cost_ratio_median": float(s["cost_ratio_median"]),
-        "cost_ratio_p90": float(s["cost_ratio_p90"]),
-        "collisions": int(s["collisions"]),
-        "closest_min": float(closest.min()),
-        "closest_p10": float(np.quantile(closest, 0.1)),
-    }
-
-
 def all_loops(rp, model, train_costs, val: training.Validation) -> dict:
     """On ``val``: the GPC alone, through the safety filter (``filter_active``: the share of steps
     it changed the torque) and under the paper's supervisor (median, collisions, GPC share)."""
     runs = loops.closed_loops(rp, model, train_costs, val.envs, rp.features, rp.gpc, lookahead=False)
     sup = loops.versus_mpc(runs["sup"], val.mpc_total_cost)
     return {
-        "gpc": summary(runs["gpc"], val),
-        "filter": {**summary(runs["bar"], val), "filter_active": float(np.mean(runs["bar_active"]))},
+        "gpc": summary_scores(runs["gpc"], val),
+        "filter": {**summary_scores(runs["bar"], val), "filter_active": float(np.mean(runs["bar_active"]))},
         "supervisor": {
             "median": sup["cost_ratio_median"],
             "collisions": sup["collisions"],
@@ -86,11 +72,7 @@ def one(rp_default, rp_paper, split: str, judge_seed: int) -> dict:
         train, test = training.split_rows(ds, rp.scenario, split, rp.gpc.test_fraction, rp.seed)
         path = MODELS / f"seed{rp.seed}_{split}" if arm == "default" else None
         model = model_of(rp, ds, envs, train, spec, path)
-        sets = {
-            "held out": training.Validation(scenarios.take(envs, test), ds.total_cost[test]),
-            "select": training.validation_set(rp, ds, train, rp.gpc.validation_seed, log=lambda *_: None),
-            "judge": training.validation_set(rp, ds, train, judge_seed, log=lambda *_: None),
-        }
+        sets = score_sets(rp, ds, envs, train, test, judge_seed)
         res = {"select": score(rp, loops.make_controller(rp, model, rp.features), sets["select"])}
         for name in ("held out", "judge"):
             loops_ = all_loops(rp, model, ds.cost[train], sets[name])
@@ -122,10 +104,7 @@ def main() -> None:
             rp_p = parse(composed(f"seed={seed}", f"cache_dir={cache}", *paper))
             results["cells"][key] = cell = one(rp_d, rp_p, split, a.judge_seed)
             print(key, json.dumps(cell), flush=True)
-            a.out.parent.mkdir(parents=True, exist_ok=True)
-            tmp = a.out.with_suffix(".tmp")
-            tmp.write_text(json.dumps(results, indent=1))
-            tmp.replace(a.out)
+            save_results(a.out, results)
 
 
 if __name__ == "__main__":
