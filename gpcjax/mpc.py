@@ -36,6 +36,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.custom_batching import custom_vmap
 
 from gpcjax import dynamics, linalg
 from gpcjax.cost import CostParams, running_cost, tracking_error, tracking_weights
@@ -80,6 +81,13 @@ class MPCParams(NamedTuple):
             last solution; 3 = also that start turned right and left (:func:`warm_starts`).
         turn: the turn added to the shifted solution by the extra starts, in scaled torque
             (equal torques on both wheels turn the robot on the spot).
+        encounter_dist: with ``starts=3``, the extra starts are solved only at steps where the
+            shifted start's solution plans to pass within this distance (m) of the predicted
+            obstacle (:func:`plan_clearance`); ``inf``: at every step.
+        encounter_share: with a finite ``encounter_dist`` under ``vmap``, the extra starts of the
+            environments that need them are solved in rounds of this share of the batch's lanes
+            (:func:`_encounter_starts`).
+        encounter_iters: with a finite ``encounter_dist``, the turned starts' iteration cap.
     """
 
     horizon: int = 10
@@ -94,6 +102,9 @@ class MPCParams(NamedTuple):
     lr: float = 0.05
     starts: int = 1
     turn: float = 0.5
+    encounter_dist: float = float("inf")
+    encounter_share: float = 0.25
+    encounter_iters: int = 40
 
 
 class OCPData(NamedTuple):
@@ -154,15 +165,18 @@ def validate(mp: MPCParams) -> None:
         raise ValueError(f"mpc.horizon: must be >= 1, got {mp.horizon}")
     if mp.solver not in SOLVERS:
         raise ValueError(f"mpc.solver: must be one of {list(SOLVERS)}, got {mp.solver!r}")
-    if mp.iters < 1:
-        raise ValueError(f"mpc.iters: must be >= 1, got {mp.iters}")
+    for name in ("iters", "encounter_iters"):
+        if getattr(mp, name) < 1:
+            raise ValueError(f"mpc.{name}: must be >= 1, got {getattr(mp, name)}")
     if not mp.tau_max > 0:
         raise ValueError(f"mpc.tau_max: the bounds [-tau_max, tau_max] need tau_max > 0, got {mp.tau_max}")
     if not mp.dt > 0:
         raise ValueError(f"mpc.dt: must be > 0, got {mp.dt}")
     if mp.starts not in (1, 3):
         raise ValueError(f"mpc.starts: must be 1 (the shifted solution) or 3 (also turned each way), got {mp.starts}")
-    for name in ("tol", "delta", "r_u", "r_du", "lr", "turn"):
+    if not 0 < mp.encounter_share <= 1:
+        raise ValueError(f"mpc.encounter_share: must be in (0, 1], got {mp.encounter_share}")
+    for name in ("tol", "delta", "r_u", "r_du", "lr", "turn", "encounter_dist"):
         if not getattr(mp, name) >= 0:
             raise ValueError(f"mpc.{name}: must be >= 0, got {getattr(mp, name)}")
 
@@ -383,12 +397,90 @@ def warm_starts(mp: MPCParams, U0: Array) -> Array:
 def solve_multistart(
     mp: MPCParams, robot: dynamics.DDMRParams, cp: CostParams, data: OCPData, U0: Array
 ) -> tuple[Array, SolveInfo, Array]:
-    """:func:`solve` from each of :func:`warm_starts` (batched), the cheapest solution kept; ties
-    go to the earliest start (the shifted solution). ``fallback`` is the kept solve's."""
-    U, info, bad = jax.vmap(lambda u: solve(mp, robot, cp, data, u))(warm_starts(mp, U0))
-    best = jnp.argmin(info.cost)
-    pick = lambda a: a[best]  # noqa: E731
-    return pick(U), jax.tree.map(pick, info), pick(bad)
+    """:func:`solve` from each of :func:`warm_starts`, the cheapest solution kept; ties go to the
+    earliest start (the shifted solution). ``fallback`` is the kept solve's.
+
+    With a finite ``mp.encounter_dist`` the turned starts are solved only where the shifted
+    start's solution passes near the obstacle (:func:`_encounter_starts`); otherwise all
+    starts are solved at every step, batched."""
+    return solve_starts(mp, robot, cp, data, U0)[:3]
+
+
+def solve_starts(
+    mp: MPCParams, robot: dynamics.DDMRParams, cp: CostParams, data: OCPData, U0: Array
+) -> tuple[Array, SolveInfo, Array, Array]:
+    """:func:`solve_multistart` and whether this step solved the turned starts (a bool)."""
+    if mp.starts > 1 and mp.encounter_dist < float("inf"):
+        first = solve(mp, robot, cp, data, U0)
+        near = plan_clearance(mp, robot, data, first[0]) < mp.encounter_dist
+        return *_encounter_starts(mp)(robot, cp, data, U0, near, first), near
+    solves = jax.vmap(lambda u: solve(mp, robot, cp, data, u))(warm_starts(mp, U0))
+    return *_cheapest(solves), jnp.asarray(mp.starts > 1)
+
+
+def _cheapest(solves: tuple[Array, SolveInfo, Array]) -> tuple[Array, SolveInfo, Array]:
+    """The cheapest of stacked solves (leading axis S), the earliest among equals."""
+    best = jnp.argmin(solves[1].cost)
+    return jax.tree.map(lambda a: a[best], solves)
+
+
+def plan_clearance(mp: MPCParams, robot: dynamics.DDMRParams, data: OCPData, U: Array) -> Array:
+    """Closest distance (m) between the plan ``U``'s predicted positions and the obstacle's
+    (``eq:pred``) over the horizon: the collision term ``J_c`` of ``eq:jc`` is negligible beyond
+    ``r_th + 5/k`` (under 1 % of ``q_c``), so a plan passing farther has no obstacle to go round."""
+    xs = predict_states(mp, robot, data.x0, U)
+    obs = predict_obstacle(data.obstacle, mp.horizon, mp.dt, mp.delta)
+    return jnp.min(jnp.linalg.norm(xs[:, :2] - obs, axis=1))
+
+
+def _turned_starts(mp: MPCParams, robot, cp, data: OCPData, U0: Array, first):
+    """The cheapest of ``first`` (the shifted start's solve) and the turned starts' solves."""
+    capped = mp._replace(iters=mp.encounter_iters)
+    turned = jax.vmap(lambda u: solve(capped, robot, cp, data, u))(warm_starts(mp, U0)[1:])
+    return _cheapest(jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), first, turned))
+
+
+@cache
+def _encounter_starts(mp: MPCParams):
+    """``f(robot, cp, data, U0, near, first)``: :func:`_turned_starts` where ``near``, ``first``
+    elsewhere. One environment: a ``lax.cond``, so a step with no encounter skips the extra
+    solves. Under ``vmap``, where a ``cond`` would run both branches in every lane, its batching
+    rule gathers the lanes that need the extra starts, solves them in rounds of
+    ``ceil(encounter_share × lanes)`` lanes (as many rounds as needed, none when no lane does)
+    and scatters the results back; a lane's result does not depend on the other lanes."""
+
+    def one(robot, cp, data, U0, near, first):
+        return jax.lax.cond(near, lambda: _turned_starts(mp, robot, cp, data, U0, first), lambda: first)
+
+    f = custom_vmap(one)
+
+    @f.def_vmap
+    def batched(axis_size, in_batched, robot, cp, data, U0, near, first):
+        args = (robot, cp, data, U0, near, first)
+        args = jax.tree.map(
+            lambda a, b: a if b else jnp.broadcast_to(a, (axis_size, *jnp.shape(a))), args, tuple(in_batched)
+        )
+        robot, cp, data, U0, near, first = args
+        slots = max(1, int(np.ceil(mp.encounter_share * axis_size)))
+        n_rounds = -(-axis_size // slots)
+        order = jnp.argsort(~near, stable=True)  # lanes that need the extra starts first
+        order = jnp.concatenate([order, jnp.zeros(n_rounds * slots - axis_size, order.dtype)])
+        n_near = jnp.sum(near)
+
+        def body(carry):
+            i, out = carry
+            lane = i * slots + jnp.arange(slots)
+            idx = jax.lax.dynamic_slice_in_dim(order, i * slots, slots)
+            take = lambda t: jax.tree.map(lambda a: a[idx], t)  # noqa: E731
+            res = jax.vmap(partial(_turned_starts, mp))(take(robot), take(cp), take(data), take(U0), take(first))
+            dest = jnp.where(lane < n_near, idx, axis_size)  # beyond the batch: dropped
+            out = jax.tree.map(lambda o, r: o.at[dest].set(r, mode="drop"), out, res)
+            return i + 1, out
+
+        _, out = jax.lax.while_loop(lambda c: c[0] * slots < n_near, body, (jnp.asarray(0), first))
+        return out, jax.tree.map(lambda _: True, out)
+
+    return f
 
 
 def ocp_data(obs: Observation, u_prev: Array) -> OCPData:
@@ -400,7 +492,8 @@ def mpc_policy(mp: MPCParams) -> Policy:
     """The MPC as a :class:`~gpcjax.sim.Policy`; ``params = (robot, cost)``.
 
     Its per-step ``info``: ``cost`` (J at the solution), ``cost_warm`` (J at the warm start),
-    ``iters``, ``converged``, ``fallback``, ``U`` (the solution, N × 2, scaled). The
+    ``iters``, ``converged``, ``fallback``, ``extra_starts`` (the turned starts were solved),
+    ``U`` (the solution, N × 2, scaled). The
     observation's preview must be ≥ the horizon.
     """
     validate(mp)
@@ -412,7 +505,7 @@ def mpc_policy(mp: MPCParams) -> Policy:
         robot, cp = params
         data = ocp_data(obs, state.u_prev)
         U0 = shift(state.U)
-        U, info, fallback = solve_multistart(mp, robot, cp, data, U0)
+        U, info, fallback, extra = solve_starts(mp, robot, cp, data, U0)
         cost_warm = ocp_cost(mp, robot, cp, data, jnp.clip(U0, -1.0, 1.0))
         tau = mp.tau_max * U[0]
         new = MPCState(U=U, u_prev=U[0])
@@ -425,6 +518,7 @@ def mpc_policy(mp: MPCParams) -> Policy:
                 "iters": info.iters,
                 "converged": info.converged,
                 "fallback": fallback,
+                "extra_starts": extra,
                 "U": U,
             },
         )

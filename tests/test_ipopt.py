@@ -146,3 +146,67 @@ def test_one_start_is_the_single_solve(paper_envs):
     data, U0, multi, U_s, _ = multistart_case(paper_envs[1])
     U1, _, _ = multi(data, U0, MP)  # the first start is U0 itself (inside the box)
     np.testing.assert_allclose(np.asarray(U1), np.asarray(U_s[:, 0]), atol=1e-4)  # the solver's tolerance
+
+
+def encounter_case(envs):
+    """Six instances, three with the obstacle moved 20 m away (no encounter), and their warm starts."""
+    rng = np.random.default_rng(5)
+    inst = [random_instance(rng, envs) for _ in range(6)]
+    far = [d._replace(obstacle=d.obstacle.at[:2].add(20.0)) for d in inst[:3]]
+    return batch(far + inst[3:]), jnp.asarray(rng.uniform(-0.5, 0.5, (6, MP.horizon, 2)))
+
+
+def test_encounter_starts_batched_equal_each_environment_alone(paper_envs):
+    """With a finite ``encounter_dist`` the batched rule (the lanes near the obstacle gathered and
+    solved in rounds of ``encounter_share`` of the batch) gives every lane what the one-environment
+    ``cond`` gives it, whichever lanes share its round: near lanes the cheapest of the three starts,
+    the others the shifted start's solve."""
+    data, U0 = encounter_case(paper_envs[1])
+    gated = MP._replace(starts=3, encounter_dist=1.0, encounter_share=0.2)  # 2 slots a round
+    batched = lambda mp: jax.jit(jax.vmap(lambda d, u: mpc.solve_starts(mp, ROBOT, COST, d, u)))  # noqa: E731
+    U, info, _, extra = batched(gated)(data, U0)
+    extra = np.asarray(extra)
+    assert not extra[:3].any() and extra[3:].sum() >= 3, extra  # at least two rounds
+    _, all3, _, _ = batched(MP._replace(starts=3))(data, U0)
+    _, one, _, _ = batched(MP)(data, U0)
+    want = np.where(extra, np.asarray(all3.cost), np.asarray(one.cost))
+    np.testing.assert_allclose(np.asarray(info.cost), want, rtol=1e-8)  # two programs: see the test above
+    alone = jax.jit(lambda d, u: mpc.solve_starts(gated, ROBOT, COST, d, u))
+    for i in range(6):
+        Ui, info_i, _, extra_i = alone(jax.tree.map(lambda a: a[i], data), U0[i])  # noqa: B023
+        assert bool(extra_i) == extra[i]
+        np.testing.assert_allclose(float(info_i.cost), float(info.cost[i]), rtol=1e-8)
+        np.testing.assert_allclose(np.asarray(Ui), np.asarray(U[i]), atol=1e-4)
+    perm = np.array([5, 0, 4, 1, 3, 2])  # other lanes share each near lane's round
+    Up, info_p, _, _ = batched(gated)(jax.tree.map(lambda a: a[perm], data), U0[perm])
+    np.testing.assert_allclose(np.asarray(info_p.cost), np.asarray(info.cost)[perm], rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(Up), np.asarray(U)[perm], atol=1e-12)
+
+
+def test_one_environment_skips_the_turned_starts_outright(paper_envs):
+    """Unbatched, the turned starts sit in one branch of a ``cond`` (not computed at a step with no
+    encounter); at ``encounter_dist=0`` no step solves them and the decision is the single start's."""
+    data, U0 = encounter_case(paper_envs[1])
+    d0 = jax.tree.map(lambda a: a[3], data)
+    gated = MP._replace(starts=3, encounter_dist=1.0)
+    assert "cond[" in str(jax.make_jaxpr(lambda d, u: mpc.solve_starts(gated, ROBOT, COST, d, u))(d0, U0[3]))
+    never = jax.jit(jax.vmap(lambda d, u: mpc.solve_starts(gated._replace(encounter_dist=0.0), ROBOT, COST, d, u)))
+    U, info, _, extra = never(data, U0)
+    _, one, _, _ = jax.jit(jax.vmap(lambda d, u: mpc.solve_starts(MP, ROBOT, COST, d, u)))(data, U0)
+    assert not np.asarray(extra).any()
+    np.testing.assert_allclose(np.asarray(info.cost), np.asarray(one.cost), rtol=1e-8)
+
+
+def test_plan_clearance_of_a_robot_at_rest():
+    """A robot at rest under zero torque stays put: its plan's clearance is the closest distance
+    from its position to the constant-velocity obstacle at ``k dt + δ``, k = 1..N."""
+    x0 = D.state_on_manifold(ROBOT, jnp.array([1.0, -2.0, 0.3]), 0.0, 0.0)
+    obstacle = jnp.array([4.0, 1.0, -5.0, -5.0])
+    mp = MP._replace(delta=0.05)
+    data = mpc.OCPData(x0=x0, ref=jnp.zeros((mp.horizon + 1, 8)), obstacle=obstacle, u_prev=jnp.zeros(2))
+    got = float(mpc.plan_clearance(mp, ROBOT, data, jnp.zeros((mp.horizon, 2))))
+    t = np.arange(1, mp.horizon + 1) * mp.dt + mp.delta
+    pos = np.array([4.0, 1.0]) + t[:, None] * np.array([-5.0, -5.0])
+    want = np.linalg.norm(pos - np.array([1.0, -2.0]), axis=1).min()
+    assert 0 < np.argmin(np.linalg.norm(pos - np.array([1.0, -2.0]), axis=1)) < mp.horizon - 1  # closest mid-horizon
+    np.testing.assert_allclose(got, want, rtol=1e-12)

@@ -9,6 +9,9 @@ r_du: 0.0             # input-rate penalty -- not in the paper
 lr: 0.05              # step size of the first-order solvers
 starts: 1             # warm starts per step, cheapest kept: 1 shifted solution | 3 also turned right and left
 turn: 0.5             # the extra starts' turn, in scaled torque (tau/tau_max)
+encounter_dist: .inf  # starts 3: solve the turned starts only where the plan passes within this of the obstacle (m)
+encounter_share: 0.25 # ... batched: in rounds of this share of the batch's lanes
+encounter_iters: 40   # ... their iteration cap
 chunk_steps: 50       # data-set generation: steps per atomically written chunk
 stall_factor: 10      # a chunk may take 10x the last chunk's time (the first: stall_floor_s) ...
 stall_floor_s: 300    # ... and never less than this (s) before generation stops with an error
