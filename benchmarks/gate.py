@@ -68,10 +68,12 @@ def arm_name(overrides: list[str], judge_seed: int) -> str:
 
 
 def rows_of(summary: dict, mpc_total_cost: np.ndarray, env: np.ndarray) -> dict[str, list]:
-    """One set's per-environment rows: the environment's label, the cost ratio, the collision flag."""
+    """One set's per-environment rows: the environment's label, the cost ratio, the collision flag and
+    the closed loop's total cost (for comparisons across experts)."""
     return {
         "env": [int(e) for e in env],
         "ratio": (np.asarray(summary["total_cost"]) / np.asarray(mpc_total_cost)).tolist(),
+        "total_cost": np.asarray(summary["total_cost"], float).tolist(),
         "collision": [bool(c) for c in np.asarray(summary["collision"])],
     }
 
