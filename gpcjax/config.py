@@ -192,7 +192,7 @@ MPC_CHECKS: dict[str, Check] = {
     "lr": positive,
     "starts": one_of(1, 3),
     "turn": nonnegative,
-    "encounter_dist": nonnegative,
+    "encounter_dist": lambda v: None if v is None or v >= 0 else "must be >= 0 or null",
     "encounter_iters": lambda v: None if v >= 1 else "must be >= 1",
     "encounter_share": lambda v: None if 0 < v <= 1 else "must be in (0, 1]",
 }

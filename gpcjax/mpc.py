@@ -83,11 +83,11 @@ class MPCParams(NamedTuple):
             (equal torques on both wheels turn the robot on the spot).
         encounter_dist: with ``starts=3``, the extra starts are solved only at steps where the
             shifted start's solution plans to pass within this distance (m) of the predicted
-            obstacle (:func:`plan_clearance`); ``inf``: at every step.
-        encounter_share: with a finite ``encounter_dist`` under ``vmap``, the extra starts of the
+            obstacle (:func:`plan_clearance`); ``None``: at every step.
+        encounter_share: with ``encounter_dist`` set, under ``vmap``, the extra starts of the
             environments that need them are solved in rounds of this share of the batch's lanes
             (:func:`_encounter_starts`).
-        encounter_iters: with a finite ``encounter_dist``, the turned starts' iteration cap.
+        encounter_iters: with ``encounter_dist`` set, the turned starts' iteration cap.
     """
 
     horizon: int = 10
@@ -102,7 +102,7 @@ class MPCParams(NamedTuple):
     lr: float = 0.05
     starts: int = 1
     turn: float = 0.5
-    encounter_dist: float = float("inf")
+    encounter_dist: float | None = None
     encounter_share: float = 0.25
     encounter_iters: int = 40
 
@@ -176,7 +176,9 @@ def validate(mp: MPCParams) -> None:
         raise ValueError(f"mpc.starts: must be 1 (the shifted solution) or 3 (also turned each way), got {mp.starts}")
     if not 0 < mp.encounter_share <= 1:
         raise ValueError(f"mpc.encounter_share: must be in (0, 1], got {mp.encounter_share}")
-    for name in ("tol", "delta", "r_u", "r_du", "lr", "turn", "encounter_dist"):
+    if mp.encounter_dist is not None and not mp.encounter_dist >= 0:
+        raise ValueError(f"mpc.encounter_dist: must be >= 0 or None, got {mp.encounter_dist}")
+    for name in ("tol", "delta", "r_u", "r_du", "lr", "turn"):
         if not getattr(mp, name) >= 0:
             raise ValueError(f"mpc.{name}: must be >= 0, got {getattr(mp, name)}")
 
@@ -400,7 +402,7 @@ def solve_multistart(
     """:func:`solve` from each of :func:`warm_starts`, the cheapest solution kept; ties go to the
     earliest start (the shifted solution). ``fallback`` is the kept solve's.
 
-    With a finite ``mp.encounter_dist`` the turned starts are solved only where the shifted
+    With ``mp.encounter_dist`` set the turned starts are solved only where the shifted
     start's solution passes near the obstacle (:func:`_encounter_starts`); otherwise all
     starts are solved at every step, batched."""
     return solve_starts(mp, robot, cp, data, U0)[:3]
@@ -410,7 +412,7 @@ def solve_starts(
     mp: MPCParams, robot: dynamics.DDMRParams, cp: CostParams, data: OCPData, U0: Array
 ) -> tuple[Array, SolveInfo, Array, Array]:
     """:func:`solve_multistart` and whether this step solved the turned starts (a bool)."""
-    if mp.starts > 1 and mp.encounter_dist < float("inf"):
+    if mp.starts > 1 and mp.encounter_dist is not None:
         first = solve(mp, robot, cp, data, U0)
         near = plan_clearance(mp, robot, data, first[0]) < mp.encounter_dist
         return *_encounter_starts(mp)(robot, cp, data, U0, near, first), near

@@ -64,6 +64,8 @@ def test_soft_cost_changes_only_the_collision_steepness():
         ("robot.m_B=0", "robot.m_B: must be > 0"),
         ("+robot.mass=3", "robot.mass: unknown key"),
         ("cost.k=-1", "cost.k: must be > 0"),
+        ("mpc.encounter_share=1.5", r"mpc.encounter_share: must be in \(0, 1\]"),
+        ("mpc.encounter_dist=-0.5", "mpc.encounter_dist: must be >= 0 or null"),
         ("tau_max=0", "tau_max: must be > 0"),
         ("experiment.name=s9", "experiment.name: must be one of"),
         ("+experiment.env=sine_1|nothing", "experiment.env: unknown environment"),

@@ -157,7 +157,7 @@ def encounter_case(envs):
 
 
 def test_encounter_starts_batched_equal_each_environment_alone(paper_envs):
-    """With a finite ``encounter_dist`` the batched rule (the lanes near the obstacle gathered and
+    """With ``encounter_dist`` set the batched rule (the lanes near the obstacle gathered and
     solved in rounds of ``encounter_share`` of the batch) gives every lane what the one-environment
     ``cond`` gives it, whichever lanes share its round: near lanes the cheapest of the three starts,
     the others the shifted start's solve."""

@@ -105,7 +105,14 @@ def test_nan_instance_falls_back_and_others_unaffected(paper_envs):
 
 @pytest.mark.parametrize(
     "field,value,match",
-    [("horizon", 0, "mpc.horizon: must be >= 1"), ("tau_max", -0.1, "bounds"), ("solver", "ipopt", "mpc.solver")],
+    [
+        ("horizon", 0, "mpc.horizon: must be >= 1"),
+        ("tau_max", -0.1, "bounds"),
+        ("solver", "ipopt", "mpc.solver"),
+        ("encounter_dist", -1.0, "mpc.encounter_dist"),
+        ("encounter_share", 0.0, "mpc.encounter_share"),
+        ("encounter_iters", 0, "mpc.encounter_iters"),
+    ],
 )
 def test_bad_settings_rejected_before_compute(field, value, match):
     with pytest.raises(ValueError, match=match):

@@ -9,7 +9,7 @@ r_du: 0.0             # input-rate penalty -- not in the paper
 lr: 0.05              # step size of the first-order solvers
 starts: 1             # warm starts per step, cheapest kept: 1 shifted solution | 3 also turned right and left
 turn: 0.5             # the extra starts' turn, in scaled torque (tau/tau_max)
-encounter_dist: .inf  # starts 3: solve the turned starts only where the plan passes within this of the obstacle (m)
+encounter_dist: null  # starts 3: solve the turned starts only where the plan passes within this of the obstacle (m); null: every step
 encounter_share: 0.25 # ... batched: in rounds of this share of the batch's lanes
 encounter_iters: 40   # ... their iteration cap
 chunk_steps: 50       # data-set generation: steps per atomically written chunk
