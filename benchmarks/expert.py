@@ -71,6 +71,14 @@ def parse_setting(text: str, mp: mpc.MPCParams) -> tuple[str, mpc.MPCParams]:
     return name, out
 
 
+OCP_FIELDS = ("horizon", "delta", "r_u", "r_du", "tau_max", "dt")  # what the references' OCP depends on
+
+
+def reference_key(mp: mpc.MPCParams, robot: DDMRParams, cp: CostParams, spm: sim.SimParams) -> str:
+    """The cache key of a reference closed loop: the OCP (not our solver's settings), the plant, the run."""
+    return repr(({f: getattr(mp, f) for f in OCP_FIELDS}, robot, cp, spm))
+
+
 def _row(envs: scenarios.Envs, i: int) -> scenarios.Envs:
     return jax.tree.map(lambda a: a[i], envs)
 
@@ -132,7 +140,7 @@ def main(argv: list[str] | None = None) -> None:
     spm = sim.SimParams(dt=sp.dt, n_steps=T, preview=base.horizon, tau_max=base.tau_max)
     sets = environment_sets(sp, robot)
     names = {"encounter": scenarios.env_names(sp), "other": scenarios.env_names(sp)}
-    ocp_key = repr((base._replace(iters=0, solver="", tol=0.0, starts=1, turn=0.0), robot, cp, spm))
+    ocp_key = reference_key(base, robot, cp, spm)
     R = sp.collision_radius
 
     ref, slsqp, ours = {}, {}, {name: {} for name, _ in settings}

@@ -53,7 +53,7 @@ def ipopt_cost(env_id: int) -> dict[str, float]:
     mp = mpc.MPCParams(dt=sp.dt)
     spm = sim.SimParams(dt=sp.dt, n_steps=sp.n_steps, preview=mp.horizon, tau_max=mp.tau_max)
     envs = scenarios.take(scenarios.make_envs(sp, robot), np.array([env_id]))
-    key = f"{(mp._replace(iters=0, solver='', tol=0.0), robot, cp, spm)!r}|default env {env_id}"
+    key = f"{expert.reference_key(mp, robot, cp, spm)}|default env {env_id}"
     solver = ipopt.IpoptMPC(mp, robot, cp, tol=expert.IPOPT_TOLS[0])
     out = expert.cached(
         f"ipopt-env{env_id}",
