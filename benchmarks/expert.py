@@ -42,7 +42,7 @@ from gpcjax.runio import write_json, write_text
 
 OUT = Path(__file__).resolve().parent / "results"
 CACHE = Path(__file__).resolve().parents[1] / "runs" / "cache" / "expert"
-DEFAULT_SETTINGS = ["i8:iters=8", "i20:iters=20", "i8s3:iters=8,starts=3", "i20s3:iters=20,starts=3"]
+DEFAULT_SETTINGS = ["one:starts=1", "default:", "every:encounter_dist=null,encounter_iters=40"]
 IPOPT_TOLS = (1e-8, 1e-6, 1e-4)
 SLSQP_FTOLS = (1e-12, 1e-9, 1e-6)
 
@@ -65,7 +65,8 @@ def parse_setting(text: str, mp: mpc.MPCParams) -> tuple[str, mpc.MPCParams]:
         key, _, val = item.partition("=")
         if key not in mpc.MPCParams._fields:
             raise SystemExit(f"--settings {text!r}: {key!r} is not an MPCParams field")
-        fields[key] = type(mpc.MPCParams._field_defaults[key])(val)
+        default = mpc.MPCParams._field_defaults[key]
+        fields[key] = None if val == "null" else type(default)(val)
     out = mp._replace(**fields)
     mpc.validate(out)
     return name, out
@@ -77,6 +78,15 @@ OCP_FIELDS = ("horizon", "delta", "r_u", "r_du", "tau_max", "dt")  # what the re
 def reference_key(mp: mpc.MPCParams, robot: DDMRParams, cp: CostParams, spm: sim.SimParams) -> str:
     """The cache key of a reference closed loop: the OCP (not our solver's settings), the plant, the run."""
     return repr(({f: getattr(mp, f) for f in OCP_FIELDS}, robot, cp, spm))
+
+
+def describe(mp: mpc.MPCParams) -> str:
+    """An MPC setting in words: iterations, starts and where the turned starts are solved."""
+    text = f"iters {mp.iters}, starts {mp.starts}"
+    if mp.starts > 1:
+        where = "every step" if mp.encounter_dist is None else f"within {mp.encounter_dist} m"
+        text += f", turned {where} at {mp.encounter_iters if mp.encounter_dist is not None else mp.iters} iters"
+    return text
 
 
 def _row(envs: scenarios.Envs, i: int) -> scenarios.Envs:
@@ -242,7 +252,7 @@ def report(args, settings, sets, names, ref, slsqp, ours, speed, T) -> None:
                 "closest": float(res[s]["min_dist"].min()),
             }
         iters = np.mean([res[s]["iters_mean"] for s in sets]) if mp is not None else float("nan")
-        label = name if mp is None else f"ours {name} (iters {mp.iters}, starts {mp.starts}, tol {mp.tol:g})"
+        label = name if mp is None else f"ours {name} ({describe(mp)})"
         lines.append(f"| {label} | " + " | ".join(cells) + f" | {iters:.2f} |")
         rows_json[name] = js
     lines += [

@@ -25,6 +25,11 @@ Solvers (``MPCParams.solver``), all of one signature ``solve(f, z0, mp) -> (z, S
 * ``"adam"``: optax Adam with ``optax.projections.projection_box`` in a fixed-length scan.
 
 ``jaxopt`` is no longer developed upstream; it is used only here, behind this interface.
+
+Warm starts (:func:`solve_multistart`): the paper's solver starts from the shifted last solution and
+keeps the side of the obstacle that start is on. By default the plan turned right and left is solved
+too, where the obstacle is in reach of the plan (``MPCParams.encounter_dist``), and the cheapest
+solution kept; under ``vmap`` only the environments that need the extra solves pay for them.
 """
 
 from __future__ import annotations
@@ -78,12 +83,14 @@ class MPCParams(NamedTuple):
         dt: control period (s); the prediction model's step.
         lr: step size of the first-order solvers (``pgd`` initial step, ``adam``).
         starts: warm starts solved per control step, the cheapest solution kept: 1 = the shifted
-            last solution; 3 = also that start turned right and left (:func:`warm_starts`).
+            last solution (the paper's warm start); 3 (default) = also that start turned right and
+            left (:func:`warm_starts`), so that the MPC can switch to the other side of the obstacle.
         turn: the turn added to the shifted solution by the extra starts, in scaled torque
             (equal torques on both wheels turn the robot on the spot).
         encounter_dist: with ``starts=3``, the extra starts are solved only at steps where the
             shifted start's solution plans to pass within this distance (m) of the predicted
-            obstacle (:func:`plan_clearance`); ``None``: at every step.
+            obstacle (:func:`plan_clearance`); ``None``: at every step. Default 0.75 m =
+            ``r_th + 5/k`` of the default cost, beyond which ``J_c`` is under 1 % of ``q_c``.
         encounter_share: with ``encounter_dist`` set, under ``vmap``, the extra starts of the
             environments that need them are solved in rounds of this share of the batch's lanes
             (:func:`_encounter_starts`).
@@ -100,11 +107,11 @@ class MPCParams(NamedTuple):
     tau_max: float = 0.2
     dt: float = 0.1
     lr: float = 0.05
-    starts: int = 1
+    starts: int = 3
     turn: float = 0.5
-    encounter_dist: float | None = None
+    encounter_dist: float | None = 0.75
     encounter_share: float = 0.25
-    encounter_iters: int = 40
+    encounter_iters: int = 10
 
 
 class OCPData(NamedTuple):

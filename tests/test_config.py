@@ -211,8 +211,10 @@ def test_ablation_collect_refuses_with_runs_missing(tmp_path, monkeypatch, capsy
 
 def test_experiment_full_is_the_default_before_its_time_bound():
     """``experiment=full``: the default run as it was before the 600 s bound (4 DAgger rounds of 50 steps,
-    a first fit of 150 steps, timing over 10 environments); the default itself is the adopted faster one."""
-    old = ("gpc.dagger_rounds=4", "gpc.dagger_steps=50", "gp.steps=150", "gpc.timing_envs=10")
+    a first fit of 150 steps, timing over 10 environments, one start); the default itself is the adopted faster
+    training with the multi-start expert near the obstacle."""
+    old = ("gpc.dagger_rounds=4", "gpc.dagger_steps=50", "gp.steps=150", "gpc.timing_envs=10", "mpc.starts=1")
     assert parse(composed("experiment=full")) == parse(composed(*old))
     rp = parse(composed())
     assert (rp.gpc.dagger_rounds, rp.gpc.dagger_steps, rp.gp.steps, rp.gpc.timing_envs) == (2, 25, 100, 4)
+    assert (rp.mpc.starts, rp.mpc.encounter_dist, rp.mpc.encounter_iters) == (3, 0.75, 10)

@@ -14,7 +14,7 @@ ca = pytest.importorskip("casadi")
 from gpcjax import ipopt  # noqa: E402
 
 ROBOT, COST = D.DDMRParams(), CostParams()
-MP = mpc.MPCParams()
+MP = mpc.MPCParams(starts=1, encounter_dist=None)  # one start; ``MP._replace(starts=3)``: all three at every step
 
 
 def random_instance(rng, envs, mp=MP):
@@ -162,7 +162,7 @@ def test_encounter_starts_batched_equal_each_environment_alone(paper_envs):
     ``cond`` gives it, whichever lanes share its round: near lanes the cheapest of the three starts,
     the others the shifted start's solve."""
     data, U0 = encounter_case(paper_envs[1])
-    gated = MP._replace(starts=3, encounter_dist=1.0, encounter_share=0.2)  # 2 slots a round
+    gated = MP._replace(starts=3, encounter_dist=1.0, encounter_share=0.2, encounter_iters=MP.iters)  # 2 slots a round
     batched = lambda mp: jax.jit(jax.vmap(lambda d, u: mpc.solve_starts(mp, ROBOT, COST, d, u)))  # noqa: E731
     U, info, _, extra = batched(gated)(data, U0)
     extra = np.asarray(extra)
