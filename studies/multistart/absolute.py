@@ -7,10 +7,13 @@ plant, on every environment held out by some cell of the arms. Per arm: the MPC'
 and the GPC alone (the gate's rows, pooled over the cells' held-out sets) over IPOPT's, median and p90,
 with the paired bootstrap of :mod:`gpcjax.gate` for candidate − baseline.
 
-``python studies/multistart/absolute.py BASE_SCORES CAND_SCORES [--jobs 2] [--out FILE]``: the arms'
-gate JSON (``benchmarks/gate.py`` writes them to ``runs/gate/``); the candidate's rows must hold their
-total cost (the gate keeps it since 2026-12-24), the baseline's are its ratio times its MPC's cost.
-IPOPT's closed loops are cached under ``runs/cache/expert/`` (one file per environment).
+``python studies/multistart/absolute.py BASE_SCORES CAND_SCORES [--base-overrides ...] [--cand-overrides ...]
+[--jobs 2] [--out FILE]``: the arms' gate JSON (``benchmarks/gate.py`` writes them to ``runs/gate/``); a row
+without its total cost (the gate keeps it since 2026-12-24) is its ratio times its MPC's cost. Each arm's
+MPC data set is composed from the overrides it was scored with, or from ``--*-overrides`` where the
+default has changed since (``none`` for no override). IPOPT's closed loops are cached under
+``runs/cache/expert/`` (one file per environment). The encounter rows: those of the environments of
+``benchmarks/expert.py``'s encounter set that some cell held out.
 """
 
 from __future__ import annotations
@@ -65,6 +68,17 @@ def ipopt_cost(env_id: int) -> dict[str, float]:
     return {"total_cost": float(out["total_cost"][0]), "min_dist": float(out["min_dist"][0])}
 
 
+def encounter_ids() -> np.ndarray:
+    """Environment ids of ``benchmarks/expert.py``'s encounter set (the 8 default environments whose
+    reference passes closest to the obstacle)."""
+    import expert
+
+    from gpcjax import scenarios
+    from gpcjax.dynamics import DDMRParams
+
+    return np.asarray(expert.environment_sets(scenarios.ScenarioParams(), DDMRParams())["encounter"].env_id)
+
+
 def held_out_rows(arm: dict, mpc: dict[int, float]) -> dict[str, np.ndarray]:
     """The arm's GPC-alone rows on every cell's held-out set (cells sorted): env, total cost, collision."""
     env, cost, coll = [], [], []
@@ -81,6 +95,8 @@ def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("base", type=Path)
     ap.add_argument("cand", type=Path)
+    ap.add_argument("--base-overrides", nargs="+", default=None)
+    ap.add_argument("--cand-overrides", nargs="+", default=None)
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--cache-dir", type=Path, default=ROOT / "runs" / "cache")
     ap.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "absolute.md")
@@ -94,7 +110,11 @@ def main(argv: list[str] | None = None) -> None:
 
     gpcjax.setup()
     arms = {"baseline": json.loads(args.base.read_text()), "candidate": json.loads(args.cand.read_text())}
-    mpc = {k: mpc_costs(a["overrides"], args.cache_dir.resolve()) for k, a in arms.items()}
+    given = {"baseline": args.base_overrides, "candidate": args.cand_overrides}
+    overrides = {
+        k: a["overrides"] if given[k] is None else [o for o in given[k] if o != "none"] for k, a in arms.items()
+    }
+    mpc = {k: mpc_costs(overrides[k], args.cache_dir.resolve()) for k in arms}
     rows = {k: held_out_rows(a, mpc[k]) for k, a in arms.items()}
     if not np.array_equal(rows["baseline"]["env"], rows["candidate"]["env"]):
         raise SystemExit("absolute: the arms were not scored on the same held-out environments")
@@ -108,8 +128,8 @@ def main(argv: list[str] | None = None) -> None:
         "# Absolute closed-loop cost against IPOPT's (the paper-class MPC)",
         "",
         f"`python studies/multistart/absolute.py {args.base} {args.cand}`."
-        f" Baseline `{' '.join(arms['baseline']['overrides'])}`,"
-        f" candidate `{' '.join(arms['candidate']['overrides'])}`."
+        f" Baseline MPC `{' '.join(overrides['baseline']) or '(default)'}`,"
+        f" candidate MPC `{' '.join(overrides['candidate']) or '(default)'}`."
         f" {len(envs)} distinct held-out environments; {ip_rows.size} GPC-alone rows (every cell's held-out set)."
         f" IPOPT: {sum(r['min_dist'] < radius for r in ref.values())} collisions.",
         "",
@@ -128,6 +148,15 @@ def main(argv: list[str] | None = None) -> None:
                 f"| {s['candidate']:.4f} [{s['candidate_ci'][0]:.4f}, {s['candidate_ci'][1]:.4f}] "
                 f"| {s['diff']:+.4f} [{s['diff_ci'][0]:+.4f}, {s['diff_ci'][1]:+.4f}] |"
             )
+    enc = np.isin(rows["baseline"]["env"], encounter_ids())
+    b, c = (rows[k]["total_cost"][enc] / ip_rows[enc] for k in ("baseline", "candidate"))
+    s = gate.paired_bootstrap(b, c, 0.5, rule)
+    lines.append(
+        f"| GPC alone / IPOPT, the {int(enc.sum())} encounter-set rows: median | {s['baseline']:.4f} "
+        f"[{s['baseline_ci'][0]:.4f}, {s['baseline_ci'][1]:.4f}] | {s['candidate']:.4f} "
+        f"[{s['candidate_ci'][0]:.4f}, {s['candidate_ci'][1]:.4f}] "
+        f"| {s['diff']:+.4f} [{s['diff_ci'][0]:+.4f}, {s['diff_ci'][1]:+.4f}] |"
+    )
     lines.append(
         f"| GPC alone: collisions | {int(rows['baseline']['collision'].sum())} | "
         f"{int(rows['candidate']['collision'].sum())} | |"
