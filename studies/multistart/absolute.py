@@ -81,14 +81,20 @@ def encounter_ids() -> np.ndarray:
 
 def held_out_rows(arm: dict, mpc: dict[int, float]) -> dict[str, np.ndarray]:
     """The arm's GPC-alone rows on every cell's held-out set (cells sorted): env, total cost, collision."""
-    env, cost, coll = [], [], []
+    env, cost, coll, split = [], [], [], []
     for cell in sorted(arm["cells"]):
         rows = arm["cells"][cell]["gpc"]["held out"]
         total = rows.get("total_cost") or [r * mpc[e] for r, e in zip(rows["ratio"], rows["env"])]
         env += rows["env"]
         cost += total
         coll += rows["collision"]
-    return {"env": np.asarray(env), "total_cost": np.asarray(cost, float), "collision": np.asarray(coll)}
+        split += [cell.split("/")[1]] * len(rows["env"])
+    return {
+        "env": np.asarray(env),
+        "total_cost": np.asarray(cost, float),
+        "collision": np.asarray(coll),
+        "split": np.asarray(split),
+    }
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -148,15 +154,18 @@ def main(argv: list[str] | None = None) -> None:
                 f"| {s['candidate']:.4f} [{s['candidate_ci'][0]:.4f}, {s['candidate_ci'][1]:.4f}] "
                 f"| {s['diff']:+.4f} [{s['diff_ci'][0]:+.4f}, {s['diff_ci'][1]:+.4f}] |"
             )
-    enc = np.isin(rows["baseline"]["env"], encounter_ids())
-    b, c = (rows[k]["total_cost"][enc] / ip_rows[enc] for k in ("baseline", "candidate"))
-    s = gate.paired_bootstrap(b, c, 0.5, rule)
-    lines.append(
-        f"| GPC alone / IPOPT, the {int(enc.sum())} encounter-set rows: median | {s['baseline']:.4f} "
-        f"[{s['baseline_ci'][0]:.4f}, {s['baseline_ci'][1]:.4f}] | {s['candidate']:.4f} "
-        f"[{s['candidate_ci'][0]:.4f}, {s['candidate_ci'][1]:.4f}] "
-        f"| {s['diff']:+.4f} [{s['diff_ci'][0]:+.4f}, {s['diff_ci'][1]:+.4f}] |"
-    )
+    subsets = {f"the {split} split's rows": rows["baseline"]["split"] == split for split in ("env", "trajectory")}
+    subsets["the encounter-set rows"] = np.isin(rows["baseline"]["env"], encounter_ids())
+    for label, pick in subsets.items():
+        b, c = (rows[k]["total_cost"][pick] / ip_rows[pick] for k in ("baseline", "candidate"))
+        s = gate.paired_bootstrap(b, c, 0.5, rule)
+        coll = "/".join(str(int(rows[k]["collision"][pick].sum())) for k in ("baseline", "candidate"))
+        lines.append(
+            f"| GPC alone / IPOPT, {label} ({int(pick.sum())}; collisions {coll}): median | {s['baseline']:.4f} "
+            f"[{s['baseline_ci'][0]:.4f}, {s['baseline_ci'][1]:.4f}] | {s['candidate']:.4f} "
+            f"[{s['candidate_ci'][0]:.4f}, {s['candidate_ci'][1]:.4f}] "
+            f"| {s['diff']:+.4f} [{s['diff_ci'][0]:+.4f}, {s['diff_ci'][1]:+.4f}] |"
+        )
     lines.append(
         f"| GPC alone: collisions | {int(rows['baseline']['collision'].sum())} | "
         f"{int(rows['candidate']['collision'].sum())} | |"
