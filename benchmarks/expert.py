@@ -42,7 +42,7 @@ from gpcjax.runio import write_json, write_text
 
 OUT = Path(__file__).resolve().parent / "results"
 CACHE = Path(__file__).resolve().parents[1] / "runs" / "cache" / "expert"
-DEFAULT_SETTINGS = ["one:starts=1", "default:", "every:encounter_dist=null,encounter_iters=40"]
+DEFAULT_SETTINGS = ["one:starts=1", "default:", "every:encounter_dist=null"]
 IPOPT_TOLS = (1e-8, 1e-6, 1e-4)
 SLSQP_FTOLS = (1e-12, 1e-9, 1e-6)
 
