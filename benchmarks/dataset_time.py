@@ -1,7 +1,7 @@
 """Wall time of the default MPC data set (90 environments x 400 steps) from an empty cache.
 
 Usage: ``GPCJAX_CPU_DEVICES=2 python benchmarks/dataset_time.py 20 [key=value ...]`` (the horizon, then
-``MPCParams`` fields, e.g. ``iters=20 starts=3``). Prints one JSON line:
+``MPCParams`` fields, e.g. ``starts=1`` or ``encounter_dist=null``; ``null`` is ``None``). Prints one JSON line:
 horizon, devices, wall / compute / compile seconds (the last two from the data set's manifest) and the MPC's own
 quality (collisions, mean tracking RMSE, mean total cost, minimum obstacle distance), which must not depend on
 the number of devices. The one- against two-device timings (2026-12-14) were measured with this script, one
@@ -25,7 +25,6 @@ from gpcjax.cost import CostParams
 
 
 def main(argv: list[str] | None = None) -> None:
-    gpcjax.setup()  # the CLI's process settings: devices per core, BLAS threads, inline dispatch
     argv = sys.argv[1:] if argv is None else argv
     if argv[:1] in (["-h"], ["--help"]):
         print(__doc__)
@@ -33,10 +32,8 @@ def main(argv: list[str] | None = None) -> None:
     gpcjax.setup()  # the CLI's process settings: devices per core (GPCJAX_CPU_DEVICES), BLAS threads, dispatch
     H = int(argv[0]) if argv else 10
     overrides = dict(a.split("=", 1) for a in argv[1:])
-    fields = {k: type(mpc.MPCParams._field_defaults[k])(v) for k, v in overrides.items()}
-    spec = DS.DatasetSpec(
-        robot=D.DDMRParams(), scenario=S.ScenarioParams(), cost=CostParams(), mpc=mpc.MPCParams(horizon=H, **fields)
-    )
+    mp = mpc.replace_from_text(mpc.MPCParams(horizon=H), overrides)
+    spec = DS.DatasetSpec(robot=D.DDMRParams(), scenario=S.ScenarioParams(), cost=CostParams(), mpc=mp)
     root = tempfile.mkdtemp(prefix="gpcjax-dstime-")
     try:
         t0 = time.perf_counter()

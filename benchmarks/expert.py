@@ -1,7 +1,8 @@
 """Is our MPC a converged expert? Its closed loop against IPOPT's and SLSQP's on the same OCP.
 
 Every solver solves the OCP of ``eq:opt`` (same horizon, weights, bounds and warm start: the
-shifted last solution) at every step of the same environments and drives the project's plant:
+shifted last solution; ours also solves that start turned right and left near the obstacle by
+default) at every step of the same environments and drives the project's plant:
 
 * IPOPT on the OCP written independently in CasADi (:mod:`gpcjax.ipopt`, exact Hessians,
   ``tol`` 1e-8): the reference;
@@ -60,15 +61,10 @@ def environment_sets(sp: scenarios.ScenarioParams, robot: DDMRParams, k: int = 8
 def parse_setting(text: str, mp: mpc.MPCParams) -> tuple[str, mpc.MPCParams]:
     """``NAME:key=v,key=v`` → (NAME, ``mp`` with those MPCParams fields replaced)."""
     name, _, kv = text.partition(":")
-    fields = {}
-    for item in filter(None, kv.split(",")):
-        key, _, val = item.partition("=")
-        if key not in mpc.MPCParams._fields:
-            raise SystemExit(f"--settings {text!r}: {key!r} is not an MPCParams field")
-        default = mpc.MPCParams._field_defaults[key]
-        fields[key] = None if val == "null" else type(default)(val)
-    out = mp._replace(**fields)
-    mpc.validate(out)
+    try:
+        out = mpc.replace_from_text(mp, dict(item.partition("=")[::2] for item in filter(None, kv.split(","))))
+    except ValueError as e:
+        raise SystemExit(f"--settings {text!r}: {e}") from None
     return name, out
 
 

@@ -90,7 +90,8 @@ class MPCParams(NamedTuple):
         encounter_dist: with ``starts=3``, the extra starts are solved only at steps where the
             shifted start's solution plans to pass within this distance (m) of the predicted
             obstacle (:func:`plan_clearance`); ``None``: at every step. Default 0.75 m =
-            ``r_th + 5/k`` of the default cost, beyond which ``J_c`` is under 1 % of ``q_c``.
+            ``r_th + 5/k`` of the default cost (k = 20), beyond which ``J_c`` is under 1 % of
+            ``q_c``; it does not follow ``cost.k`` (``cost=soft``, k = 6, would ask ~1.33 m).
         encounter_share: with ``encounter_dist`` set, under ``vmap``, the extra starts of the
             environments that need them are solved in rounds of this share of the batch's lanes
             (:func:`_encounter_starts`).
@@ -188,6 +189,20 @@ def validate(mp: MPCParams) -> None:
     for name in ("tol", "delta", "r_u", "r_du", "lr", "turn"):
         if not getattr(mp, name) >= 0:
             raise ValueError(f"mpc.{name}: must be >= 0, got {getattr(mp, name)}")
+
+
+def replace_from_text(mp: MPCParams, fields: dict[str, str]) -> MPCParams:
+    """``mp`` with fields given as text (a benchmark's ``key=value`` arguments): each cast to its
+    default's type, ``null`` for ``None``; an unknown key or a bad value raises ``ValueError``."""
+    out = {}
+    for key, text in fields.items():
+        if key not in MPCParams._fields:
+            raise ValueError(f"{key!r} is not an MPCParams field ({', '.join(MPCParams._fields)})")
+        default = MPCParams._field_defaults[key]
+        out[key] = None if text == "null" else type(default if default is not None else 0.0)(text)
+    new = mp._replace(**out)
+    validate(new)
+    return new
 
 
 def check_data(data: OCPData, horizon: int) -> None:

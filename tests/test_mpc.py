@@ -127,3 +127,15 @@ def test_nan_in_state_or_reference_rejected(paper_envs):
     d = jax.tree.map(lambda a: a[0], encounter_instances(envs, 1))
     with pytest.raises(ValueError, match="x0 contains NaN"):
         mpc.check_data(d._replace(x0=d.x0.at[2].set(jnp.nan)), MP.horizon)
+
+
+def test_settings_from_text_cast_to_each_fields_type():
+    """A benchmark's ``key=value`` arguments: each value cast to its field's type, ``null`` → None; an
+    unknown key or a bad value is named."""
+    mp = mpc.replace_from_text(MP, {"iters": "8", "encounter_dist": "null", "turn": "0.3", "solver": "newton"})
+    assert (mp.iters, mp.encounter_dist, mp.turn, mp.solver) == (8, None, 0.3, "newton")
+    assert mpc.replace_from_text(mp, {"encounter_dist": "1.5"}).encounter_dist == 1.5
+    with pytest.raises(ValueError, match="'foo' is not an MPCParams field"):
+        mpc.replace_from_text(MP, {"foo": "1"})
+    with pytest.raises(ValueError, match="mpc.starts"):
+        mpc.replace_from_text(MP, {"starts": "2"})

@@ -133,7 +133,9 @@ def main(argv: list[str] | None = None) -> None:
     lines = [
         "# Absolute closed-loop cost against IPOPT's (the paper-class MPC)",
         "",
-        f"`python studies/multistart/absolute.py {args.base} {args.cand}`."
+        f"`python studies/multistart/absolute.py {args.base} {args.cand}"
+        + "".join(f" --{k[:4]}-overrides {' '.join(v)}" for k, v in given.items() if v is not None)
+        + "`."
         f" Baseline MPC `{' '.join(overrides['baseline']) or '(default)'}`,"
         f" candidate MPC `{' '.join(overrides['candidate']) or '(default)'}`."
         f" {len(envs)} distinct held-out environments; {ip_rows.size} GPC-alone rows (every cell's held-out set)."

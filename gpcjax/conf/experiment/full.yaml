@@ -1,8 +1,8 @@
 # @package _global_
 # The default run as it was before 2026-12-24 (`experiment=full`): 4 DAgger rounds of 50 ML-II steps, a first fit
 # of 150 steps, the timing section over 10 held-out environments, the single-start expert. 765 s on a 2-core AMD
-# EPYC against 481 s for the faster training (studies/speed/result.md); the multi-start expert since
-# (studies/multistart/).
+# EPYC against 481 s for the faster training timed the same hour (studies/speed/result.md). The default
+# has also used the multi-start expert since (studies/multistart/); this configuration keeps one start.
 experiment:
   name: pipeline
 mpc:
