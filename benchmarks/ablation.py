@@ -15,7 +15,7 @@ Each row is the default pipeline (``python -m gpcjax``) with some overrides, one
 reads the runs' ``metrics.json`` only, never a committed table, and writes
 ``benchmarks/results/ablation.json`` (every number) and ``ablation.md``; ``--readme`` fills the
 README's headline from that JSON, so every number there comes from a run's metrics. One default run
-takes 15–20 min on a 2-core CPU, the paper's row about half of that.
+takes 7 min on a 2-core AMD EPYC (422 s from empty caches, 2026-12-24).
 """
 
 from __future__ import annotations
