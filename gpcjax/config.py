@@ -35,6 +35,10 @@ def nonnegative(v: Any) -> str | None:
     return None if v >= 0 else "must be >= 0"
 
 
+def at_least_one(v: Any) -> str | None:
+    return None if v >= 1 else "must be >= 1"
+
+
 def one_of(*allowed: Any) -> Check:
     return lambda v: None if v in allowed else f"must be one of {list(allowed)}"
 
@@ -182,9 +186,9 @@ def parse_cost(section: Mapping[str, Any] | None) -> CostParams:
 
 
 MPC_CHECKS: dict[str, Check] = {
-    "horizon": lambda v: None if v >= 1 else "must be >= 1",
+    "horizon": at_least_one,
     "solver": one_of(*mpc.SOLVERS),
-    "iters": lambda v: None if v >= 1 else "must be >= 1",
+    "iters": at_least_one,
     "tol": nonnegative,
     "delta": nonnegative,
     "r_u": nonnegative,
@@ -193,7 +197,7 @@ MPC_CHECKS: dict[str, Check] = {
     "starts": one_of(1, 3),
     "turn": nonnegative,
     "encounter_dist": lambda v: None if v is None or v >= 0 else "must be >= 0 or null",
-    "encounter_iters": lambda v: None if v >= 1 else "must be >= 1",
+    "encounter_iters": at_least_one,
     "encounter_share": lambda v: None if 0 < v <= 1 else "must be in (0, 1]",
 }
 
