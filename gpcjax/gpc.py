@@ -184,13 +184,18 @@ class ShadowParams(NamedTuple):
     mpc: tuple
 
 
+def follow(mp: mpc.MPCParams, state: mpc.MPCState, tau_g: Array) -> mpc.MPCState:
+    """The MPC's state after a step the GPC drove with ``tau_g`` (2,): its warm start follows the
+    applied input, not its own solution."""
+    return state._replace(U=mpc.shift(state.U).at[0].set(tau_g / mp.tau_max), u_prev=tau_g / mp.tau_max)
+
+
 def _both(p, mpc_pol: Policy, mp: mpc.MPCParams, state, obs, with_variance: bool = True):
     """The GPC's and the MPC's decisions at ``obs``, and the MPC state after each: while the GPC
-    drives, the MPC's warm start follows the applied input."""
+    drives, the MPC's warm start follows the applied input (:func:`follow`)."""
     tau_g, var = _decide(p.gp, obs, with_variance)
     tau_m, state_m, _ = mpc_pol.apply(p.mpc, state, obs)
-    state_g = state._replace(U=mpc.shift(state.U).at[0].set(tau_g / mp.tau_max), u_prev=tau_g / mp.tau_max)
-    return tau_g, var, tau_m, state_g, state_m
+    return tau_g, var, tau_m, follow(mp, state, tau_g), state_m
 
 
 @cache
@@ -304,3 +309,24 @@ def shadow_policy(mp: mpc.MPCParams) -> Policy:
         return tau_g, state_g, {"tau_mpc": tau_m}
 
     return Policy(init=init, apply=apply)
+
+
+def shadow_states(mp: mpc.MPCParams, mpc_params: tuple, obs0: Observation, tau_g: Array) -> mpc.MPCState:
+    """The MPC's state before each step (leading axis T) of :func:`shadow_policy` along one
+    closed loop the GPC drove with the decisions ``tau_g`` (T, 2), from its first observation
+    ``obs0``: the shadow's MPC never warm-starts from its own solutions (:func:`follow`), so the
+    state at step t depends on the GPC's decisions before t only."""
+    mpc_pol = mpc.mpc_policy(mp)
+
+    def body(state, g):
+        return follow(mp, state, g), state
+
+    return jax.lax.scan(body, mpc_pol.init(mpc_params, obs0), tau_g)[1]
+
+
+def shadow_labels(mp: mpc.MPCParams, mpc_params: tuple, obs: Observation, states: mpc.MPCState) -> Array:
+    """The labels (K, 2) :func:`shadow_policy`'s MPC gives at K visited states at once: ``obs`` and
+    ``states`` (:func:`shadow_states`) batched over the instances, each solved as the shadow solves
+    it (``mpc_policy.apply`` from that state), in one ``vmap``: no time scan."""
+    mpc_pol = mpc.mpc_policy(mp)
+    return jax.vmap(lambda o, s: mpc_pol.apply(mpc_params, s, o)[0])(obs, states)

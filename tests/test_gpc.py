@@ -110,6 +110,28 @@ def test_shadow_policy_drives_like_the_gpc_and_labels_with_the_mpc(setup):
     assert np.abs(np.asarray(rec_s.info["tau_mpc"]) - np.asarray(rec_s.tau)).max() > 1e-6
 
 
+@pytest.mark.parametrize("mp", [MP, mpc.MPCParams(iters=4, starts=3, encounter_dist=0.75)], ids=["one", "multistart"])
+@pytest.mark.parametrize("block", [1, 5])
+def test_batched_labels_equal_the_shadows_labels_along_the_same_loop(setup, mp, block):
+    # DAgger's labels solved as one batch over every visited state (training.shadow_labels) against the
+    # shadow's time scan: its MPC state follows the GPC's decisions only, so the instances are the same
+    from types import SimpleNamespace
+
+    from gpcjax.experiments.training import shadow_labels
+
+    envs, robot, cp, spm, _, model = setup
+    shadow = gpc.ShadowParams(gp=ctrl(model), mpc=(robot, cp))
+    rec_s = sim.rollout(gpc.shadow_policy(mp), shadow, envs, robot, cp, spm)
+    rec_g = sim.rollout(gpc.gpc_policy(False), ctrl(model), envs, robot, cp, spm)
+    np.testing.assert_array_equal(rec_g.x, rec_s.x)
+    rp = SimpleNamespace(mpc=mp, robot=robot, cost=cp)
+    lab = shadow_labels(rp, rec_g, block)
+    want = np.asarray(rec_s.info["tau_mpc"])
+    assert lab.shape == want.shape
+    np.testing.assert_allclose(lab, want, rtol=0, atol=1e-10)
+    assert np.abs(lab - np.asarray(rec_g.tau)).max() > 1e-6  # labels, not the GPC's own torques
+
+
 def test_dagger_keeps_each_rollout_up_to_its_first_collision():
     from gpcjax.experiments.training import keep_until_collision
 

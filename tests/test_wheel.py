@@ -16,7 +16,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 
-pytestmark = pytest.mark.slow
+# installing the wheel into a fresh venv fetches its dependencies from the package index
+pytestmark = [pytest.mark.slow, pytest.mark.network]
 
 
 def sh(*cmd, cwd=None, timeout=900, env=None):

@@ -55,19 +55,19 @@ def timing_runs(
     spm = sim_params(rp, feat)
     ctrl = make_controller(rp, model, feat, gp_params)
     mpol = mpc.mpc_policy(rp.mpc)
-    t_m = [time_policy(mpol, (rp.robot, rp.cost), e, rp.robot, spm, n)[0] for e in envs]
+    t_m = time_policy(mpol, (rp.robot, rp.cost), envs, rp.robot, spm, n)[0]
     # the GPC as deployed: one compiled decision per step, the controller's arrays baked in
     dec_g = controller.compile_decide(ctrl, False, spm.preview + 1)
     dec_v = controller.compile_decide(ctrl, True, spm.preview + 1)
-    t_g = [time_decider(dec_g, e, rp.robot, spm, n)[0] for e in envs]
-    t_v = [time_decider(dec_v, e, rp.robot, spm, n)[0] for e in envs]
-    out = {"mpc": np.concatenate(t_m), "gpc": np.concatenate(t_g), "gpc_var": np.concatenate(t_v)}
+    t_g = time_decider(dec_g, envs, rp.robot, spm, n)[0]
+    t_v = time_decider(dec_v, envs, rp.robot, spm, n)[0]
+    out = {"mpc": t_m, "gpc": t_g, "gpc_var": t_v}
     if sup_params is not None and gp_params is not None and gp_params.lookahead > 0:
         pol = gpc.lookahead_check_policy(rp.mpc, gp_params.lookahead, gp_params.lookahead_cost)
-        out["lookahead"] = np.concatenate([time_policy(pol, sup_params, e, rp.robot, spm, n)[0] for e in envs])
+        out["lookahead"] = time_policy(pol, sup_params, envs, rp.robot, spm, n)[0]
     if gp_params is not None and gp_params.barrier:
         dec_b = filtered_decide(rp, ctrl, gp_params, spm.preview + 1)
-        out["barrier"] = np.concatenate([time_decider(dec_b, e, rp.robot, spm, n)[0] for e in envs])
+        out["barrier"] = time_decider(dec_b, envs, rp.robot, spm, n)[0]
     return out
 
 

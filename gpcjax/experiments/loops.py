@@ -95,7 +95,14 @@ def closed_loops(
     if not supervised:
         return {"rec_gpc": rec_g, "gpc": {k: np.asarray(v) for k, v in sim.summarize(rec_g, r).items()}}
     sup_p = supervisor_params(rp, ctrl, train_costs, gp_params)
-    rec_s = sim.rollout(gpc.supervisor_policy(rp.mpc), sup_p, envs, rp.robot, rp.cost, spm)
+    look = lookahead and gp_params.lookahead > 0
+    if look and gp_params.lookahead_cost == "distance":
+        # the paper's rule is the look-ahead on distance that asks for no clearance (d_ahead = -inf):
+        # one compiled program (an MPC inside) serves both supervisors
+        pol_l = gpc.lookahead_supervisor_policy(rp.mpc, gp_params.lookahead, gp_params.lookahead_cost)
+        rec_s = sim.rollout(pol_l, sup_p._replace(d_ahead=jnp.asarray(-np.inf)), envs, rp.robot, rp.cost, spm)
+    else:
+        rec_s = sim.rollout(gpc.supervisor_policy(rp.mpc), sup_p, envs, rp.robot, rp.cost, spm)
     out = {
         "rec_gpc": rec_g,
         "rec_sup": rec_s,
@@ -104,7 +111,7 @@ def closed_loops(
         "share": np.asarray(rec_s.info["use_gpc"]).mean(axis=1),
         "sup_params": sup_p,
     }
-    if lookahead and gp_params.lookahead > 0:
+    if look:
         pol = gpc.lookahead_supervisor_policy(rp.mpc, gp_params.lookahead, gp_params.lookahead_cost)
         rec_l = sim.rollout(pol, sup_p, envs, rp.robot, rp.cost, spm)
         out["look"] = {k: np.asarray(v) for k, v in sim.summarize(rec_l, r).items()}

@@ -9,7 +9,7 @@ measured apart. The paper's Tables I–II report the same quantity summed per sc
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from functools import partial
 from typing import Any
 
@@ -20,61 +20,92 @@ import numpy as np
 from gpcjax import dynamics, mpc, scenarios, sim
 
 
-def time_policy(
-    policy: sim.Policy, params: Any, env: scenarios.Envs, robot: dynamics.DDMRParams, sp: sim.SimParams, n: int
-) -> tuple[np.ndarray, float]:
-    """Decision wall times (ms, (n,)) of a JAX ``policy`` over the first ``n`` steps of ONE
-    environment (an unbatched ``Envs`` row), and the compile time (s) of its first call.
+def _rows(envs: scenarios.Envs | Sequence[scenarios.Envs]) -> list[scenarios.Envs]:
+    return [envs] if isinstance(envs, scenarios.Envs) else list(envs)
 
-    The decision is compiled for this ``params`` (its arrays constants of the program, as
-    :func:`gpcjax.controller.compile_decide` compiles the GPC's): a call passes the policy's
-    state and the observation only, so the MPC and the GPC are timed the same way."""
-    decide = jax.jit(lambda s, o: policy.apply(params, s, o)[:2])
-    observe = jax.jit(lambda x, t: sim.observe(env, x, t, sp.preview))
+
+def _plant(robot: dynamics.DDMRParams, sp: sim.SimParams) -> tuple[Callable, Callable]:
+    """``observe(env, x, t)`` and ``advance(x, tau)``, jitted once for every environment (the
+    environment is an argument, not a constant of the program)."""
+    observe = jax.jit(lambda env, x, t: sim.observe(env, x, t, sp.preview))
     advance = jax.jit(lambda x, tau: sim.advance(robot, sp, x, tau)[0])
-    carry = sim.init_one(policy, params, env, sp)
-    x, state = carry.x, carry.policy_state
-    obs = observe(x, 0)
-    t0 = time.perf_counter()
-    jax.block_until_ready(decide(state, obs))
-    compile_s = time.perf_counter() - t0
-    out = np.empty(n)
-    for t in range(n):
-        obs = jax.block_until_ready(observe(x, t))
-        t1 = time.perf_counter()
-        tau, state = jax.block_until_ready(decide(state, obs))
-        out[t] = 1000 * (time.perf_counter() - t1)
-        x = advance(x, tau)
-    return out, compile_s
+    return observe, advance
+
+
+def time_policy(
+    policy: sim.Policy,
+    params: Any,
+    envs: scenarios.Envs | Sequence[scenarios.Envs],
+    robot: dynamics.DDMRParams,
+    sp: sim.SimParams,
+    n: int,
+) -> tuple[np.ndarray, float]:
+    """Decision wall times (ms, (k n,)) of a JAX ``policy`` over the first ``n`` steps of each of
+    ``envs`` (ONE unbatched ``Envs`` row, or a sequence of k of them, timed one after another), and
+    the compile time (s) of its first call.
+
+    The decision is compiled once for this ``params`` (its arrays constants of the program, as
+    :func:`gpcjax.controller.compile_decide` compiles the GPC's) and serves every environment: a
+    call passes the policy's state and the observation only, so the MPC and the GPC are timed the
+    same way."""
+    decide = jax.jit(lambda s, o: policy.apply(params, s, o)[:2])
+    observe, advance = _plant(robot, sp)
+    out, compile_s = [], None
+    for env in _rows(envs):
+        carry = sim.init_one(policy, params, env, sp)
+        x, state = carry.x, carry.policy_state
+        obs = observe(env, x, 0)
+        if compile_s is None:
+            t0 = time.perf_counter()
+            jax.block_until_ready(decide(state, obs))
+            compile_s = time.perf_counter() - t0
+        ms = np.empty(n)
+        for t in range(n):
+            obs = jax.block_until_ready(observe(env, x, t))
+            t1 = time.perf_counter()
+            tau, state = jax.block_until_ready(decide(state, obs))
+            ms[t] = 1000 * (time.perf_counter() - t1)
+            x = advance(x, tau)
+        out.append(ms)
+    return np.concatenate(out), compile_s
 
 
 def time_decider(
-    decide, env: scenarios.Envs, robot: dynamics.DDMRParams, sp: sim.SimParams, n: int, as_numpy: bool = False
+    decide,
+    envs: scenarios.Envs | Sequence[scenarios.Envs],
+    robot: dynamics.DDMRParams,
+    sp: sim.SimParams,
+    n: int,
+    as_numpy: bool = False,
 ) -> tuple[np.ndarray, float]:
-    """Decision wall times (ms, (n,)) of a compiled GPC decision ``decide(x, ref_rows, obstacle)
+    """Decision wall times (ms, (k n,)) of a compiled GPC decision ``decide(x, ref_rows, obstacle)
     -> (tau, var)`` (:func:`gpcjax.controller.compile_decide`) along its own closed loop over the
-    first ``n`` steps of ONE environment, and its first call's seconds (it is compiled already).
-    ``as_numpy``: the observation arrives as numpy arrays (:class:`gpcjax.runtime.NumpyController`)."""
-    observe = jax.jit(lambda x, t: sim.observe(env, x, t, sp.preview))
-    advance = jax.jit(lambda x, tau: sim.advance(robot, sp, x, tau)[0])
+    first ``n`` steps of each of ``envs`` (ONE unbatched ``Envs`` row or a sequence of them), and
+    its first call's seconds (it is compiled already). ``as_numpy``: the observation arrives as
+    numpy arrays (:class:`gpcjax.runtime.NumpyController`)."""
+    observe, advance = _plant(robot, sp)
 
     def arrays(obs):
         a = (obs.x, obs.ref, obs.obstacle)
         return tuple(np.asarray(v) for v in a) if as_numpy else a
 
-    x = env.x0
-    obs = observe(x, 0)
-    t0 = time.perf_counter()
-    jax.block_until_ready(decide(*arrays(obs)))
-    first_s = time.perf_counter() - t0
-    out = np.empty(n)
-    for t in range(n):
-        obs = arrays(jax.block_until_ready(observe(x, t)))
-        t1 = time.perf_counter()
-        tau, _ = jax.block_until_ready(decide(*obs))
-        out[t] = 1000 * (time.perf_counter() - t1)
-        x = advance(x, tau)
-    return out, first_s
+    out, first_s = [], None
+    for env in _rows(envs):
+        x = env.x0
+        if first_s is None:
+            obs = observe(env, x, 0)
+            t0 = time.perf_counter()
+            jax.block_until_ready(decide(*arrays(obs)))
+            first_s = time.perf_counter() - t0
+        ms = np.empty(n)
+        for t in range(n):
+            obs = arrays(jax.block_until_ready(observe(env, x, t)))
+            t1 = time.perf_counter()
+            tau, _ = jax.block_until_ready(decide(*obs))
+            ms[t] = 1000 * (time.perf_counter() - t1)
+            x = advance(x, tau)
+        out.append(ms)
+    return np.concatenate(out), first_s
 
 
 def time_slsqp(
@@ -111,17 +142,16 @@ def stepped_closed_loop(
     """
     from gpcjax.cost import running_cost
 
-    observe = jax.jit(lambda x, t: sim.observe(env, x, t, sp.preview))
-    advance = jax.jit(lambda x, tau: sim.advance(robot, sp, x, tau)[0])
+    observe, advance = _plant(robot, sp)
     c_of = jax.jit(lambda x, t: running_cost(cost, x, env.ref[t], env.obstacle[t, :2]))
     pol = mpc.mpc_policy(mp)
     x = env.x0
-    obs = observe(x, 0)
+    obs = observe(env, x, 0)
     state = pol.init((robot, cost), obs)
     decide(state, obs)  # compile the objective and its gradient
     out, xs, cs = np.empty(n), [np.asarray(x)], [float(c_of(x, 0))]
     for t in range(n):
-        obs = jax.block_until_ready(observe(x, t))
+        obs = jax.block_until_ready(observe(env, x, t))
         t1 = time.perf_counter()
         tau, state, _ = decide(state, obs)
         out[t] = 1000 * (time.perf_counter() - t1)

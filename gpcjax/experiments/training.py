@@ -6,8 +6,11 @@ from __future__ import annotations
 import time
 from collections.abc import Iterator, Sequence
 from dataclasses import replace
+from functools import partial
 from typing import Any, NamedTuple
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 from gpcjax import controller, dataset, devices, features, gpc, scenarios, sim
@@ -107,30 +110,65 @@ def keep_until_collision(dist: np.ndarray, radius: float) -> np.ndarray:
     return np.arange(hit.shape[1])[None, :] <= first[:, None]
 
 
+# MPC instances per vmap block of DAgger's labels: the shadow's block of lanes, so the labels are the shadow's bits
+LABEL_BLOCK = dataset.DatasetSpec.block
+
+
+@partial(jax.jit, static_argnames=("mp", "block"))
+def _label_blocks(mp, robot, cost, obs: sim.Observation, states, block: int):
+    return sim.in_blocks(lambda o, s: gpc.shadow_labels(mp, (robot, cost), o, s), block, obs, states)
+
+
+@partial(jax.jit, static_argnames=("mp",))
+def _shadow_states(mp, robot, cost, obs0: sim.Observation, tau_g):
+    return jax.vmap(lambda o, g: gpc.shadow_states(mp, (robot, cost), o, g))(obs0, tau_g)
+
+
+def shadow_labels(rp, rec: sim.Record, block: int = LABEL_BLOCK) -> np.ndarray:
+    """The MPC's labels (E, T, 2) at every state of the GPC's batched closed loop ``rec`` (a
+    :func:`gpcjax.sim.rollout` of :func:`gpcjax.gpc.gpc_policy`): what :func:`gpcjax.gpc.shadow_policy`
+    labels along the same loop, solved as one batch over all E·T states (blocks of ``block``
+    instances on every device) instead of inside the time scan. Exact because the shadow's MPC
+    state follows the GPC's decisions only (:func:`gpcjax.gpc.shadow_states`); a step whose
+    decision was not finite (``rec.tau_ok`` False) passes NaN on, as the shadow does."""
+    E, T = rec.tau.shape[:2]
+    tau_g = jnp.where(jnp.asarray(rec.tau_ok)[..., None], jnp.asarray(rec.tau), jnp.nan)
+    obs = sim.Observation(
+        x=jnp.asarray(rec.x[:, :T]),
+        ref=jnp.asarray(rec.obs_ref),
+        obstacle=jnp.asarray(rec.obstacle[:, :T]),
+        t=jnp.broadcast_to(jnp.arange(T), (E, T)),
+    )
+    states = _shadow_states(rp.mpc, rp.robot, rp.cost, jax.tree.map(lambda a: a[:, 0], obs), tau_g)
+    flat = lambda t: jax.tree.map(lambda a: a.reshape(E * T, *a.shape[2:]), t)  # noqa: E731
+    run = lambda robot, cost, o, st: _label_blocks(rp.mpc, robot, cost, o, st, block)  # noqa: E731
+    tau = devices.run_split(run, (rp.robot, rp.cost), (flat(obs), flat(states)), E * T, block)
+    return np.asarray(tau).reshape(E, T, 2)
+
+
 def aggregate(
     rp, ctrl: controller.Controller, envs: scenarios.Envs, keep: str = "all"
 ) -> tuple[np.ndarray, np.ndarray, dict]:
-    """One DAgger round's data: the GPC ``ctrl`` in closed loop on ``envs`` with the MPC deciding in
-    its shadow; returns features of the visited states (n, d), the MPC's torques there (n, 2)
-    (rows with a non-finite value dropped; with ``keep="until_collision"`` also every state after
-    an environment's first collision, :func:`keep_until_collision`) and the rollouts' summary
-    (collisions, cost)."""
+    """One DAgger round's data: the GPC ``ctrl`` in closed loop on ``envs``, the MPC labelling every
+    state it visits (:func:`shadow_labels`: the shadow's labels, solved as one batch); returns
+    features of the visited states (n, d), the MPC's torques there (n, 2) (rows with a non-finite
+    value dropped; with ``keep="until_collision"`` also every state after an environment's first
+    collision, :func:`keep_until_collision`) and the rollouts' summary (collisions, cost)."""
+    if keep not in gpc.DAGGER_KEEP:
+        raise ValueError(f"gpc.dagger_keep: must be one of {list(gpc.DAGGER_KEEP)}, got {keep!r}")
     feat = ctrl.spec
-    params = gpc.ShadowParams(gp=ctrl, mpc=(rp.robot, rp.cost))
     spm = sim_params(rp, feat)
-    policy = gpc.shadow_policy(rp.mpc)
+    policy = gpc.gpc_policy(False)
     B = dataset.DatasetSpec.block  # blocks as in the data set: the same bits on any number of devices
-    run = lambda prm, robot, cost, e: sim.rollout(policy, prm, e, robot, cost, spm, B)  # noqa: E731
-    rec = devices.run_split(run, (params, rp.robot, rp.cost), (envs,), envs.n_envs, B)  # every device, any batch
+    run = lambda c, robot, cost, e: sim.rollout(policy, c, e, robot, cost, spm, B)  # noqa: E731
+    rec = devices.run_split(run, (ctrl, rp.robot, rp.cost), (envs,), envs.n_envs, B)  # every device, any batch
     T = spm.n_steps
     X = np.asarray(features.batch(feat, rec.x[:, :T], rec.obs_ref, rec.obstacle[:, :T]))
-    Y = np.asarray(rec.info["tau_mpc"]).reshape(-1, 2)
+    Y = shadow_labels(rp, rec).reshape(-1, 2)
     ok = np.isfinite(X).all(1) & np.isfinite(Y).all(1)
     if keep == "until_collision":
         dist = np.linalg.norm(np.asarray(rec.x[:, :T, :2]) - np.asarray(rec.obstacle[:, :T, :2]), axis=-1)  # (E, T)
         ok &= keep_until_collision(dist, rp.scenario.collision_radius).ravel()
-    elif keep != "all":
-        raise ValueError(f"gpc.dagger_keep: must be one of {list(gpc.DAGGER_KEEP)}, got {keep!r}")
     summ = {k: np.asarray(v) for k, v in sim.summarize(rec, rp.scenario.collision_radius).items()}
     return X[ok], Y[ok], summ
 

@@ -185,7 +185,7 @@ def inducing_inputs(cfg: FitConfig, Xs: Array) -> Array:
 
 
 def _optimise(cfg: FitConfig, params, X, y, steps: int, progress: bool, label: str = ""):
-    """``steps`` optimiser steps for ONE output ``y`` (n,): jitted scans of up to 10 steps,
+    """``steps`` optimiser steps for ONE output ``y`` (n,): jitted scans of up to 5 steps,
     a progress line after each. Outputs are fitted one after another by :func:`fit` (a ``vmap``
     of this loop over the two torques stalled XLA's CPU compiler at m = 512 here)."""
     learn_Z = cfg.learn_inducing and cfg.kind == "sgpr"
@@ -212,7 +212,8 @@ def _optimise(cfg: FitConfig, params, X, y, steps: int, progress: bool, label: s
             u, s = opt.update(g, s, p, value=v, grad=g, value_fn=loss)
             return (optax.apply_updates(p, u), s), v
 
-    chunk = next(c for c in (10, 5, 2, 1) if steps % c == 0)
+    # scans of 5 steps: the first fit (100 or 150 steps) and the refits (25, 50) share one compiled program
+    chunk = next(c for c in (5, 2, 1) if steps % c == 0)
     run = _runner(step, chunk)
     carry = (params, opt.init(params))
     hist: list[float] = []  # objective before each step, then the final one
