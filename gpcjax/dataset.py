@@ -21,11 +21,11 @@ import hashlib
 import io
 import json
 import shutil
-import threading
 import time
 import uuid
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
+from functools import partial
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -207,35 +207,33 @@ class Watchdog(NamedTuple):
         return self.floor_s if sec_per_step is None else max(self.floor_s, self.factor * sec_per_step * steps)
 
 
-def await_ready(tree: Any, limit_s: float, heartbeat_s: float, what: str, log=None) -> float:
-    """Block until every array of ``tree`` is computed; return the seconds waited.
+def await_calls(
+    calls: Sequence[Any], limit_s: float, heartbeat_s: float, what: str, log=None
+) -> tuple[list[Any], float]:
+    """Run ``calls`` (thunks, e.g. one device's part each) concurrently (:func:`gpcjax.devices.start_each`)
+    and block until every result is computed: ``(results, seconds waited)``.
 
     Prints ``what`` with the time elapsed every ``heartbeat_s`` seconds (through ``log``);
     raises :class:`GenerationStalled` after ``limit_s`` seconds. A computation that is stuck
-    inside XLA cannot be cancelled from Python: the waiting happens on a daemon thread, so the
-    caller gets the error (and can exit) while the stuck computation is abandoned.
+    inside XLA cannot be cancelled from Python: it runs on a daemon thread, so the caller gets
+    the error (and can exit) while the stuck computation is abandoned.
     """
-    done = threading.Event()
-    err: list[BaseException] = []
-
-    def wait():
-        try:
-            jax.block_until_ready(tree)
-        except BaseException as e:  # noqa: BLE001  (re-raised in the caller's thread)
-            err.append(e)
-        done.set()
-
     t0 = time.perf_counter()
-    threading.Thread(target=wait, daemon=True, name="gpcjax-await").start()
-    while not done.wait(timeout=max(min(heartbeat_s, limit_s - (time.perf_counter() - t0)), 1e-3)):
+    running = devices.start_each(calls)
+    while running.alive():
         el = time.perf_counter() - t0
         if el >= limit_s:
             raise GenerationStalled(f"{what}: no result after {el:.0f} s (limit {limit_s:.0f} s)")
-        if log is not None:
-            log(f"{what}: still running after {el:.0f} s")
-    if err:
-        raise err[0]
-    return time.perf_counter() - t0
+        alive = next(t for t in running.threads if t.is_alive())
+        alive.join(timeout=max(min(heartbeat_s, limit_s - el), 1e-3))
+        if alive.is_alive() and log is not None and time.perf_counter() - t0 < limit_s:
+            log(f"{what}: still running after {time.perf_counter() - t0:.0f} s")
+    return running.outcome(), time.perf_counter() - t0
+
+
+def await_ready(tree: Any, limit_s: float, heartbeat_s: float, what: str, log=None) -> float:
+    """Block until every array of ``tree`` is computed (:func:`await_calls`); return the seconds waited."""
+    return await_calls([lambda: tree], limit_s, heartbeat_s, what, log)[1]
 
 
 # --------------------------------------------------------------------------- chunk I/O
@@ -398,12 +396,13 @@ def _generate(spec, envs, out, chunk_steps, progress, stop_after, watchdog=Watch
                 compiled[b - a, i] = exe
             compile_s += time.perf_counter() - t0
         t0 = time.perf_counter()
-        outs = [
-            compiled[b - a, i](p[0], e, p[1], p[2], c) for i, (p, e, c) in enumerate(zip(params_d, env_parts, carry))
+        calls = [
+            partial(compiled[b - a, i], p[0], e, p[1], p[2], c)
+            for i, (p, e, c) in enumerate(zip(params_d, env_parts, carry))
         ]
         what = f"MPC data set, steps {a}-{b} of {T}"
-        try:
-            await_ready(outs, watchdog.limit(sec_per_step, b - a), watchdog.heartbeat_s, what, log)
+        try:  # one thread per device: with inline dispatch a loop would run the parts one after another
+            outs, _ = await_calls(calls, watchdog.limit(sec_per_step, b - a), watchdog.heartbeat_s, what, log)
         except GenerationStalled as e:
             raise GenerationStalled(
                 f"{e}; {settings}. The {resumed + new_chunks} finished chunk(s) stay in {chunk_dir} and a rerun "

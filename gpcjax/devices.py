@@ -5,22 +5,23 @@ Why not ``jax.sharding`` / ``shard_map`` over the whole batch: both compile one 
 all devices, and XLA compiles that program differently from the single-device one, so its
 rounding differs (1e-12 after one MPC solve, 1.6e-7 after 20 closed-loop steps at horizon 30:
 the closed loop amplifies it). A single-device program gives the same bits for any batch size,
-so the split run equals the one-device run exactly. The parts are dispatched asynchronously
-and run concurrently, one per device (each device is an XLA:CPU client thread; see
-``gpcjax/__init__.py``); there is no communication between them, so no device ever waits on
-another inside a solver loop.
+so the split run equals the one-device run exactly. The parts run concurrently, one thread per
+device (:func:`start_each`: with ``gpcjax.setup``'s inline dispatch a computation runs in the thread
+that calls it); there is no communication between them, so no device ever waits on another inside a
+solver loop.
 """
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["pad_rows", "split", "join", "run_split"]
+__all__ = ["pad_rows", "split", "join", "run_split", "start_each", "call_each"]
 
 
 def pad_rows(tree: Any, multiple: int) -> Any:
@@ -61,5 +62,56 @@ def run_split(fn: Callable[..., Any], shared: tuple, batched: tuple, n_rows: int
     if len(devices) == 1:
         return join([fn(*shared, *batched)], n_rows)
     parts = list(zip(*[split(b, devices) for b in batched]))
-    outs = [fn(*jax.device_put(shared, d), *p) for d, p in zip(devices, parts)]  # dispatched async
-    return join(outs, n_rows)
+    calls = [lambda d=d, p=p: fn(*jax.device_put(shared, d), *p) for d, p in zip(devices, parts)]
+    return join(call_each(calls), n_rows)
+
+
+class Calls(NamedTuple):
+    """Calls running in daemon threads (:func:`start_each`): ``threads``, and per call its result
+    (``results``, computed: ``block_until_ready``) or the exception it raised (``errors``)."""
+
+    threads: list[threading.Thread]
+    results: list[Any]
+    errors: list[BaseException | None]
+
+    def alive(self) -> bool:
+        return any(t.is_alive() for t in self.threads)
+
+    def outcome(self) -> list[Any]:
+        """The results, once every call has finished; the first exception re-raised."""
+        for e in self.errors:
+            if e is not None:
+                raise e
+        return list(self.results)
+
+
+def start_each(calls: Sequence[Callable[[], Any]]) -> Calls:
+    """Start every call in a thread of its own and return at once.
+
+    With inline dispatch (``gpcjax.setup``: single-device computations run in the calling thread) a
+    loop over the devices runs their parts one after another; one thread per part runs them at the
+    same time, one per core, and their first calls' compiles overlap too (XLA compiles without the
+    GIL). Daemon threads: a computation stuck inside XLA cannot keep the process from exiting."""
+    n = len(calls)
+    out = Calls([], [None] * n, [None] * n)
+
+    def run(i: int, call: Callable[[], Any]) -> None:
+        try:
+            out.results[i] = jax.block_until_ready(call())
+        except BaseException as e:  # noqa: BLE001  (re-raised by Calls.outcome in the caller's thread)
+            out.errors[i] = e
+
+    for i, c in enumerate(calls):
+        out.threads.append(threading.Thread(target=run, args=(i, c), daemon=True, name=f"gpcjax-call-{i}"))
+        out.threads[-1].start()
+    return out
+
+
+def call_each(calls: Sequence[Callable[[], Any]]) -> list[Any]:
+    """``[c() for c in calls]``, computed, the calls run concurrently (:func:`start_each`)."""
+    if len(calls) == 1:
+        return [jax.block_until_ready(calls[0]())]
+    running = start_each(calls)
+    for t in running.threads:
+        t.join()
+    return running.outcome()

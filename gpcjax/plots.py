@@ -153,3 +153,41 @@ def histogram(samples: Mapping[str, np.ndarray], xlabel: str, path: Path, title:
     if title:
         ax.set_title(title)
     return _save(fig, path)
+
+
+def heldout_summary(rec: Mapping[str, np.ndarray], path: Path) -> Path:
+    """The README's figure from a run's ``heldout.npz`` (:func:`gpcjax.experiments.pipeline.heldout_record`):
+    left, the held-out encounter the MPC passes closest (reference, MPC, GPC alone, supervisor, and the
+    obstacle at every 20th step, darker later); right, every held-out environment's total-cost ratio
+    against the MPC, GPC alone and supervisor, per split."""
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 4.6), gridspec_kw={"width_ratios": [1.1, 1]})
+    ref, ob, radius = rec["ref"], rec["obstacle"], float(rec["collision_radius"])
+    ax.plot(ref[:, 0], ref[:, 1], "k--", lw=1, label="reference")
+    for i, (label, key) in enumerate((("MPC", "x_mpc"), ("GPC alone", "x_gpc"), ("supervisor", "x_sup"))):
+        ax.plot(rec[key][:, 0], rec[key][:, 1], color=f"C{i}", lw=1.6 if i else 2.2, label=label)
+    steps = np.arange(0, len(ob), 20)
+    for j, k in enumerate(steps):
+        shade = 0.15 + 0.75 * j / max(len(steps) - 1, 1)
+        ax.add_patch(plt.Circle(ob[k, :2], radius, color="C3", alpha=0.25 * shade, lw=0))
+        ax.plot(*ob[k, :2], ".", color="C3", alpha=shade, ms=4)
+    ax.plot([], [], "o", color="C3", alpha=0.5, label=f"obstacle every 20 steps ({radius:g} m)")
+    ax.set_title(f"held-out encounter: {rec['name']}", fontsize=10)
+    ax.set_aspect("equal")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="best")
+    splits = [str(s) for s in rec["splits"]]
+    data, labels = [], []
+    for s in splits:
+        for who in ("gpc", "sup"):
+            data.append(rec[f"ratio_{who}_{s}"])
+            labels.append(f"{'GPC alone' if who == 'gpc' else 'supervisor'}\n{s}")
+    bx.boxplot(data, whis=(0, 100), widths=0.5)
+    for i, d in enumerate(data):
+        jitter = np.random.default_rng(i).uniform(-0.12, 0.12, len(d))
+        bx.plot(np.full(len(d), i + 1.0) + jitter, d, ".", color=f"C{1 + i % 2}", alpha=0.7, ms=5)
+    bx.set_xticks(range(1, len(labels) + 1), labels, fontsize=8)
+    bx.axhline(1.0, color="k", lw=0.8, ls=":")
+    bx.set_ylabel("total cost / MPC's, per held-out environment")
+    bx.set_title("cost ratios (1 = as good as the MPC)", fontsize=10)
+    bx.grid(alpha=0.3, axis="y")
+    return _save(fig, path)

@@ -171,20 +171,20 @@ def test_await_ready_reports_progress_and_stops_a_stalled_computation(capsys):
 
 def test_stalled_chunk_names_the_settings_and_leaves_a_resumable_cache(tiny, tmp_path, monkeypatch):
     _, ds = tiny
-    real, calls = DS.await_ready, []
+    real, calls = DS.await_calls, []
 
-    def stall_second(tree, limit_s, heartbeat_s, what, log=None):
+    def stall_second(thunks, limit_s, heartbeat_s, what, log=None):
         calls.append(limit_s)
         if len(calls) == 2:
             raise DS.GenerationStalled(f"{what}: no result after 1 s (limit {limit_s:.0f} s)")
-        return real(tree, limit_s, heartbeat_s, what, log)
+        return real(thunks, limit_s, heartbeat_s, what, log)
 
-    monkeypatch.setattr(DS, "await_ready", stall_second)
+    monkeypatch.setattr(DS, "await_calls", stall_second)
     wd = DS.Watchdog(factor=10.0, floor_s=7.0, heartbeat_s=60.0)
     with pytest.raises(DS.GenerationStalled, match=r"steps 10-20 of 30.*horizon 10, 6 environments.*1 finished"):
         DS.generate(TINY, tmp_path, chunk_steps=10, progress=False, watchdog=wd)
     assert calls[0] == 7.0  # the first chunk gets the floor
-    monkeypatch.setattr(DS, "await_ready", real)
+    monkeypatch.setattr(DS, "await_calls", real)
     again = DS.generate(TINY, tmp_path, chunk_steps=10, progress=False)
     np.testing.assert_array_equal(again.x, ds.x)
     assert DS.manifest(tmp_path / TINY.key)["chunks_resumed"] == 1

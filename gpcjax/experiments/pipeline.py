@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import io
 import time
 from pathlib import Path
 
@@ -15,7 +16,7 @@ from gpcjax.experiments.clock import clocked, stage, summary
 from gpcjax.experiments.evaluation import evaluate
 from gpcjax.experiments.loops import make_controller
 from gpcjax.experiments.stages import SHOWCASE, build_envs, dataset_spec, dataset_stage, log, scenario_stage
-from gpcjax.runio import update_metrics, write_text
+from gpcjax.runio import atomic_write_bytes, update_metrics, write_text
 
 __all__ = ["run", "gpc_stage", "build_envs", "dataset_spec", "dataset_stage", "scenario_stage", "log"]
 
@@ -74,6 +75,38 @@ def _heldout_figures(rp: RunParams, ds: dataset.Dataset, res: dict, run_dir: Pat
             )
 
 
+def heldout_record(rp: RunParams, ds: dataset.Dataset, splits: dict[str, dict], run_dir: Path) -> Path:
+    """``heldout.npz``: per split (``splits``: split → :func:`evaluate`'s result) every held-out
+    environment's total-cost ratio against the MPC of the GPC alone (``ratio_gpc_<split>``) and of the
+    paper's supervisor (``ratio_sup_<split>``) with its data-set row (``rows_<split>``), and the first
+    split's held-out encounter the MPC passes closest (``ref``, ``obstacle``, ``x_mpc``, ``x_gpc``,
+    ``x_sup``: (T+1, ·) paths; ``name``; ``collision_radius``): what :func:`gpcjax.plots.heldout_summary` draws."""
+    out: dict[str, np.ndarray] = {"splits": np.array(list(splits))}
+    for s, res in splits.items():
+        test = res["test"]
+        mpc_cost = ds.total_cost[test]
+        out[f"rows_{s}"] = np.asarray(test)
+        out[f"ratio_gpc_{s}"] = np.asarray(res["ratio"])
+        out[f"ratio_sup_{s}"] = np.asarray(res["rec_sup"].cost).sum(axis=1) / mpc_cost
+    res = next(iter(splits.values()))
+    i = int(np.argmin(ds.min_obstacle_distance[res["test"]]))
+    r = int(res["test"][i])
+    out.update(
+        ref=ds.ref[r, :, 0],
+        obstacle=ds.obstacle[r],
+        x_mpc=dataset.path(ds, r),
+        x_gpc=np.asarray(res["rec_gpc"].x[i]),
+        x_sup=np.asarray(res["rec_sup"].x[i]),
+        name=np.array(f"env {int(ds.env_id[r])}: {scenarios.env_names(rp.scenario)[int(ds.env_id[r])]}"),
+        collision_radius=np.array(rp.scenario.collision_radius),
+    )
+    path = run_dir / "heldout.npz"
+    buf = io.BytesIO()
+    np.savez(buf, **out)
+    atomic_write_bytes(path, buf.getvalue())
+    return path
+
+
 def run(rp: RunParams, run_dir: Path) -> dict:
     """The default run; ``metrics.json`` gets ``stages``: wall seconds per stage (``<split>/...``
     the fits, closed loops and timing of each split; ``total``)."""
@@ -106,6 +139,11 @@ def run(rp: RunParams, run_dir: Path) -> dict:
             for k in ("gp", "closed_loop"):
                 out[f"{k}_{second}"] = res2[k]
                 update_metrics(run_dir, f"{k}_{second}", res2[k])
+        splits = {rp.gpc.split: res, **({second: res2} if second is not None and second != rp.gpc.split else {})}
+        heldout_record(rp, ds, splits, run_dir)
+        if rp.figures:
+            with np.load(run_dir / "heldout.npz") as rec:
+                plots.heldout_summary(dict(rec), run_dir / "figures" / "heldout.png")
         with stage("report"):
             write_text(run_dir / "report.md", "\n".join(report_lines(rp, out, run_dir)))
     out["stages"] = {**{k: round(v, 3) for k, v in seconds.items()}, "total": round(time.perf_counter() - t0, 3)}
@@ -146,6 +184,8 @@ def report_lines(rp: RunParams, out: dict, run_dir: Path) -> list[str]:
             f"({t['speedup_mean']:.1f}× faster), one environment at a time.",
             "",
         ]
+    if (run_dir / "figures" / "heldout.png").exists():
+        lines += report.figure("heldout", "a held-out encounter and every held-out environment's cost ratio")
     if (run_dir / "figures" / "gpc_vs_mpc_heldout.png").exists():
         lines += report.figure("gpc_vs_mpc_heldout", "the held-out environment the MPC passes closest to the obstacle")
     lines += ["# Details", "", "## Scenario", ""]
