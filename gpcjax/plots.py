@@ -163,8 +163,27 @@ def heldout_summary(rec: Mapping[str, np.ndarray], path: Path) -> Path:
     fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 4.6), gridspec_kw={"width_ratios": [1.1, 1]})
     ref, ob, radius = rec["ref"], rec["obstacle"], float(rec["collision_radius"])
     ax.plot(ref[:, 0], ref[:, 1], "k--", lw=1, label="reference")
-    for i, (label, key) in enumerate((("MPC", "x_mpc"), ("GPC alone", "x_gpc"), ("supervisor", "x_sup"))):
-        ax.plot(rec[key][:, 0], rec[key][:, 1], color=f"C{i}", lw=1.6 if i else 2.2, label=label)
+    for i, (label, key, style) in enumerate(
+        (
+            ("MPC", "x_mpc", dict(lw=3.0, alpha=0.6)),
+            ("GPC alone", "x_gpc", dict(lw=1.5)),
+            ("supervisor", "x_sup", dict(lw=1.5, ls="--")),
+        )
+    ):
+        ax.plot(rec[key][:, 0], rec[key][:, 1], color=f"C{i}", label=label, **style)
+    x = rec["x_gpc"]
+    n = min(len(x), len(ob))
+    k = int(np.argmin(np.linalg.norm(x[:n, :2] - ob[:n, :2], axis=1)))  # the GPC alone's closest approach
+    ax.add_patch(plt.Circle(ob[k, :2], radius, fill=False, color="C3", lw=1.2))
+    ax.plot(*x[k, :2], "o", color="C1", ms=5)
+    ax.plot(
+        [],
+        [],
+        "o",
+        mfc="none",
+        color="C3",
+        label=f"obstacle at the GPC's closest: {np.linalg.norm(x[k, :2] - ob[k, :2]):.2f} m",
+    )
     steps = np.arange(0, len(ob), 20)
     for j, k in enumerate(steps):
         shade = 0.15 + 0.75 * j / max(len(steps) - 1, 1)
