@@ -44,7 +44,7 @@ ROWS: dict[str, list[str]] = {
 TIMING = ["experiment=timing"]  # seed 0, beside the default row's seed 0 (the same GP, from the cache)
 
 # The paper's Table III (total cost over six unseen environments, MPC and GPC) and Table II (mean
-# computation per scenario, s), as printed in its LaTeX source (../shared/seed/).
+# computation per scenario, s), as printed in the paper's LaTeX source.
 PAPER_TABLE3 = {
     "MPC": (106.1, 196.9, 2059.2, 1024.5, 1301.4, 3772.5),
     "GPC": (109.7, 204.2, 2142.5, 1068.8, 1356.1, 3925.4),

@@ -157,7 +157,7 @@ def row_cells(r: dict) -> list:
 
 
 def closed_loop_summary(rows: list[dict]) -> dict[str, Any]:
-    """The ``closed_loop.*`` keys of DESIGN.md over ``rows``."""
+    """The ``closed_loop.*`` keys of docs/metrics.md over ``rows``."""
     return {
         "test_envs": len(rows),
         "mpc_total_cost": float(sum(r["mpc_total_cost"] for r in rows)),
@@ -448,20 +448,20 @@ def timing_paths(rp: RunParams, model, rows: list, spm, n: int, run_dir: Path) -
     }
     for v, c in ctrls.items():
         dec = controller.compile_decide(c, True, spm.preview + 1)
-        put(f"gpc_var_{v}", np.concatenate([timing.time_decider(dec, e, rp.robot, spm, n)[0] for e in rows]))
+        put(f"gpc_var_{v}", timing.time_decider(dec, rows, rp.robot, spm, n)[0])
     dec = controller.compile_decide(controller.with_float32_mean(ctrls["exact"]), False, spm.preview + 1)
-    put("gpc_f32mean", np.concatenate([timing.time_decider(dec, e, rp.robot, spm, n)[0] for e in rows]))
+    put("gpc_f32mean", timing.time_decider(dec, rows, rp.robot, spm, n)[0])
     if rp.gpc.barrier:
         dec = loops.filtered_decide(rp, ctrls["exact"], rp.gpc, spm.preview + 1)
-        put("gpc_barrier", np.concatenate([timing.time_decider(dec, e, rp.robot, spm, n)[0] for e in rows]))
+        put("gpc_barrier", timing.time_decider(dec, rows, rp.robot, spm, n)[0])
     npc = NumpyController.load(controller.export_npz(ctrls["exact"], run_dir / "gpc_controller.npz"))
     for name, var in (("numpy", False), ("numpy_var_exact", True)):
         dec = lambda x, r, o, var=var: npc.decide(x, r, o, var)  # noqa: E731
-        put(name, np.concatenate([timing.time_decider(dec, e, rp.robot, spm, n, as_numpy=True)[0] for e in rows]))
+        put(name, timing.time_decider(dec, rows, rp.robot, spm, n, as_numpy=True)[0])
     pol = mpc.mpc_policy(rp.mpc._replace(iters=3))
     put(
         "mpc_iters3",
-        np.concatenate([timing.time_policy(pol, (rp.robot, rp.cost), e, rp.robot, spm, n)[0] for e in rows]),
+        timing.time_policy(pol, (rp.robot, rp.cost), rows, rp.robot, spm, n)[0],
     )
     return out
 
