@@ -85,6 +85,23 @@ def smoke_run(tmp_path_factory, smoke_cache):
     return run_dir
 
 
+PAPER_EXPERIMENTS = ("s1", "s2", "s5", "table3", "timing", "showcase")  # experiment.name of gpcjax.experiments.paper
+
+
+@pytest.fixture(scope="session")
+def experiment_runs(tmp_path_factory, smoke_cache, smoke_run):
+    """Run directories of every paper experiment at smoke size (``experiment=smoke
+    experiment.name=<name>``), by name; they reuse the smoke run's data set and GP fit."""
+    from gpcjax.cli import run_from_config
+
+    out = {}
+    for name in PAPER_EXPERIMENTS:
+        run_dir = tmp_path_factory.mktemp(name)
+        run_from_config(composed("experiment=smoke", f"experiment.name={name}", f"cache_dir={smoke_cache}"), run_dir)
+        out[name] = run_dir
+    return out
+
+
 def smoke_command(cache, *overrides, multirun: bool = False) -> list[str]:
     """``python -m gpcjax [-m] experiment=smoke`` on ``cache``, lean: no figures, no second split, no
     look-ahead supervisor, no barrier filter, no timing (the test run's in-process smoke run covers those); α as given

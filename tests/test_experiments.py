@@ -9,9 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import composed
-
-from gpcjax.cli import run_from_config
+from conftest import PAPER_EXPERIMENTS, composed
 
 EXPECT = {
     "s1": ("s1", ["s1_torques", "s1_closed_loop"]),
@@ -23,14 +21,8 @@ EXPECT = {
 }
 
 
-@pytest.fixture(scope="module")
-def experiment_runs(tmp_path_factory, smoke_cache, smoke_run):
-    out = {}
-    for name in EXPECT:
-        run_dir = tmp_path_factory.mktemp(name)
-        run_from_config(composed("experiment=smoke", f"experiment.name={name}", f"cache_dir={smoke_cache}"), run_dir)
-        out[name] = run_dir
-    return out
+def test_the_experiment_runs_fixture_runs_every_experiment_checked_here():
+    assert tuple(EXPECT) == PAPER_EXPERIMENTS  # conftest.py's experiment_runs
 
 
 @pytest.mark.slow
