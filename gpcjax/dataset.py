@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import io
 import json
 import shutil
 import time
@@ -35,7 +34,7 @@ import numpy as np
 
 from gpcjax import devices, dynamics, features, fingerprint, mpc, scenarios, sim
 from gpcjax.cost import CostParams
-from gpcjax.runio import atomic_write_bytes, file_lock, write_json
+from gpcjax.runio import file_lock, write_json, write_npz
 
 # tells a data set this process generated from one it reused (``made_by`` in the manifest)
 PROCESS_TOKEN = uuid.uuid4().hex
@@ -231,18 +230,7 @@ def await_calls(
     return running.outcome(), time.perf_counter() - t0
 
 
-def await_ready(tree: Any, limit_s: float, heartbeat_s: float, what: str, log=None) -> float:
-    """Block until every array of ``tree`` is computed (:func:`await_calls`); return the seconds waited."""
-    return await_calls([lambda: tree], limit_s, heartbeat_s, what, log)[1]
-
-
 # --------------------------------------------------------------------------- chunk I/O
-
-
-def _save_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
-    buf = io.BytesIO()
-    np.savez(buf, **arrays)
-    atomic_write_bytes(path, buf.getvalue())
 
 
 def _flatten(prefix: str, tree: Any) -> dict[str, np.ndarray]:
@@ -422,7 +410,7 @@ def _generate(spec, envs, out, chunk_steps, progress, stop_after, watchdog=Watch
             "solve_ms": np.full(b - a, 1000.0 * el / (b - a)),
             "t_range": np.array([a, b]),
         }
-        _save_npz(chunk_path(chunk_dir, a, b), arrays)
+        write_npz(chunk_path(chunk_dir, a, b), arrays)
         chunks.append(arrays)
         new_chunks += 1
         if progress:
@@ -460,7 +448,7 @@ def _generate(spec, envs, out, chunk_steps, progress, stop_after, watchdog=Watch
         total_cost=np.asarray(summ["total_cost"]),
     )
     validate(ds, E, T, spec.mpc.horizon)
-    _save_npz(final_path, ds._asdict())
+    write_npz(final_path, ds._asdict())
     manifest = {
         "key": spec.key,
         "spec": spec.as_dict(),

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
+import io
 import json
 import os
 import tempfile
@@ -45,6 +46,13 @@ def _plain(v: Any) -> Any:
 
 def write_json(path: Path, obj: Mapping[str, Any]) -> Path:
     return atomic_write_bytes(path, (json.dumps(_plain(obj), indent=2, sort_keys=True) + "\n").encode())
+
+
+def write_npz(path: Path, arrays: Mapping[str, Any]) -> Path:
+    """``np.savez`` of ``arrays`` written atomically (:func:`atomic_write_bytes`)."""
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    return atomic_write_bytes(path, buf.getvalue())
 
 
 def write_text(path: Path, text: str) -> Path:

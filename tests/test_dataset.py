@@ -149,7 +149,7 @@ def test_resume_with_other_chunking_reuses_exact_ranges(tiny, tmp_path, capsys):
     np.testing.assert_array_equal(resumed.tau, ds.tau)
 
 
-def test_await_ready_reports_progress_and_stops_a_stalled_computation(capsys):
+def test_await_calls_reports_progress_and_stops_a_stalled_computation(capsys):
     import time
 
     class Pending:
@@ -163,9 +163,9 @@ def test_await_ready_reports_progress_and_stops_a_stalled_computation(capsys):
             return self
 
     with pytest.raises(DS.GenerationStalled, match=r"test stage: no result after"):
-        DS.await_ready([Pending(2.0)], limit_s=0.3, heartbeat_s=0.1, what="test stage", log=print)
+        DS.await_calls([lambda: Pending(2.0)], limit_s=0.3, heartbeat_s=0.1, what="test stage", log=print)
     assert "test stage: still running after" in capsys.readouterr().out
-    waited = DS.await_ready([Pending(0.5)], limit_s=30, heartbeat_s=10, what="test stage")
+    _, waited = DS.await_calls([lambda: Pending(0.5)], limit_s=30, heartbeat_s=10, what="test stage")
     assert 0.4 < waited < 30
 
 

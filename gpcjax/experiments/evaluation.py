@@ -203,6 +203,7 @@ def evaluate(
     }
     out = {"gp": gp_metrics, "closed_loop": cl, "model": model, "test": test, "train": train}
     out.update(rec_gpc=runs["rec_gpc"], rec_sup=runs["rec_sup"], ratio=runs["gpc"]["total_cost"] / mpc_cost)
+    out["ratio_sup"] = runs["sup"]["total_cost"] / mpc_cost
     if not with_timing or gp_params.timing_envs == 0:  # gpc.timing_envs=0: no timing section
         return out
     # per-step compute, one environment at a time, as a user would run each controller

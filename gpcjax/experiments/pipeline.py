@@ -3,7 +3,6 @@
 
 from __future__ import annotations
 
-import io
 import time
 from pathlib import Path
 
@@ -16,7 +15,7 @@ from gpcjax.experiments.clock import clocked, stage, summary
 from gpcjax.experiments.evaluation import evaluate
 from gpcjax.experiments.loops import make_controller
 from gpcjax.experiments.stages import SHOWCASE, build_envs, dataset_spec, dataset_stage, log, scenario_stage
-from gpcjax.runio import atomic_write_bytes, update_metrics, write_text
+from gpcjax.runio import update_metrics, write_npz, write_text
 
 __all__ = ["run", "gpc_stage", "build_envs", "dataset_spec", "dataset_stage", "scenario_stage", "log"]
 
@@ -41,7 +40,7 @@ def _heldout_figures(rp: RunParams, ds: dataset.Dataset, res: dict, run_dir: Pat
         figs = run_dir / "figures"
         names = scenarios.env_names(rp.scenario)
         test = res["test"]
-        i = int(np.argmin(ds.min_obstacle_distance[test]))  # the held-out encounter the MPC passes closest
+        i = closest_encounter(ds, test)
         r = int(test[i])
         e = int(ds.env_id[r])
         rec = res["rec_gpc"]
@@ -75,21 +74,24 @@ def _heldout_figures(rp: RunParams, ds: dataset.Dataset, res: dict, run_dir: Pat
             )
 
 
-def heldout_record(rp: RunParams, ds: dataset.Dataset, splits: dict[str, dict], run_dir: Path) -> Path:
-    """``heldout.npz``: per split (``splits``: split → :func:`evaluate`'s result) every held-out
-    environment's total-cost ratio against the MPC of the GPC alone (``ratio_gpc_<split>``) and of the
-    paper's supervisor (``ratio_sup_<split>``) with its data-set row (``rows_<split>``), and the first
-    split's held-out encounter the MPC passes closest (``ref``, ``obstacle``, ``x_mpc``, ``x_gpc``,
+def closest_encounter(ds: dataset.Dataset, test: np.ndarray) -> int:
+    """Index into ``test`` of the held-out environment the MPC passes closest to the obstacle."""
+    return int(np.argmin(ds.min_obstacle_distance[test]))
+
+
+def heldout_record(rp: RunParams, ds: dataset.Dataset, splits: dict[str, dict], run_dir: Path) -> dict[str, np.ndarray]:
+    """``heldout.npz`` (written, and returned): per split (``splits``: split → :func:`evaluate`'s result)
+    every held-out environment's total-cost ratio against the MPC of the GPC alone (``ratio_gpc_<split>``)
+    and of the paper's supervisor (``ratio_sup_<split>``) with its data-set row (``rows_<split>``), and the
+    first split's held-out encounter the MPC passes closest (``ref``, ``obstacle``, ``x_mpc``, ``x_gpc``,
     ``x_sup``: (T+1, ·) paths; ``name``; ``collision_radius``): what :func:`gpcjax.plots.heldout_summary` draws."""
     out: dict[str, np.ndarray] = {"splits": np.array(list(splits))}
     for s, res in splits.items():
-        test = res["test"]
-        mpc_cost = ds.total_cost[test]
-        out[f"rows_{s}"] = np.asarray(test)
+        out[f"rows_{s}"] = np.asarray(res["test"])
         out[f"ratio_gpc_{s}"] = np.asarray(res["ratio"])
-        out[f"ratio_sup_{s}"] = np.asarray(res["rec_sup"].cost).sum(axis=1) / mpc_cost
+        out[f"ratio_sup_{s}"] = np.asarray(res["ratio_sup"])
     res = next(iter(splits.values()))
-    i = int(np.argmin(ds.min_obstacle_distance[res["test"]]))
+    i = closest_encounter(ds, res["test"])
     r = int(res["test"][i])
     out.update(
         ref=ds.ref[r, :, 0],
@@ -100,11 +102,8 @@ def heldout_record(rp: RunParams, ds: dataset.Dataset, splits: dict[str, dict], 
         name=np.array(f"env {int(ds.env_id[r])}: {scenarios.env_names(rp.scenario)[int(ds.env_id[r])]}"),
         collision_radius=np.array(rp.scenario.collision_radius),
     )
-    path = run_dir / "heldout.npz"
-    buf = io.BytesIO()
-    np.savez(buf, **out)
-    atomic_write_bytes(path, buf.getvalue())
-    return path
+    write_npz(run_dir / "heldout.npz", out)
+    return out
 
 
 def run(rp: RunParams, run_dir: Path) -> dict:
@@ -140,10 +139,9 @@ def run(rp: RunParams, run_dir: Path) -> dict:
                 out[f"{k}_{second}"] = res2[k]
                 update_metrics(run_dir, f"{k}_{second}", res2[k])
         splits = {rp.gpc.split: res, **({second: res2} if second is not None and second != rp.gpc.split else {})}
-        heldout_record(rp, ds, splits, run_dir)
+        rec = heldout_record(rp, ds, splits, run_dir)
         if rp.figures:
-            with np.load(run_dir / "heldout.npz") as rec:
-                plots.heldout_summary(dict(rec), run_dir / "figures" / "heldout.png")
+            plots.heldout_summary(rec, run_dir / "figures" / "heldout.png")
         with stage("report"):
             write_text(run_dir / "report.md", "\n".join(report_lines(rp, out, run_dir)))
     out["stages"] = {**{k: round(v, 3) for k, v in seconds.items()}, "total": round(time.perf_counter() - t0, 3)}
