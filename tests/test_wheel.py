@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import comparable
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -52,16 +53,26 @@ def clean_env() -> dict:
 
 
 @pytest.fixture(scope="module")
-def installed_run(wheel, tmp_path_factory) -> tuple[Path, Path]:
-    """``(the full venv's python, the smoke run's directory)``."""
+def installed_run(wheel, tmp_path_factory, smoke_run, smoke_cache) -> tuple[Path, Path]:
+    """``(the full venv's python, the smoke run's directory)``. The run starts from an empty directory with
+    an empty data-set cache; only its compiled programs come from the test run's smoke run (``smoke_cache``'s
+    ``jax``: JAX keys a program by its text, the compiler and its flags, not by the package's path), which
+    is why it runs on one CPU device as the tests do (the device count is one of those flags)."""
     py = venv(tmp_path_factory.mktemp("venv_full") / "v")
     sh(py, "-m", "pip", "install", "-q", wheel, timeout=1200)
     work = tmp_path_factory.mktemp("empty_dir")
-    sh(py.parent / "gpcjax", "experiment=smoke", "figures=false", "hydra.run.dir=run", cwd=work, env=clean_env())
+    (work / "cache").mkdir()
+    (smoke_cache / "jax").mkdir(exist_ok=True)
+    (work / "cache" / "jax").symlink_to((smoke_cache / "jax").resolve(), target_is_directory=True)
+    env = {**clean_env(), "GPCJAX_CPU_DEVICES": "1"}
+    cmd = (py.parent / "gpcjax", "experiment=smoke", "figures=false", "hydra.run.dir=run", "cache_dir=cache")
+    sh(*cmd, cwd=work, env=env)
     return py, work / "run"
 
 
-def test_the_wheel_ships_the_configs_and_runs_the_smoke_pipeline_from_an_empty_directory(wheel, installed_run):
+def test_the_wheel_ships_the_configs_and_runs_the_smoke_pipeline_from_an_empty_directory(
+    wheel, installed_run, smoke_run
+):
     import zipfile
 
     names = zipfile.ZipFile(wheel).namelist()
@@ -70,6 +81,8 @@ def test_the_wheel_ships_the_configs_and_runs_the_smoke_pipeline_from_an_empty_d
     py, run = installed_run
     m = json.loads((run / "metrics.json").read_text())
     assert {"dataset", "gp", "closed_loop", "closed_loop_trajectory", "timing", "stages"} <= set(m)
+    # the installed package computes what this checkout computes (the test run's in-process smoke run)
+    assert comparable(m) == comparable(json.loads((smoke_run / "metrics.json").read_text()))
     # the installed package, not this checkout
     where = sh(py, "-c", "import gpcjax, pathlib; print(pathlib.Path(gpcjax.__file__).resolve())", cwd=run)
     assert str(ROOT) not in where and "site-packages" in where
