@@ -281,7 +281,6 @@ def parse_gpc(section: Mapping[str, Any] | None):
             "switch_quantile": lambda v: None if v is None or 0 < v < 1 else "must be in (0, 1) or null",
             "dagger_rounds": nonnegative,
             "dagger_steps": nonnegative,
-            "dagger_optimizer": lambda v: None if v in (None, "adam", "lbfgs") else "must be adam, lbfgs or null",
             "dagger_keep": one_of(*DAGGER_KEEP),
             "dagger_select": one_of(*DAGGER_SELECT),
             "gains": lambda v: None if v and min(v) > 0 else "needs one or more gains > 0",

@@ -56,8 +56,7 @@ class GPCParams:
     ``lowrank``. ``dagger_rounds``: after the first fit, this many rounds of DAgger on the
     training environments: the GPC drives, the MPC labels every state it visits
     (:func:`shadow_policy`), the labelled states join the data and the GP is refitted from the
-    previous hyperparameters with ``dagger_steps`` ML-II steps of ``dagger_optimizer`` (``None``: the first
-    fit's ``gp.optimizer``; 0 steps: the previous hyperparameters
+    previous hyperparameters with ``dagger_steps`` ML-II steps (0: the previous hyperparameters
     kept, the inducing inputs placed afresh and the posterior computed on all the data, one
     O(n m²) pass). ``dagger_keep``: which of the
     visited states are labelled and kept (:data:`DAGGER_KEEP`): ``all``, or ``until_collision``
@@ -113,7 +112,6 @@ class GPCParams:
     second_split: str | None = "trajectory"
     dagger_rounds: int = 2
     dagger_steps: int = 25
-    dagger_optimizer: str | None = None
     dagger_keep: str = "until_collision"
     dagger_select: str = "validation"
     validation_seed: int = 1000

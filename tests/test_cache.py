@@ -33,9 +33,6 @@ def test_every_ingredient_changes_the_key():
             rp, "ds1", [0, 1, 2], CFG, FEAT, replace(gp, dagger_steps=gp.dagger_steps + 5)
         ),
         "DAgger keep": CL.dagger_material(rp, "ds1", [0, 1, 2], CFG, FEAT, replace(gp, dagger_keep="all")),
-        "DAgger optimiser": CL.dagger_material(
-            rp, "ds1", [0, 1, 2], CFG, FEAT, replace(gp, dagger_optimizer={"adam": "lbfgs"}.get(CFG.optimizer, "adam"))
-        ),
         "DAgger select": CL.dagger_material(rp, "ds1", [0, 1, 2], CFG, FEAT, replace(gp, dagger_select="last")),
         "validation seed": CL.dagger_material(rp, "ds1", [0, 1, 2], CFG, FEAT, replace(gp, validation_seed=7)),
         "labelling MPC": CL.dagger_material(
@@ -44,9 +41,6 @@ def test_every_ingredient_changes_the_key():
     }
     keys = {name: CL.cache_key(m) for name, m in variants.items()}
     assert CL.cache_key(base) == CL.cache_key(CL.dagger_material(rp, "ds1", [0, 1, 2], CFG, FEAT, gp))
-    # the refits' optimiser named as the first fit's is the same model as the default's (null)
-    same = replace(gp, dagger_optimizer=CFG.optimizer)
-    assert CL.cache_key(base) == CL.cache_key(CL.dagger_material(rp, "ds1", [0, 1, 2], CFG, FEAT, same))
     assert CL.cache_key(base) not in keys.values() and len(set(keys.values())) == len(keys)
     # the validation seed is no ingredient of a model that takes the last refit
     last7 = CL.dagger_material(rp, "ds1", [0, 1, 2], CFG, FEAT, replace(gp, dagger_select="last", validation_seed=7))

@@ -76,7 +76,6 @@ def test_soft_cost_changes_only_the_collision_steepness():
         ("gpc.dagger_keep=some", "gpc.dagger_keep: must be one of"),
         ("gpc.dagger_select=best", "gpc.dagger_select: must be one of"),
         ("gpc.dagger_steps=-1", "gpc.dagger_steps: must be >= 0"),
-        ("gpc.dagger_optimizer=sgd", "gpc.dagger_optimizer: must be adam, lbfgs or null"),
         ("gpc.gains=[]", "gpc.gains: needs one or more gains > 0"),
         ("gpc.gains=[1.0,0]", "gpc.gains: needs one or more gains > 0"),
         ("gpc.gains=[1.0,fast]", r"gpc.gains\[1\]: expected a number"),

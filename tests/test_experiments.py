@@ -159,14 +159,3 @@ def test_dagger_select_and_output_gain_return_what_scores_best_on_the_validation
     # two compiled programs (the blocked shadow rollout, the GPC alone): the same closed loop up to rounding that
     # the encounter amplifies by a CPU-dependent factor
     assert mm["dagger_1_train_cost"] == pytest.approx(alone, rel=1e-6)
-
-
-def test_the_refits_take_their_own_optimiser_or_the_first_fits():
-    from gpcjax.experiments.training import refit_config
-    from gpcjax.gp.fit import FitConfig
-    from gpcjax.gpc import GPCParams
-
-    first = FitConfig(optimizer="lbfgs", steps=50)
-    assert refit_config(first, GPCParams(dagger_steps=7)) == FitConfig(optimizer="lbfgs", steps=7)
-    own = GPCParams(dagger_steps=7, dagger_optimizer="adam")
-    assert refit_config(first, own) == FitConfig(optimizer="adam", steps=7)

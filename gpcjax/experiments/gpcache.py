@@ -81,8 +81,7 @@ def dagger_material(rp, dataset_key: str, rows: Any, cfg, feat, gp_params: GPCPa
     and refit steps, the model choice, and the labelling MPC with its robot and cost."""
     return {
         **fit_material(dataset_key, rows, cfg, feat),
-        "dagger": [gp_params.dagger_rounds, gp_params.dagger_steps, gp_params.dagger_keep]
-        + ([gp_params.dagger_optimizer] if gp_params.dagger_optimizer not in (None, cfg.optimizer) else []),
+        "dagger": [gp_params.dagger_rounds, gp_params.dagger_steps, gp_params.dagger_keep],
         "select": [gp_params.dagger_select, gp_params.validation_seed if gp_params.dagger_select != "last" else None],
         "mpc": rp.mpc._asdict(),
         "robot": rp.robot._asdict(),

@@ -173,12 +173,6 @@ def aggregate(
     return X[ok], Y[ok], summ
 
 
-def refit_config(fit_cfg: gpfit.FitConfig, gp_params: GPCParams) -> gpfit.FitConfig:
-    """A DAgger refit's fit configuration: ``gpc.dagger_steps`` steps of ``gpc.dagger_optimizer`` (the first
-    fit's ``gp.optimizer`` where that is null)."""
-    return replace(fit_cfg, steps=gp_params.dagger_steps, optimizer=gp_params.dagger_optimizer or fit_cfg.optimizer)
-
-
 def dagger_iterates(
     rp,
     model: gpfit.GPModel,
@@ -198,7 +192,7 @@ def dagger_iterates(
     ``_train_cost`` and ``seconds`` (rounds only)."""
     out: dict[str, Any] = {"seconds": 0.0}
     yield model, dict(out), None
-    refit_cfg = refit_config(fit_cfg, gp_params)
+    refit_cfg = replace(fit_cfg, steps=gp_params.dagger_steps)
     R = gp_params.dagger_rounds
     for r in range(1, R + 1):
         t0 = time.perf_counter()
@@ -251,7 +245,7 @@ def dagger_choice(
     fit_c = (
         {k: v for k, v in first_metrics.items() if k != "reused"}
         if c == 0
-        else fit_metrics(refit_config(fit_cfg, gp_params), rep_c)
+        else fit_metrics(replace(fit_cfg, steps=gp_params.dagger_steps), rep_c)
     )
     metrics = {**fit_c, **out, "seconds": first_metrics["seconds"] + out["seconds"], "dagger_rounds": R}
     if scored:

@@ -14,7 +14,6 @@ dagger_rounds: 2    # DAgger: GPC drives on the training envs, the MPC labels it
                     #   2 since 2026-12-24: the default run's time bound, studies/speed)
 dagger_steps: 25    # ML-II steps of each refit, from the previous round's hyperparameters (0: the posterior
                     #   alone at those hyperparameters, inducing inputs placed afresh)
-dagger_optimizer: null   # the refits' optimiser: adam | lbfgs | null (the first fit's gp.optimizer)
 dagger_keep: until_collision   # until_collision: label each DAgger rollout up to its first collision only | all
 dagger_select: validation # which DAgger model is the GPC: last (the final refit) | validation (fewest collisions,
                           #   then lowest median cost ratio, of the GPC alone on validation environments)
