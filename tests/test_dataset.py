@@ -9,6 +9,7 @@ import textwrap
 import jax
 import numpy as np
 import pytest
+from conftest import JAX_CACHE
 
 from gpcjax import dataset as DS
 from gpcjax import devices, mpc
@@ -103,6 +104,10 @@ def test_two_devices_give_the_same_data_at_another_horizon_and_an_odd_batch(tmp_
         sys.path.insert(0, {os.path.dirname(__file__)!r})
         from test_dataset import SHARDED
         from gpcjax import dataset as DS, devices
+        if {JAX_CACHE!r}:  # the test run's compilation cache (two-device programs: their own entries)
+            from pathlib import Path
+            from gpcjax.cli import enable_compilation_cache
+            enable_compilation_cache(Path({JAX_CACHE!r}))
         assert jax.device_count() == 2, jax.devices()
         parts = devices.split(devices.pad_rows(SHARDED.make_envs(), 10))
         assert [p.n_envs for p in parts] == [5, 5]
