@@ -147,11 +147,10 @@ def main() -> int:
     if opts.compare is None:
         return 0
     ref = json.loads(opts.compare.read_text())["hashes"]
-    differ = sorted(
-        k for k in set(ref) | set(hashes) if ref.get(k, {}).get("sha256") != hashes.get(k, {}).get("sha256")
-    )
+    entry = lambda d, k, field: d.get(k, {}).get(field)  # noqa: E731
+    differ = sorted(k for k in set(ref) | set(hashes) if entry(ref, k, "sha256") != entry(hashes, k, "sha256"))
     for k in differ:
-        print(f"differs: {k}  {ref.get(k, {}).get('head')} -> {hashes.get(k, {}).get('head')}")
+        print(f"differs: {k}  {entry(ref, k, 'head')} -> {entry(hashes, k, 'head')}")
     print(f"{len(differ)} of {len(set(ref) | set(hashes))} differ from {opts.compare}")
     return 1 if differ else 0
 

@@ -64,15 +64,22 @@ def composed(*overrides):
     return compose(*overrides)
 
 
+def share_compiled(cache: Path, jax_dir: Path) -> Path:
+    """``cache`` (made if missing) whose compilation cache ``cache/jax`` is a link to ``jax_dir`` (made if
+    missing): runs on ``cache`` build their own data sets and fits and reuse the compiled programs (JAX keys
+    a program by its text, the compiler and its flags, so a reuse is always right)."""
+    jax_dir.mkdir(parents=True, exist_ok=True)
+    cache.mkdir(parents=True, exist_ok=True)
+    (cache / "jax").symlink_to(jax_dir.resolve(), target_is_directory=True)
+    return cache
+
+
 @pytest.fixture(scope="session")
 def smoke_cache(tmp_path_factory):
     """A data-set / GP / compilation cache shared by every smoke-sized run of the test run; its
     compiled programs are the persistent test cache's (``JAX_CACHE``) where that is on."""
     cache = tmp_path_factory.mktemp("cache")
-    if JAX_CACHE:
-        Path(JAX_CACHE).mkdir(parents=True, exist_ok=True)
-        (cache / "jax").symlink_to(Path(JAX_CACHE).resolve(), target_is_directory=True)
-    return cache
+    return share_compiled(cache, Path(JAX_CACHE)) if JAX_CACHE else cache
 
 
 @pytest.fixture(scope="session")
@@ -130,10 +137,7 @@ def sweep_cache(tmp_path_factory, smoke_cache):
     """The cache of the multirun tests and the resume test (filled by :func:`joblib_sweep`). Its
     compiled programs are the smoke cache's (JAX keys them by the program, the compiler and its flags,
     so a reuse is always right): the smoke-sized runs of the test run compile each program once."""
-    cache = tmp_path_factory.mktemp("sweep_cache")
-    (smoke_cache / "jax").mkdir(exist_ok=True)
-    (cache / "jax").symlink_to(smoke_cache / "jax", target_is_directory=True)
-    return cache
+    return share_compiled(tmp_path_factory.mktemp("sweep_cache"), smoke_cache / "jax")
 
 
 @pytest.fixture(scope="session")

@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import COMPARED, comparable, smoke_command
+from conftest import COMPARED, comparable, share_compiled, smoke_command
 
 
 def run_until(cmd, env, marker: str | None, sig: int, log: Path) -> int:
@@ -43,11 +43,8 @@ def run_until(cmd, env, marker: str | None, sig: int, log: Path) -> int:
 
 @pytest.mark.slow
 def test_interrupted_runs_resume_to_the_uninterrupted_metrics(tmp_path, sweep_cache, joblib_sweep):
-    cache = tmp_path / "cache"
-    cache.mkdir()
     # compiled code may be shared (it is keyed by the program); data sets and fits may not
-    (sweep_cache / "jax").mkdir(exist_ok=True)
-    (cache / "jax").symlink_to(sweep_cache / "jax", target_is_directory=True)
+    cache = share_compiled(tmp_path / "cache", sweep_cache / "jax")
     env = {**os.environ, "GPCJAX_CPU_DEVICES": "1", "PYTHONUNBUFFERED": "1"}
     cmd = smoke_command(cache, "gpc.alpha=0", f"hydra.run.dir={tmp_path / 'run'}")
     # 1: Ctrl-C once the first data-set chunk is written (its progress line)

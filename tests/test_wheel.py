@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import comparable
+from conftest import comparable, share_compiled
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -61,9 +61,7 @@ def installed_run(wheel, tmp_path_factory, smoke_run, smoke_cache) -> tuple[Path
     py = venv(tmp_path_factory.mktemp("venv_full") / "v")
     sh(py, "-m", "pip", "install", "-q", wheel, timeout=1200)
     work = tmp_path_factory.mktemp("empty_dir")
-    (work / "cache").mkdir()
-    (smoke_cache / "jax").mkdir(exist_ok=True)
-    (work / "cache" / "jax").symlink_to((smoke_cache / "jax").resolve(), target_is_directory=True)
+    share_compiled(work / "cache", smoke_cache / "jax")
     env = {**clean_env(), "GPCJAX_CPU_DEVICES": "1"}
     cmd = (py.parent / "gpcjax", "experiment=smoke", "figures=false", "hydra.run.dir=run", "cache_dir=cache")
     sh(*cmd, cwd=work, env=env)
