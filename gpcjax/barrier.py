@@ -37,8 +37,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from gpcjax import dynamics
-from gpcjax.dynamics import DDMRParams
+from gpcjax.robot import Robot, require_unicycle
 from gpcjax.sim import Policy
 
 Array = jax.Array
@@ -74,29 +73,28 @@ def heading_frame(theta: Array) -> tuple[Array, Array]:
     return jnp.stack([c, s]), jnp.stack([-s, c])
 
 
-def look_ahead_point(bp: BarrierParams, robot: DDMRParams, x: Array) -> tuple[Array, Array]:
-    """Position and velocity (2,), (2,) of the point ``l`` ahead of the axle midpoint, state ``x`` (10,)."""
-    e, n = heading_frame(x[2])
-    v, om = dynamics.body_rates(robot, x[8:10])
+def look_ahead_point(bp: BarrierParams, robot: Robot, x: Array) -> tuple[Array, Array]:
+    """Position and velocity (2,), (2,) of the point ``l`` ahead of the axle midpoint, state ``x`` (nx,)."""
+    e, n = heading_frame(x[robot.planar[2]])
+    v, om = robot.unicycle_rates(robot.params, x)
     return x[:2] + bp.offset * e, v * e + bp.offset * om * n
 
 
-def barrier(bp: BarrierParams, robot: DDMRParams, x: Array, obstacle: Array) -> Array:
+def barrier(bp: BarrierParams, robot: Robot, x: Array, obstacle: Array) -> Array:
     """``h = ‖p_l − o‖² − R²``, scalar; ``obstacle`` (4,) position and velocity."""
     p_l, _ = look_ahead_point(bp, robot, x)
     r = p_l - obstacle[:2]
     return r @ r - bp.radius**2
 
 
-def constraint(bp: BarrierParams, robot: DDMRParams, x: Array, obstacle: Array) -> tuple[Array, Array]:
+def constraint(bp: BarrierParams, robot: Robot, x: Array, obstacle: Array) -> tuple[Array, Array]:
     """The barrier condition ``ψ2(τ) ≥ 0`` as ``a·τ ≥ b``: returns ``a`` (2,) and ``b`` ().
 
-    ``ψ2(τ) = a·τ − b`` exactly (the reduced dynamics are affine in the torques); ``x`` (10,) the
+    ``ψ2(τ) = a·τ − b`` exactly (the robot's ``unicycle_accel`` is affine in the inputs); ``x`` (nx,) the
     state, ``obstacle`` (4,) its position and velocity (held constant: ``eq:pred``).
     """
-    e, n = heading_frame(x[2])
-    eta = x[8:10]
-    v, om = dynamics.body_rates(robot, eta)
+    e, n = heading_frame(x[robot.planar[2]])
+    v, om = robot.unicycle_rates(robot.params, x)
     p_l, pd_l = look_ahead_point(bp, robot, x)
     r = p_l - obstacle[:2]
     w = pd_l - obstacle[2:4]
@@ -104,7 +102,7 @@ def constraint(bp: BarrierParams, robot: DDMRParams, x: Array, obstacle: Array) 
     hd = 2.0 * r @ w
 
     def accel(tau: Array) -> Array:  # (v̇, ω̇), affine in τ
-        return jnp.stack(dynamics.body_rates(robot, dynamics.eta_dot(robot, eta, tau)))
+        return jnp.stack(robot.unicycle_accel(robot.params, x, tau))
 
     zero = jnp.zeros(2, dtype=x.dtype)
     drift = accel(zero)
@@ -141,7 +139,7 @@ def project(u: Array, a: Array, b: Array, tau_max: float) -> Array:
 
 
 def filter_torque(
-    bp: BarrierParams, robot: DDMRParams, x: Array, obstacle: Array, tau: Array, tau_max: float
+    bp: BarrierParams, robot: Robot, x: Array, obstacle: Array, tau: Array, tau_max: float
 ) -> tuple[Array, Array]:
     """The filtered torque (2,) and whether the filter changed it (bool ())."""
     a, b = constraint(bp, robot, x, obstacle)
@@ -149,15 +147,17 @@ def filter_torque(
     return out, a @ jnp.clip(tau, -tau_max, tau_max) < b
 
 
-def torque_filter(bp: BarrierParams, robot: DDMRParams, tau_max: float):
+def torque_filter(bp: BarrierParams, robot: Robot, tau_max: float):
     """:func:`filter_torque` as ``f(x, obstacle, tau) -> tau``, the ``safety`` argument of
     :func:`gpcjax.controller.compile_decide` (a deployed GPC with its filter, one compiled call)."""
+    require_unicycle(robot, "the safety filter")
     return lambda x, obstacle, tau: filter_torque(bp, robot, x, obstacle, tau, tau_max)[0]
 
 
-def filtered_policy(policy: Policy, robot: DDMRParams, bp: BarrierParams, tau_max: float) -> Policy:
+def filtered_policy(policy: Policy, robot: Robot, bp: BarrierParams, tau_max: float) -> Policy:
     """``policy`` with its torques passed through :func:`filter_torque`; info gains
     ``barrier_active`` (bool: the filter changed the torque this step)."""
+    require_unicycle(robot, "the safety filter")
 
     def apply(params, state, obs):
         tau, state, info = policy.apply(params, state, obs)

@@ -16,7 +16,8 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
-from gpcjax import dynamics, mpc, scenarios
+from gpcjax import mpc, scenarios
+from gpcjax import robot as robots
 from gpcjax.cost import CostParams
 
 
@@ -116,7 +117,6 @@ def build(cls, section: Mapping[str, Any] | None, prefix: str, checks: Mapping[s
     return cls(**kwargs)
 
 
-ROBOT_CHECKS: dict[str, Check] = {f: positive for f in dynamics.DDMRParams._fields}
 SCENARIO_CHECKS: dict[str, Check] = {
     "dt": positive,
     "duration": positive,
@@ -144,8 +144,19 @@ COST_CHECKS: dict[str, Check] = {
 }
 
 
-def parse_robot(section: Mapping[str, Any] | None) -> dynamics.DDMRParams:
-    return build(dynamics.DDMRParams, section, "robot", ROBOT_CHECKS)
+def parse_robot(section: Mapping[str, Any] | None) -> robots.Robot:
+    """``robot``: ``name`` (a registered robot, :data:`gpcjax.robot.ROBOTS`; default ``ddmr``) and its
+    parameters, every one of them > 0."""
+    section = dict(section or {})
+    name = section.pop("name", "ddmr")
+    if name not in robots.names():
+        raise ConfigError(f"robot.name: unknown robot {name!r}; allowed: {robots.names()}")
+    cls = robots.entry(name).params
+    params = build(cls, section, "robot", {f: positive for f in cls._fields})
+    try:
+        return robots.make(name, params)
+    except ValueError as e:
+        raise ConfigError(str(e)) from e
 
 
 def parse_scenario(section: Mapping[str, Any] | None) -> scenarios.ScenarioParams:
@@ -232,6 +243,9 @@ def parse_gp(section: Mapping[str, Any] | None):
     section = dict(section or {})
     if "dt" in (section.get("features") or {}):
         raise ConfigError("gp.features.dt: set scenario.dt instead (the features use the control period)")
+    for k in ("planar", "nx"):
+        if k in (section.get("features") or {}):
+            raise ConfigError(f"gp.features.{k}: set by the robot (robot=<name>), not here")
     feat = build(
         FeatureSpec,
         section.pop("features", None),
@@ -359,7 +373,7 @@ class RunParams:
     top-level keys are this class's (``conf/config.yaml`` mirrors them), those of each group its
     parameter class's (``conf/<group>/*.yaml`` mirror them)."""
 
-    robot: dynamics.DDMRParams
+    robot: robots.Robot
     scenario: scenarios.ScenarioParams
     cost: CostParams
     envs: list[int] | None
@@ -370,7 +384,7 @@ class RunParams:
     gpc: Any
     experiment: ExperimentParams
     chunk_steps: int = 50  # mpc.chunk_steps: the data set's steps per resumable chunk
-    tau_max: float = 0.2  # the torque bound |tau_i| <= tau_max (N m), the set U
+    tau_max: float = 0.2  # the input bound |u_i| <= tau_max (the robot's units; the DDMR's N m), the set U
     seed: int = 0
     figures: bool = True
     cache_dir: Path = Path("runs/cache")
@@ -384,26 +398,30 @@ def run_default(name: str) -> Any:
 
 def parse(cfg: Mapping[str, Any]) -> RunParams:
     """Check a whole config mapping (as composed by Hydra) and return :class:`RunParams`."""
+    from gpcjax import features
+
     sp = parse_scenario(cfg.get("scenario"))
     tau_max = _coerce("tau_max", float, cfg.get("tau_max", run_default("tau_max")))
     if tau_max <= 0:
         raise ConfigError(f"tau_max: must be > 0, got {tau_max!r}")
     exp = parse_experiment(cfg.get("experiment"), sp)
     mp, chunk, watchdog = parse_mpc(cfg.get("mpc"), sp.dt, tau_max)
+    robot = parse_robot(cfg.get("robot"))
     gp_cfg, feat = parse_gp(cfg.get("gp"))
-    feat = feat._replace(dt=sp.dt)  # offsets -> seconds for the encounter features
+    # offsets -> seconds for the encounter features; the robot's state layout
+    feat = features.for_robot(feat._replace(dt=sp.dt), robot)
     if feat.max_preview > mp.horizon:
         raise ConfigError(f"gp.features.preview: offsets up to {feat.max_preview} exceed mpc.horizon={mp.horizon}")
     if sp.pad < mp.horizon:
         raise ConfigError(f"scenario.pad: must be >= mpc.horizon={mp.horizon}, got {sp.pad}")
     return RunParams(
-        robot=parse_robot(cfg.get("robot")),
+        robot=robot,
         mpc=mp,
         chunk_steps=chunk,
         watchdog=watchdog,
         gp=gp_cfg,
         features=feat,
-        gpc=parse_gpc(cfg.get("gpc")),
+        gpc=_filter_for(parse_gpc(cfg.get("gpc")), robot),
         scenario=sp,
         cost=parse_cost(cfg.get("cost")),
         envs=parse_env_selection(cfg.get("scenario"), sp),
@@ -414,6 +432,14 @@ def parse(cfg: Mapping[str, Any]) -> RunParams:
         cache_dir=Path(_coerce("cache_dir", str, cfg.get("cache_dir", str(run_default("cache_dir"))))),
         refresh_cache=parse_cache_mode(cfg.get("cache", CACHE_MODES[run_default("refresh_cache")])),
     )
+
+
+def _filter_for(gp_params: Any, robot: robots.Robot) -> Any:
+    """``gpc.barrier`` (the safety filter's closed loop and timing) holds only for a robot with the unicycle
+    hooks and two inputs (:func:`gpcjax.robot.require_unicycle`); for any other it is off, and its keys absent."""
+    if gp_params.barrier and (robot.unicycle_rates is None or robot.nu != 2):
+        return gp_params._replace(barrier=False)
+    return gp_params
 
 
 CACHE_MODES = ("use", "refresh")  # indexed by RunParams.refresh_cache

@@ -239,7 +239,7 @@ def predict(c: Controller, f: Array, with_variance: bool = True) -> tuple[Array,
 
 
 def decide(c: Controller, x: Array, ref_rows: Array, obstacle: Array, with_variance: bool = True):
-    """One GPC decision: ``(tau (2,), variance (2,) or None)`` from the robot state ``x`` (10,),
+    """One GPC decision: ``(u (nu,), variance (nu,) or None)`` from the robot state ``x`` (nx,),
     the reference rows from now on ``ref_rows`` (P+1, 8) and the obstacle state (4,)."""
     f = features.features(c.spec, x, ref_rows, obstacle)
     mean, var = predict(c, f, with_variance)
@@ -254,8 +254,8 @@ def compile_decide(
     safety: Callable[[Array, Array, Array], Array] | None = None,
 ):
     """:func:`decide` of this one controller compiled ahead of time, for a control loop:
-    ``f(x (10,), ref_rows (R, 8), obstacle (4,)) -> (tau (2,), variance (2,) or None)``, or with
-    ``packed`` ``f(obs (10 + 8 R + 4,))`` on :func:`pack_observation`'s one flat array (one
+    ``f(x (nx,), ref_rows (R, 8), obstacle (4,)) -> (u (nu,), variance (nu,) or None)``, or with
+    ``packed`` ``f(obs (nx + 8 R + 4,))`` on :func:`pack_observation`'s one flat array (one
     argument to transfer and check per call instead of three).
 
     The controller's arrays are constants of the compiled program, so a call passes three arrays
@@ -278,33 +278,34 @@ def compile_decide(
         # the three parts materialised as the unpacked call's arguments are: without the barrier XLA fused the
         # slices into the features and those into the kernel vector, recomputing the barrier features per
         # kernel entry (d = 45: 252 against 60 µs unpacked on this 2-core CPU)
-        f = jax.jit(lambda obs: run(*jax.lax.optimization_barrier(unpack_observation(obs, R))))
-        return f.lower(jax.ShapeDtypeStruct((packed_size(R),), dtype)).compile()
-    shapes = [jax.ShapeDtypeStruct(s, dtype) for s in ((10,), (R, 8), (4,))]
+        nx = c.spec.nx
+        f = jax.jit(lambda obs: run(*jax.lax.optimization_barrier(unpack_observation(obs, R, nx))))
+        return f.lower(jax.ShapeDtypeStruct((packed_size(R, nx),), dtype)).compile()
+    shapes = [jax.ShapeDtypeStruct(s, dtype) for s in ((c.spec.nx,), (R, 8), (4,))]
     return jax.jit(run).lower(*shapes).compile()
 
 
-def packed_size(ref_rows: int) -> int:
-    """Length of :func:`pack_observation`'s array for ``ref_rows`` reference rows."""
-    return 10 + 8 * int(ref_rows) + 4
+def packed_size(ref_rows: int, nx: int = 10) -> int:
+    """Length of :func:`pack_observation`'s array for ``ref_rows`` reference rows and state size ``nx``."""
+    return int(nx) + 8 * int(ref_rows) + 4
 
 
 def pack_observation(x, ref_rows, obstacle) -> np.ndarray:
-    """The robot state (10,), the reference rows (R, 8) and the obstacle state (4,) as one flat
-    float64 array (10 + 8 R + 4,), the argument of ``compile_decide(..., packed=True)``."""
+    """The robot state (nx,), the reference rows (R, 8) and the obstacle state (4,) as one flat
+    float64 array (nx + 8 R + 4,), the argument of ``compile_decide(..., packed=True)``."""
     x, ref_rows, obstacle = (np.asarray(a, dtype=np.float64) for a in (x, ref_rows, obstacle))
-    if x.shape != (10,) or ref_rows.ndim != 2 or ref_rows.shape[1] != 8 or obstacle.shape != (4,):
+    if x.ndim != 1 or ref_rows.ndim != 2 or ref_rows.shape[1] != 8 or obstacle.shape != (4,):
         raise ValueError(
-            f"pack_observation: want x (10,), ref_rows (R, 8), obstacle (4,); got {x.shape}, "
+            f"pack_observation: want x (nx,), ref_rows (R, 8), obstacle (4,); got {x.shape}, "
             f"{ref_rows.shape}, {obstacle.shape}"
         )
     return np.concatenate([x, ref_rows.ravel(), obstacle])
 
 
-def unpack_observation(obs: Array, ref_rows: int) -> tuple[Array, Array, Array]:
-    """Inverse of :func:`pack_observation`: ``(x (10,), ref_rows (R, 8), obstacle (4,))``."""
+def unpack_observation(obs: Array, ref_rows: int, nx: int = 10) -> tuple[Array, Array, Array]:
+    """Inverse of :func:`pack_observation`: ``(x (nx,), ref_rows (R, 8), obstacle (4,))``."""
     R = int(ref_rows)
-    return obs[:10], obs[10 : 10 + 8 * R].reshape(R, 8), obs[10 + 8 * R :]
+    return obs[:nx], obs[nx : nx + 8 * R].reshape(R, 8), obs[nx + 8 * R :]
 
 
 @jax.jit

@@ -1,6 +1,7 @@
 """Running cost of the closed loop: tracking (``eq:jx``) plus collision (``eq:jc``).
 
-The MPC's objective (``eq:opt``) sums this cost over its horizon; the switching rule
+It is a function of the robot's planar state ``s = (x, y, θ, ẋ, ẏ, θ̇)`` (``Robot.planar_state``), so one
+cost serves every robot. The MPC's objective (``eq:opt``) sums this cost over its horizon; the switching rule
 (``eq:cg``) evaluates the same function on the GPC's closed loop; the simulator records it.
 """
 
@@ -36,16 +37,16 @@ def wrap_angle(a: Array) -> Array:
     return jnp.arctan2(jnp.sin(a), jnp.cos(a))
 
 
-def tracking_error(x: Array, ref_row: Array) -> Array:
-    """Tracking error (6,) of robot state ``x`` (10,) against one reference row (8,)."""
+def tracking_error(s: Array, ref_row: Array) -> Array:
+    """Tracking error (6,) of the planar state ``s`` (6,) against one reference row (8,)."""
     return jnp.stack(
         [
-            x[0] - ref_row[0],
-            x[1] - ref_row[1],
-            wrap_angle(x[2] - ref_row[2]),
-            x[5] - ref_row[3],
-            x[6] - ref_row[4],
-            x[7] - ref_row[5],
+            s[0] - ref_row[0],
+            s[1] - ref_row[1],
+            wrap_angle(s[2] - ref_row[2]),
+            s[3] - ref_row[3],
+            s[4] - ref_row[4],
+            s[5] - ref_row[5],
         ]
     )
 
@@ -55,18 +56,18 @@ def tracking_weights(cp: CostParams) -> Array:
     return jnp.array([cp.q_pos, cp.q_pos, cp.q_theta, cp.q_vel, cp.q_vel, cp.q_omega])
 
 
-def tracking_cost(cp: CostParams, x: Array, ref_row: Array) -> Array:
-    """``J_x = ‖x − x_r‖²_{Q_x}`` (``eq:jx``), scalar."""
-    e = tracking_error(x, ref_row)
+def tracking_cost(cp: CostParams, s: Array, ref_row: Array) -> Array:
+    """``J_x = ‖x − x_r‖²_{Q_x}`` (``eq:jx``) of the planar state ``s`` (6,), scalar."""
+    e = tracking_error(s, ref_row)
     return jnp.sum(tracking_weights(cp) * e**2)
 
 
-def collision_cost(cp: CostParams, x: Array, obstacle_xy: Array) -> Array:
-    """``J_c = Q_c / (1 + exp(k (d − r_th)))`` (``eq:jc``) for one obstacle, scalar."""
-    d = jnp.sqrt(jnp.sum((x[:2] - obstacle_xy) ** 2) + 1e-12)
+def collision_cost(cp: CostParams, s: Array, obstacle_xy: Array) -> Array:
+    """``J_c = Q_c / (1 + exp(k (d − r_th)))`` (``eq:jc``) for one obstacle, scalar; ``s[:2]`` the position."""
+    d = jnp.sqrt(jnp.sum((s[:2] - obstacle_xy) ** 2) + 1e-12)
     return cp.q_c * jax.nn.sigmoid(-cp.k * (d - cp.r_th))
 
 
-def running_cost(cp: CostParams, x: Array, ref_row: Array, obstacle_xy: Array) -> Array:
-    """``C(x_t, x_{r,t}, e_t) = J_x + J_c`` (``eq:opt``, ``eq:cg``), scalar."""
-    return tracking_cost(cp, x, ref_row) + collision_cost(cp, x, obstacle_xy)
+def running_cost(cp: CostParams, s: Array, ref_row: Array, obstacle_xy: Array) -> Array:
+    """``C(x_t, x_{r,t}, e_t) = J_x + J_c`` (``eq:opt``, ``eq:cg``) of the planar state ``s`` (6,), scalar."""
+    return tracking_cost(cp, s, ref_row) + collision_cost(cp, s, obstacle_xy)

@@ -32,8 +32,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from gpcjax import devices, dynamics, features, fingerprint, mpc, scenarios, sim
+from gpcjax import devices, features, fingerprint, mpc, scenarios, sim
 from gpcjax.cost import CostParams
+from gpcjax.robot import Robot
 from gpcjax.runio import file_lock, write_json, write_npz
 
 # tells a data set this process generated from one it reused (``made_by`` in the manifest)
@@ -46,7 +47,7 @@ FORMAT_VERSION = 1
 class DatasetSpec:
     """Everything that determines a data set."""
 
-    robot: dynamics.DDMRParams
+    robot: Robot
     scenario: scenarios.ScenarioParams
     cost: CostParams
     mpc: mpc.MPCParams
@@ -59,7 +60,7 @@ class DatasetSpec:
         sc["trajectory_overrides"] = [dataclasses.asdict(t) for t in self.scenario.trajectory_overrides]
         return {
             "format": FORMAT_VERSION,
-            "robot": self.robot._asdict(),
+            "robot": self.robot.as_dict(),
             "scenario": sc,
             "cost": self.cost._asdict(),
             "mpc": self.mpc._asdict(),
@@ -106,9 +107,9 @@ class Dataset(NamedTuple):
     """A generated data set (numpy arrays; E environments, T steps, N horizon).
 
     Attributes:
-        x: (E, T, 10) robot state when the decision was made. x_final: (E, 10).
+        x: (E, T, nx) robot state when the decision was made. x_final: (E, nx).
         ref: (E, T, N+1, 8) reference rows t … t+N. obstacle: (E, T, 4).
-        tau: (E, T, 2) applied torques (the labels u_t). cost: (E, T) running cost C(x_t).
+        tau: (E, T, nu) applied inputs (the labels u_t). cost: (E, T) running cost C(x_t).
         env_id: (E,). time: (T,) seconds. iters: (E, T). converged, fallback: (E, T) bool.
         solve_ms: (T,) batched step wall time per step (all E environments together).
         tracking_rmse, min_obstacle_distance, total_cost: (E,); collision: (E,) bool.
@@ -141,14 +142,14 @@ class Dataset(NamedTuple):
 
 
 def path(ds: Dataset, r: int) -> np.ndarray:
-    """The MPC's closed-loop states (T+1, 10) of row ``r``, the final state included."""
+    """The MPC's closed-loop states (T+1, nx) of row ``r``, the final state included."""
     return np.concatenate([ds.x[r], ds.x_final[r][None]])
 
 
 def training_arrays(
     ds: Dataset, spec: features.FeatureSpec, envs: Sequence[int] | None = None, steps: slice | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
-    """``(X (n, d), Y (n, 2))`` for environments ``envs`` (rows of ``ds``; default all) and time
+    """``(X (n, d), Y (n, nu))`` for environments ``envs`` (rows of ``ds``; default all) and time
     slice ``steps``; rows are ordered environment-major."""
     features.validate(spec)
     if spec.max_preview > ds.ref.shape[2] - 1:
@@ -159,7 +160,7 @@ def training_arrays(
     rows = np.arange(ds.n_envs) if envs is None else np.asarray(envs)
     sl = steps or slice(None)
     X = np.asarray(features.batch(spec, ds.x[rows, sl], ds.ref[rows, sl], ds.obstacle[rows, sl]))
-    Y = ds.tau[rows, sl].reshape(-1, 2)
+    Y = ds.tau[rows, sl].reshape(-1, ds.tau.shape[-1])
     return X, Y
 
 
@@ -305,7 +306,7 @@ def generate(
         if final_path.exists() and (out / "manifest.json").exists():
             try:
                 ds = load(out)
-                validate(ds, spec.n_envs, spec.scenario.n_steps, spec.mpc.horizon)
+                validate(ds, spec.n_envs, spec.scenario.n_steps, spec.mpc.horizon, spec.robot)
             except Exception as e:  # numpy / zipfile raise several types for a damaged file
                 if progress:
                     _log(f"cached data set at {out} unusable ({type(e).__name__}: {e}); regenerating")
@@ -427,7 +428,7 @@ def _generate(spec, envs, out, chunk_steps, progress, stop_after, watchdog=Watch
             lambda c: sim.rollout_chunk(policy, params, env_parts[0], spec.robot, spec.cost, spm, c, 1), carry[0]
         )
     row_list = [_unflatten("rows_", template_rows, c) for c in chunks]
-    rec = sim.concat_chunks(row_list, jax.tree.map(jnp.asarray, devices.join(carry, E)), envs, spec.cost)
+    rec = sim.concat_chunks(row_list, jax.tree.map(jnp.asarray, devices.join(carry, E)), envs, spec.robot, spec.cost)
     summ = sim.summarize(rec, spec.scenario.collision_radius)
     ds = Dataset(
         x=np.asarray(rec.x[:, :-1]),
@@ -447,7 +448,7 @@ def _generate(spec, envs, out, chunk_steps, progress, stop_after, watchdog=Watch
         collision=np.asarray(summ["collision"]),
         total_cost=np.asarray(summ["total_cost"]),
     )
-    validate(ds, E, T, spec.mpc.horizon)
+    validate(ds, E, T, spec.mpc.horizon, spec.robot)
     write_npz(final_path, ds._asdict())
     manifest = {
         "key": spec.key,
@@ -469,16 +470,17 @@ def _generate(spec, envs, out, chunk_steps, progress, stop_after, watchdog=Watch
     return ds
 
 
-def validate(ds: Dataset, n_envs: int, n_steps: int, horizon: int) -> None:
+def validate(ds: Dataset, n_envs: int, n_steps: int, horizon: int, robot: Robot) -> None:
     """Raise ``ValueError`` naming the field if a data set's shapes disagree with its settings
-    (``n_envs`` environments, ``n_steps`` steps, preview ``horizon``) or a state, torque or
-    cost is not finite, before it is cached."""
+    (``n_envs`` environments, ``n_steps`` steps, preview ``horizon``, the robot's ``nx`` and ``nu``)
+    or a state, input or cost is not finite, before it is cached."""
+    nx, nu = robot.nx, robot.nu
     want = {
-        "x": (n_envs, n_steps, 10),
-        "x_final": (n_envs, 10),
+        "x": (n_envs, n_steps, nx),
+        "x_final": (n_envs, nx),
         "ref": (n_envs, n_steps, horizon + 1, 8),
         "obstacle": (n_envs, n_steps, 4),
-        "tau": (n_envs, n_steps, 2),
+        "tau": (n_envs, n_steps, nu),
         "cost": (n_envs, n_steps),
         "time": (n_steps,),
         "solve_ms": (n_steps,),

@@ -322,3 +322,51 @@ def state_on_manifold(p: DDMRParams, pose: Array, v: Array, omega: Array, wheels
     q = jnp.concatenate([pose, wheels])
     eta = wheel_rates(p, v, omega)
     return jnp.concatenate([q, velocity_map(p, q) @ eta])
+
+
+# --------------------------------------------------------------------------- the robot protocol
+
+PLANAR = (0, 1, 2, 5, 6, 7)
+"""Rows of the public state holding ``(x, y, θ, ẋ, ẏ, θ̇)``."""
+
+
+def start_state(p: DDMRParams, ref_row: Array) -> Array:
+    """State (10,) on a reference row (8,), moving with it (its forward speed and yaw rate)."""
+    return state_on_manifold(p, ref_row[:3], jnp.hypot(ref_row[3], ref_row[4]), ref_row[5])
+
+
+def unicycle_rates(p: DDMRParams, x: Array) -> tuple[Array, Array]:
+    """Forward speed and yaw rate of state ``x`` (10,)."""
+    return body_rates(p, x[8:10])
+
+
+def unicycle_accel(p: DDMRParams, x: Array, tau: Array) -> tuple[Array, Array]:
+    """``(v̇, ω̇)`` of state ``x`` (10,) under torques ``tau`` (2,): affine in ``tau``."""
+    return body_rates(p, eta_dot(p, x[8:10], tau))
+
+
+def tracker(p: DDMRParams):
+    """The feedback-linearising tracker (:mod:`gpcjax.policies`) and its parameters for this robot."""
+    from gpcjax.policies import TRACKER, TrackerParams
+
+    return TRACKER, TrackerParams(robot=p)
+
+
+def robot(p: DDMRParams = DDMRParams()):
+    """This model as a :class:`gpcjax.robot.Robot`: state (10,), torques (2,); equal torques on both wheels turn
+    it on the spot (the multi-start's turn direction)."""
+    from gpcjax.robot import Robot
+
+    return Robot(
+        name="ddmr",
+        params=p,
+        nx=STATE_DIM,
+        nu=INPUT_DIM,
+        planar=PLANAR,
+        step_fn=step,
+        start_fn=start_state,
+        turn=(1.0, 1.0),
+        unicycle_rates=unicycle_rates,
+        unicycle_accel=unicycle_accel,
+        tracker=tracker,
+    )

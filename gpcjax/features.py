@@ -61,10 +61,11 @@ class FeatureSpec(NamedTuple):
     """Which features: ``preview`` offsets (steps ahead, 0 = now) of the reference, the frame,
     the optional obstacle proximity weighting (``None``: raw obstacle features), the optional
     ``encounter`` features, the control period ``dt`` (s) that turns offsets into times, the
-    optional closest-approach features ``cpa`` and the optional ``barrier`` features. The
-    defaults are the pipeline's (d = 45); the paper's inputs are state and reference alone
-    (``encounter=False, cpa=False, barrier=False``, d = 24). The field order is
-    :func:`gpcjax.featuremath.features`'s argument order."""
+    optional closest-approach features ``cpa``, the optional ``barrier`` features, and the robot's
+    state layout: its ``planar`` rows ``(x, y, θ, ẋ, ẏ, θ̇)`` and size ``nx`` (set from the robot by
+    :func:`for_robot`; the defaults are the DDMR's). The defaults are the pipeline's (d = 45); the
+    paper's inputs are state and reference alone (``encounter=False, cpa=False, barrier=False``,
+    d = 24). The field order, but for ``nx``, is :func:`gpcjax.featuremath.features`'s argument order."""
 
     preview: tuple[int, ...] = (0, 5, 10)
     frame: str = "body"
@@ -73,6 +74,8 @@ class FeatureSpec(NamedTuple):
     dt: float = 0.1
     cpa: bool = True
     barrier: bool = True
+    planar: tuple[int, ...] = (0, 1, 2, 5, 6, 7)
+    nx: int = 10
 
     @property
     def max_preview(self) -> int:
@@ -93,7 +96,14 @@ class FeatureSpec(NamedTuple):
         d.setdefault("cpa", False)
         d.setdefault("barrier", False)
         d["preview"] = tuple(int(k) for k in d["preview"])
+        if "planar" in d:
+            d["planar"] = tuple(int(k) for k in d["planar"])
         return cls(**d)
+
+
+def for_robot(spec: FeatureSpec, robot) -> FeatureSpec:
+    """``spec`` reading the state layout of ``robot`` (a :class:`gpcjax.robot.Robot`)."""
+    return spec._replace(planar=tuple(robot.planar), nx=robot.nx)
 
 
 def validate(spec: FeatureSpec) -> None:
@@ -108,16 +118,16 @@ def validate(spec: FeatureSpec) -> None:
 
 
 def features(spec: FeatureSpec, x: Array, ref_rows: Array, obstacle: Array) -> Array:
-    """Feature vector (spec.dim,) from state ``x`` (10,), reference rows ``ref_rows`` (P+1, 8)
+    """Feature vector (spec.dim,) from state ``x`` (spec.nx,), reference rows ``ref_rows`` (P+1, 8)
     starting at the current step (P ≥ ``spec.max_preview``) and obstacle ``(x, y, vx, vy)``."""
-    return featuremath.features(jnp, *spec, x, ref_rows, obstacle)
+    return featuremath.features(jnp, *spec[:-1], x, ref_rows, obstacle)  # all fields but nx (a shape)
 
 
 def batch(spec: FeatureSpec, x: Array, ref_rows: Array, obstacle: Array) -> Array:
-    """:func:`features` over any leading axes, flattened: ``x`` (..., 10), ``ref_rows``
+    """:func:`features` over any leading axes, flattened: ``x`` (..., nx), ``ref_rows``
     (..., P+1, 8), ``obstacle`` (..., 4) → (n, spec.dim)."""
     validate(spec)
-    return _batch(spec, x.reshape(-1, 10), ref_rows.reshape(-1, *ref_rows.shape[-2:]), obstacle.reshape(-1, 4))
+    return _batch(spec, x.reshape(-1, spec.nx), ref_rows.reshape(-1, *ref_rows.shape[-2:]), obstacle.reshape(-1, 4))
 
 
 @partial(jax.jit, static_argnums=0)

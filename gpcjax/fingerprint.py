@@ -26,7 +26,9 @@ from functools import cache
 DATASET_MODULES = (
     "gpcjax",
     "gpcjax.devices",
+    "gpcjax.robot",
     "gpcjax.dynamics",
+    "gpcjax.holonomic",
     "gpcjax.scenarios",
     "gpcjax.cost",
     "gpcjax.mpc",

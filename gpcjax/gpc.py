@@ -10,7 +10,7 @@
   deviation (either torque, in N·m) exceeds ``std_gate``.
 * :func:`lookahead_supervisor_policy`: the same rule applied to the future: before a GPC step
   the GPC is rolled out over ``lookahead`` steps with the prediction model (the MPC's
-  ``dynamics.step``, the obstacle at constant velocity, ``eq:pred``), and the MPC decides when
+  the robot's step, the obstacle at constant velocity, ``eq:pred``), and the MPC decides when
   the predicted running cost anywhere ahead crosses the threshold — before the encounter, not
   once the robot is in it. With ``lookahead_cost="collision"`` only the predicted collision term
   ``J_c`` (``eq:jc``) is checked ahead, the current state keeps the paper's full ``C_g``: the
@@ -33,7 +33,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from gpcjax import controller, dynamics, mpc
+from gpcjax import controller, mpc
 from gpcjax.barrier import BarrierParams
 from gpcjax.controller import Controller
 from gpcjax.cost import collision_cost, running_cost
@@ -148,7 +148,7 @@ def _decide(c: Controller, obs: Observation, with_variance: bool = True):
 @cache
 def gpc_policy(with_variance: bool = True) -> Policy:
     """GP policy; ``params`` = a :class:`~gpcjax.controller.Controller` (features, GP and bound in
-    one). info: ``var`` (2,) predictive variance, only ``with_variance`` (the GPC alone need not
+    one). info: ``var`` (nu,) predictive variance, only ``with_variance`` (the GPC alone need not
     pay for it)."""
 
     def init(params, obs):
@@ -185,7 +185,7 @@ class ShadowParams(NamedTuple):
 
 
 def follow(mp: mpc.MPCParams, state: mpc.MPCState, tau_g: Array) -> mpc.MPCState:
-    """The MPC's state after a step the GPC drove with ``tau_g`` (2,): its warm start follows the
+    """The MPC's state after a step the GPC drove with ``tau_g`` (nu,): its warm start follows the
     applied input, not its own solution."""
     return state._replace(U=mpc.shift(state.U).at[0].set(tau_g / mp.tau_max), u_prev=tau_g / mp.tau_max)
 
@@ -214,7 +214,7 @@ def supervisor_policy(mp: mpc.MPCParams, lookahead: int = 0, lookahead_cost: str
         return mpc_pol.init(p.mpc, obs)
 
     def apply(p: SupervisorParams, state, obs):
-        c_g = running_cost(p.mpc[1], obs.x, obs.ref[0], obs.obstacle[:2])  # eq:cg
+        c_g = running_cost(p.mpc[1], p.mpc[0].planar_state(obs.x), obs.ref[0], obs.obstacle[:2])  # eq:cg
         extra = {}
         c_rule, clear = c_g, jnp.asarray(True)
         if lookahead > 0 and lookahead_cost == "distance":
@@ -258,12 +258,12 @@ def predicted_costs(
         rows = jax.lax.dynamic_slice_in_dim(ref, i, P + 1)
         ob = jnp.concatenate([pos[i], obs.obstacle[2:4]])
         tau, _ = controller.decide(p.gp, x, rows, ob, False)
-        xn = dynamics.step(robot, x, tau, mp.dt)
+        xn = robot.step(x, tau, mp.dt)
         if which == "collision":
             return xn, collision_cost(cost, xn, pos[i + 1])
         if which == "distance":
             return xn, jnp.linalg.norm(xn[:2] - pos[i + 1])
-        return xn, running_cost(cost, xn, ref[i + 1], pos[i + 1])
+        return xn, running_cost(cost, robot.planar_state(xn), ref[i + 1], pos[i + 1])
 
     return jax.lax.scan(body, obs.x, jnp.arange(steps))[1]
 
@@ -298,7 +298,7 @@ def lookahead_check_policy(mp: mpc.MPCParams, steps: int, cost: str = "running")
 def shadow_policy(mp: mpc.MPCParams) -> Policy:
     """The GPC drives while the MPC decides in its shadow at every state the GPC visits — the
     expert labels of on-policy data aggregation (DAgger). ``params``: a :class:`ShadowParams`;
-    info: ``tau_mpc`` (2,). The GPC computes no variance here (no one uses it)."""
+    info: ``tau_mpc`` (nu,). The GPC computes no variance here (no one uses it)."""
     mpc_pol = mpc.mpc_policy(mp)
 
     def init(p: ShadowParams, obs):
@@ -313,7 +313,7 @@ def shadow_policy(mp: mpc.MPCParams) -> Policy:
 
 def shadow_states(mp: mpc.MPCParams, mpc_params: tuple, obs0: Observation, tau_g: Array) -> mpc.MPCState:
     """The MPC's state before each step (leading axis T) of :func:`shadow_policy` along one
-    closed loop the GPC drove with the decisions ``tau_g`` (T, 2), from its first observation
+    closed loop the GPC drove with the decisions ``tau_g`` (T, nu), from its first observation
     ``obs0``: the shadow's MPC never warm-starts from its own solutions (:func:`follow`), so the
     state at step t depends on the GPC's decisions before t only."""
     mpc_pol = mpc.mpc_policy(mp)
@@ -325,7 +325,7 @@ def shadow_states(mp: mpc.MPCParams, mpc_params: tuple, obs0: Observation, tau_g
 
 
 def shadow_labels(mp: mpc.MPCParams, mpc_params: tuple, obs: Observation, states: mpc.MPCState) -> Array:
-    """The labels (K, 2) :func:`shadow_policy`'s MPC gives at K visited states at once: ``obs`` and
+    """The labels (K, nu) :func:`shadow_policy`'s MPC gives at K visited states at once: ``obs`` and
     ``states`` (:func:`shadow_states`) batched over the instances, each solved as the shadow solves
     it (``mpc_policy.apply`` from that state), in one ``vmap``: no time scan."""
     mpc_pol = mpc.mpc_policy(mp)

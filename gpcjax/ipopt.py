@@ -30,6 +30,7 @@ import numpy as np
 from gpcjax.cost import CostParams
 from gpcjax.dynamics import DDMRParams
 from gpcjax.mpc import MPCParams, MPCState, OCPData, shift
+from gpcjax.robot import Robot
 from gpcjax.sim import Observation
 
 __all__ = ["accelerations", "rk4_step", "step_function", "ocp_function", "IpoptMPC", "ipopt_decide"]
@@ -95,14 +96,16 @@ def _symbols(N: int):
 
 
 @cache
-def step_function(mp: MPCParams, robot: DDMRParams) -> ca.Function:
-    """``F(x, u) = x⁺``: one RK4 step under the scaled input ``u`` (torques ``τ_max u``)."""
+def step_function(mp: MPCParams, robot: Robot) -> ca.Function:
+    """``F(x, u) = x⁺``: one RK4 step under the scaled input ``u`` (torques ``τ_max u``); the DDMR's model."""
+    if robot.name != "ddmr":
+        raise ValueError(f"ipopt: the CasADi model is the DDMR's; robot {robot.name!r} has none")
     x, u = ca.SX.sym("x", 10), ca.SX.sym("u", 2)
-    return ca.Function("F", [x, u], [rk4_step(robot, x, mp.tau_max * u, mp.dt)])
+    return ca.Function("F", [x, u], [rk4_step(robot.params, x, mp.tau_max * u, mp.dt)])
 
 
 @cache
-def ocp_function(mp: MPCParams, robot: DDMRParams, cp: CostParams) -> ca.Function:
+def ocp_function(mp: MPCParams, robot: Robot, cp: CostParams) -> ca.Function:
     """Single shooting: ``J(U, x0, ref, obstacle, u_prev)``; ``U`` (2N,) row-major (u_1, u_2 of
     step 0, …), ``ref`` ((N+1)·8,) row-major rows t … t+N, ``obstacle`` (4,) at t, ``u_prev`` (2,)."""
     N, F = mp.horizon, step_function(mp, robot)
@@ -141,9 +144,7 @@ class IpoptMPC:
     ``tol`` is IPOPT's (scaled NLP) tolerance; ``max_iter`` its iteration cap.
     """
 
-    def __init__(
-        self, mp: MPCParams, robot: DDMRParams, cp: CostParams, tol: float = 1e-8, max_iter: int = 200
-    ) -> None:
+    def __init__(self, mp: MPCParams, robot: Robot, cp: CostParams, tol: float = 1e-8, max_iter: int = 200) -> None:
         self.mp = mp
         N = mp.horizon
         self._F = step_function(mp, robot)

@@ -3,9 +3,10 @@
 The OCP (``eq:OCP`` discretised as ``eq:opt``), single shooting over the torque sequence::
 
     J(U) = Σ_{k=1..N} C(x_k, x_{r,t+k}, ê_k)  +  r_u Σ_k ‖u_k‖²  +  r_du Σ_k ‖u_k − u_{k−1}‖²
-    x_{k+1} = F(x_k, τ_max u_k),   u_k ∈ U = [−1, 1]²,   x_0 = x(t_0)
+    x_{k+1} = F(x_k, τ_max u_k),   u_k ∈ U = [−1, 1]^nu,   x_0 = x(t_0)
 
-with ``C = J_x + J_c`` the running cost (``eq:jx``, ``eq:jc``; :func:`running_cost`), and the
+with ``F`` the robot's step (:class:`gpcjax.robot.Robot`), ``C = J_x + J_c`` the running cost of its planar
+state (``eq:jx``, ``eq:jc``; :func:`running_cost`), and the
 obstacle predicted at constant velocity with delay δ (``eq:pred``):
 ``ê_k = p(t_0) + v(t_0) (k dt + δ)``. Decision variables are the torques scaled by the bound,
 ``u = τ / τ_max`` (this conditions the problem: all variables live in [−1, 1]). The input and
@@ -43,8 +44,9 @@ import jax.numpy as jnp
 import numpy as np
 from jax.custom_batching import custom_vmap
 
-from gpcjax import dynamics, linalg
+from gpcjax import linalg
 from gpcjax.cost import CostParams, running_cost, tracking_error, tracking_weights
+from gpcjax.robot import Robot
 from gpcjax.sim import Observation, Policy
 
 Array = jax.Array
@@ -79,14 +81,14 @@ class MPCParams(NamedTuple):
         delta: obstacle-prediction delay δ of ``eq:pred`` (s).
         r_u: penalty on ‖u‖² (u = τ/τ_max); not in the paper.
         r_du: penalty on ‖u_k − u_{k−1}‖² (u_{−1} = the last applied input); not in the paper.
-        tau_max: torque bound, U = [−tau_max, tau_max]².
+        tau_max: input bound, U = [−tau_max, tau_max]^nu.
         dt: control period (s); the prediction model's step.
         lr: step size of the first-order solvers (``pgd`` initial step, ``adam``).
         starts: warm starts solved per control step, the cheapest solution kept: 1 = the shifted
             last solution (the paper's warm start); 3 (default) = also that start turned right and
             left (:func:`warm_starts`), so that the MPC can switch to the other side of the obstacle.
         turn: the turn added to the shifted solution by the extra starts, in scaled torque
-            (equal torques on both wheels turn the robot on the spot).
+            along the robot's turn direction (``Robot.turn``; the DDMR's: equal torques on both wheels).
         encounter_dist: with ``starts=3``, the extra starts are solved only at steps where the
             shifted start's solution plans to pass within this distance (m) of the predicted
             obstacle (:func:`plan_clearance`); ``None``: at every step. Default 0.75 m =
@@ -116,7 +118,7 @@ class MPCParams(NamedTuple):
 
 
 class OCPData(NamedTuple):
-    """One OCP instance. x0: (10,); ref: (N+1, 8) rows t…t+N; obstacle: (4,) at t; u_prev: (2,)."""
+    """One OCP instance. x0: (nx,); ref: (N+1, 8) rows t…t+N; obstacle: (4,) at t; u_prev: (nu,)."""
 
     x0: Array
     ref: Array
@@ -133,7 +135,7 @@ class SolveInfo(NamedTuple):
 
 
 class MPCState(NamedTuple):
-    """Policy state: the last solution U (N, 2) in scaled units, and the last applied u (2,)."""
+    """Policy state: the last solution U (N, nu) in scaled units, and the last applied u (nu,)."""
 
     U: Array
     u_prev: Array
@@ -150,11 +152,13 @@ def predict_obstacle(obstacle: Array, horizon: int, dt: float, delta: float) -> 
 
 # jitted inside the solver: its trace (and its derivatives' and batches' traces) is cached, not repeated
 # at each of the ~20 places a solver program predicts states (the MPC programs traced 2-6x faster)
-_step = jax.jit(dynamics.step, static_argnums=(3, 4, 5))
+@partial(jax.jit, static_argnums=3)
+def _step(robot: Robot, x: Array, u: Array, dt: float) -> Array:
+    return robot.step(x, u, dt)
 
 
-def predict_states(mp: MPCParams, robot: dynamics.DDMRParams, x0: Array, U: Array) -> Array:
-    """Predicted states (N, 10) ``x_1 … x_N`` under scaled inputs ``U`` (N, 2)."""
+def predict_states(mp: MPCParams, robot: Robot, x0: Array, U: Array) -> Array:
+    """Predicted states (N, nx) ``x_1 … x_N`` under scaled inputs ``U`` (N, nu)."""
 
     def body(x, u):
         xn = _step(robot, x, mp.tau_max * u, mp.dt)
@@ -163,9 +167,9 @@ def predict_states(mp: MPCParams, robot: dynamics.DDMRParams, x0: Array, U: Arra
     return jax.lax.scan(body, x0, U)[1]
 
 
-def ocp_cost(mp: MPCParams, robot: dynamics.DDMRParams, cp: CostParams, data: OCPData, U: Array) -> Array:
-    """``J(U)`` of ``eq:opt`` plus the optional input terms; ``U`` (N, 2) scaled inputs."""
-    xs = predict_states(mp, robot, data.x0, U)
+def ocp_cost(mp: MPCParams, robot: Robot, cp: CostParams, data: OCPData, U: Array) -> Array:
+    """``J(U)`` of ``eq:opt`` plus the optional input terms; ``U`` (N, nu) scaled inputs."""
+    xs = robot.planar_state(predict_states(mp, robot, data.x0, U))
     obs = predict_obstacle(data.obstacle, mp.horizon, mp.dt, mp.delta)
     stage = jax.vmap(partial(running_cost, cp))(xs, data.ref[1 : mp.horizon + 1], obs)
     du = jnp.diff(jnp.concatenate([data.u_prev[None], U]), axis=0)
@@ -292,10 +296,7 @@ def _newton(f, z0, mp):
     return _projected_second_order(f, lambda z: (grad(z), hess(z)), z0, mp)
 
 
-_TRACKED_STATE = np.array([0, 1, 2, 5, 6, 7])  # rows of x in tracking_error, in its order
-
-
-def gauss_newton_model(mp: MPCParams, robot: dynamics.DDMRParams, cp: CostParams, data: OCPData, z: Array):
+def gauss_newton_model(mp: MPCParams, robot: Robot, cp: CostParams, data: OCPData, z: Array):
     """Exact gradient and a generalised Gauss–Newton curvature of ``J`` from one ``jacfwd``.
 
     With ``J_k = ∂x_k/∂z`` (forward mode, 2N tangents through the rollout): tracking
@@ -303,20 +304,21 @@ def gauss_newton_model(mp: MPCParams, robot: dynamics.DDMRParams, cp: CostParams
     ``φ(d_k)`` gives ``g = φ' ∇d``, ``H = max(φ'', 0) ∇d ∇dᵀ`` (the ``φ' ∇²d`` term is dropped);
     the input terms are quadratic and exact. Positive semi-definite by construction.
     """
-    N = mp.horizon
-    U = z.reshape(N, 2)
-    states = lambda zz: predict_states(mp, robot, data.x0, zz.reshape(N, 2))  # noqa: E731
-    xs, Jx = jax.jvp(states, (z,), (jnp.zeros_like(z),))[0], jax.jacfwd(states)(z)  # (N,10), (N,10,2N)
+    N, nu = mp.horizon, robot.nu
+    U = z.reshape(N, nu)
+    states = lambda zz: predict_states(mp, robot, data.x0, zz.reshape(N, nu))  # noqa: E731
+    xs, Jx = jax.jvp(states, (z,), (jnp.zeros_like(z),))[0], jax.jacfwd(states)(z)  # (N, nx), (N, nx, nu N)
     refs = data.ref[1 : N + 1]
-    e = jax.vmap(tracking_error)(xs, refs)  # (N, 6)
+    planar = np.asarray(robot.planar)  # the rows of x that tracking_error reads, in its order
+    e = jax.vmap(tracking_error)(xs[:, planar], refs)  # (N, 6)
     q = tracking_weights(cp)
-    Je = Jx[:, _TRACKED_STATE, :]  # (N, 6, 2N)
+    Je = Jx[:, planar, :]  # (N, 6, nu N)
     g = 2.0 * jnp.einsum("kin,ki->n", Je, q * e)
     H = 2.0 * jnp.einsum("kin,ki,kim->nm", Je, jnp.broadcast_to(q, e.shape), Je)
     obs = predict_obstacle(data.obstacle, N, mp.dt, mp.delta)
     diff = xs[:, :2] - obs
     dist = jnp.sqrt(jnp.sum(diff**2, axis=1) + 1e-12)
-    grad_d = jnp.einsum("ki,kin->kn", diff / dist[:, None], Jx[:, :2, :])  # (N, 2N)
+    grad_d = jnp.einsum("ki,kin->kn", diff / dist[:, None], Jx[:, :2, :])  # (N, nu N)
     sig = jax.nn.sigmoid(-cp.k * (dist - cp.r_th))
     d1 = -cp.k * cp.q_c * sig * (1 - sig)
     d2 = cp.k**2 * cp.q_c * sig * (1 - sig) * (1 - 2 * sig)
@@ -327,7 +329,7 @@ def gauss_newton_model(mp: MPCParams, robot: dynamics.DDMRParams, cp: CostParams
     D = jnp.eye(N) - jnp.eye(N, k=-1)  # ΔU = D U − e_0 u_prev
     dU = D @ U - jnp.zeros_like(U).at[0].set(data.u_prev)
     g = g + 2 * mp.r_u * z + 2 * mp.r_du * (D.T @ dU).ravel()
-    H = H + 2 * mp.r_u * jnp.eye(n) + 2 * mp.r_du * jnp.kron(D.T @ D, jnp.eye(2))
+    H = H + 2 * mp.r_u * jnp.eye(n) + 2 * mp.r_du * jnp.kron(D.T @ D, jnp.eye(nu))
     return g, H
 
 
@@ -378,10 +380,8 @@ _SOLVER_FNS = {"newton": _newton, "pgd": _pgd, "lbfgsb": _lbfgsb, "adam": _adam}
 
 
 @partial(jax.jit, static_argnums=0)  # jitted for the same reason as _step: one trace per solver configuration
-def solve(
-    mp: MPCParams, robot: dynamics.DDMRParams, cp: CostParams, data: OCPData, U0: Array
-) -> tuple[Array, SolveInfo, Array]:
-    """Solve one OCP from the warm start ``U0`` (N, 2).
+def solve(mp: MPCParams, robot: Robot, cp: CostParams, data: OCPData, U0: Array) -> tuple[Array, SolveInfo, Array]:
+    """Solve one OCP from the warm start ``U0`` (N, nu).
 
     Returns ``(U, info, fallback)``: if the solver returns a non-finite solution or cost, or a
     cost above the warm start's, ``U`` is the clipped warm start and ``fallback`` is True.
@@ -403,7 +403,7 @@ def solve(
 
 @partial(jax.jit, static_argnames=("mp",))
 def solve_batch(
-    mp: MPCParams, robot: dynamics.DDMRParams, cp: CostParams, data: OCPData, U0: Array
+    mp: MPCParams, robot: Robot, cp: CostParams, data: OCPData, U0: Array
 ) -> tuple[Array, SolveInfo, Array]:
     """:func:`solve` over a batch of instances (leading axis K), jitted."""
     return jax.vmap(lambda d, u: solve(mp, robot, cp, d, u))(data, U0)
@@ -414,18 +414,18 @@ def shift(U: Array) -> Array:
     return jnp.concatenate([U[1:], U[-1:]], axis=0)
 
 
-def warm_starts(mp: MPCParams, U0: Array) -> Array:
-    """The ``mp.starts`` warm starts (S, N, 2) of one step from the shifted solution ``U0``: itself,
-    then (``starts=3``) ``U0 ± turn·(1, 1)`` clipped to the box, the same plan turning right and
+def warm_starts(mp: MPCParams, robot: Robot, U0: Array) -> Array:
+    """The ``mp.starts`` warm starts (S, N, nu) of one step from the shifted solution ``U0``: itself,
+    then (``starts=3``) ``U0 ± turn·Robot.turn`` clipped to the box, the same plan turning right and
     left, so that a local solve can find the evasion on the other side of the obstacle."""
     if mp.starts == 1:
         return U0[None]
-    turn = mp.turn * jnp.ones(2)
+    turn = mp.turn * jnp.asarray(robot.turn)
     return jnp.clip(jnp.stack([U0, U0 + turn, U0 - turn]), -1.0, 1.0)
 
 
 def solve_multistart(
-    mp: MPCParams, robot: dynamics.DDMRParams, cp: CostParams, data: OCPData, U0: Array
+    mp: MPCParams, robot: Robot, cp: CostParams, data: OCPData, U0: Array
 ) -> tuple[Array, SolveInfo, Array]:
     """:func:`solve` from each of :func:`warm_starts`, the cheapest solution kept; ties go to the
     earliest start (the shifted solution). ``fallback`` is the kept solve's.
@@ -437,14 +437,14 @@ def solve_multistart(
 
 
 def solve_starts(
-    mp: MPCParams, robot: dynamics.DDMRParams, cp: CostParams, data: OCPData, U0: Array
+    mp: MPCParams, robot: Robot, cp: CostParams, data: OCPData, U0: Array
 ) -> tuple[Array, SolveInfo, Array, Array]:
     """:func:`solve_multistart` and whether this step solved the turned starts (a bool)."""
     if mp.starts > 1 and mp.encounter_dist is not None:
         first = solve(mp, robot, cp, data, U0)
         near = plan_clearance(mp, robot, data, first[0]) < mp.encounter_dist
         return *_encounter_starts(mp)(robot, cp, data, U0, near, first), near
-    solves = jax.vmap(lambda u: solve(mp, robot, cp, data, u))(warm_starts(mp, U0))
+    solves = jax.vmap(lambda u: solve(mp, robot, cp, data, u))(warm_starts(mp, robot, U0))
     return *_cheapest(solves), jnp.asarray(mp.starts > 1)
 
 
@@ -454,7 +454,7 @@ def _cheapest(solves: tuple[Array, SolveInfo, Array]) -> tuple[Array, SolveInfo,
     return jax.tree.map(lambda a: a[best], solves)
 
 
-def plan_clearance(mp: MPCParams, robot: dynamics.DDMRParams, data: OCPData, U: Array) -> Array:
+def plan_clearance(mp: MPCParams, robot: Robot, data: OCPData, U: Array) -> Array:
     """Closest distance (m) between the plan ``U``'s predicted positions and the obstacle's
     (``eq:pred``) over the horizon: the collision term ``J_c`` of ``eq:jc`` is negligible beyond
     ``r_th + 5/k`` (under 1 % of ``q_c``), so a plan passing farther has no obstacle to go round."""
@@ -466,7 +466,7 @@ def plan_clearance(mp: MPCParams, robot: dynamics.DDMRParams, data: OCPData, U: 
 def _turned_starts(mp: MPCParams, robot, cp, data: OCPData, U0: Array, first):
     """The cheapest of ``first`` (the shifted start's solve) and the turned starts' solves."""
     capped = mp._replace(iters=mp.encounter_iters)
-    turned = jax.vmap(lambda u: solve(capped, robot, cp, data, u))(warm_starts(mp, U0)[1:])
+    turned = jax.vmap(lambda u: solve(capped, robot, cp, data, u))(warm_starts(mp, robot, U0)[1:])
     return _cheapest(jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), first, turned))
 
 
@@ -523,13 +523,14 @@ def mpc_policy(mp: MPCParams) -> Policy:
 
     Its per-step ``info``: ``cost`` (J at the solution), ``cost_warm`` (J at the warm start),
     ``iters``, ``converged``, ``fallback``, ``extra_starts`` (the turned starts were solved),
-    ``U`` (the solution, N × 2, scaled). The
+    ``U`` (the solution, N × nu, scaled). The
     observation's preview must be ≥ the horizon.
     """
     validate(mp)
 
     def init(params, obs: Observation) -> MPCState:
-        return MPCState(U=jnp.zeros((mp.horizon, 2)), u_prev=jnp.zeros(2))
+        robot = params[0]
+        return MPCState(U=jnp.zeros((mp.horizon, robot.nu)), u_prev=jnp.zeros(robot.nu))
 
     def apply(params, state: MPCState, obs: Observation):
         robot, cp = params
@@ -557,7 +558,7 @@ def mpc_policy(mp: MPCParams) -> Policy:
 
 
 def instances_from_record(rec, mp: MPCParams, env_idx, t_idx) -> tuple[OCPData, Array]:
-    """OCP instances (batched ``OCPData``, warm starts (K, N, 2)) the closed loop of ``rec`` met.
+    """OCP instances (batched ``OCPData``, warm starts (K, N, nu)) the closed loop of ``rec`` met.
 
     ``rec`` is a batched MPC :class:`~gpcjax.sim.Record`; instance ``k`` is environment
     ``env_idx[k]`` at step ``t_idx[k] ≥ 1``, with the warm start the policy had there.
@@ -579,7 +580,7 @@ SLSQP_FTOL = 1e-12  # the tight tolerance of the SLSQP reference (scipy's own de
 
 def solve_slsqp(
     mp: MPCParams,
-    robot: dynamics.DDMRParams,
+    robot: Robot,
     cp: CostParams,
     data: OCPData,
     U0: Array,
@@ -589,7 +590,7 @@ def solve_slsqp(
     """The paper's solver: scipy SLSQP with exact JAX gradients, from the same warm start.
 
     ``ftol`` is SLSQP's objective tolerance (scipy's default 1e-6; :data:`SLSQP_FTOL`, the
-    reference's, is tight). Returns ``(U (N, 2), cost, scipy result as dict)``.
+    reference's, is tight). Returns ``(U (N, nu), cost, scipy result as dict)``.
     """
     from scipy.optimize import minimize
 
@@ -609,21 +610,21 @@ def solve_slsqp(
 @cache
 def _slsqp_fns(mp: MPCParams):
     def f(robot, cp, data, z):
-        return ocp_cost(mp, robot, cp, data, z.reshape(mp.horizon, 2))
+        return ocp_cost(mp, robot, cp, data, z.reshape(mp.horizon, robot.nu))
 
     return jax.jit(f), jax.jit(jax.grad(f, argnums=3))
 
 
 def slsqp_decide(
     mp: MPCParams,
-    robot: dynamics.DDMRParams,
+    robot: Robot,
     cp: CostParams,
     state: MPCState,
     obs: Observation,
     ftol: float = SLSQP_FTOL,
 ) -> tuple[np.ndarray, MPCState, dict]:
     """One decision of the paper's MPC (SLSQP, warm-started from the shifted last solution),
-    stepped from Python as a per-environment controller: ``(tau (2,), new state, scipy info)``.
+    stepped from Python as a per-environment controller: ``(u (nu,), new state, scipy info)``.
     Same OCP and state as :func:`mpc_policy`, for timing against it."""
     U, cost, res = solve_slsqp(mp, robot, cp, ocp_data(obs, state.u_prev), shift(state.U), ftol=ftol)
     U = jnp.asarray(U)

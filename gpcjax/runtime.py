@@ -18,7 +18,7 @@ Example::
 
     from gpcjax.runtime import NumpyController
     ctrl = NumpyController.load("gpc.npz")
-    tau, var = ctrl.decide(x, ref_rows, obstacle)          # (2,), (2,)
+    tau, var = ctrl.decide(x, ref_rows, obstacle)          # (nu,), (nu,)
     tau, _ = ctrl.decide(x, ref_rows, obstacle, with_variance=False)
 """
 
@@ -65,7 +65,7 @@ def _unit_profile(kernel: str, s: np.ndarray, alpha: np.ndarray) -> np.ndarray:
 def feature_function(spec: dict) -> Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]:
     """``gpcjax.features.features`` for the exported ``spec`` (a dict), traced once into straight-line Python on floats
     (:mod:`gpcjax.straightline`; ~10x faster than numpy on this small vector, same arithmetic)."""
-    shapes = [(10,), (max(spec["preview"]) + 1, 8), (4,)]
+    shapes = [(int(spec.get("nx", 10)),), (max(spec["preview"]) + 1, 8), (4,)]
     return straightline.compile_function(lambda xp, x, r, o: _featuremath(xp, spec, x, r, o), shapes)
 
 
@@ -80,6 +80,7 @@ def _featuremath(xp: Any, spec: dict, x: Any, ref_rows: Any, obstacle: Any) -> A
         float(spec.get("dt", 0.1)),
         bool(spec.get("cpa", False)),
         bool(spec.get("barrier", False)),
+        tuple(spec.get("planar", (0, 1, 2, 5, 6, 7))),
         x,
         ref_rows,
         obstacle,
@@ -149,7 +150,7 @@ class NumpyController:
         return mean, var * self.y_std**2
 
     def decide(self, x, ref_rows, obstacle, with_variance: bool = True):
-        """``(tau (2,), variance (2,) or None)``; torques clipped to ``±tau_max``."""
+        """``(u (nu,), variance (nu,) or None)``; inputs clipped to ``±tau_max``."""
         f = self._features(x, ref_rows, obstacle)
         mean, var = self.predict(f, with_variance)
         np.maximum(mean, -self.tau_max, out=mean)  # np.clip's wrapper costs more than these two on a 2-vector

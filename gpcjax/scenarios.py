@@ -29,7 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from gpcjax import dynamics
+from gpcjax import robot as robots
 
 Array = jax.Array
 
@@ -163,7 +163,7 @@ class Envs(NamedTuple):
     Attributes:
         ref: (E, L, 8) reference rows, see :data:`REF_COLS`; ``L = n_steps + 1 + pad``.
         obstacle: (E, L, 4) obstacle position and velocity, see :data:`OBS_COLS`.
-        x0: (E, 10) initial robot state, on the reference, moving with it.
+        x0: (E, nx) initial robot state, on the reference, moving with it.
         robot_traj: (E,) index of the robot's trajectory.
         obstacle_traj: (E,) index of the obstacle's trajectory.
         env_id: (E,) environment index in the full 90-environment list.
@@ -209,9 +209,10 @@ def _meet_fraction(k: int, window: tuple[float, float]) -> float:
     return window[0] + (window[1] - window[0]) * g
 
 
-def make_envs(sp: ScenarioParams = ScenarioParams(), robot: dynamics.DDMRParams = dynamics.DDMRParams()) -> Envs:
+def make_envs(sp: ScenarioParams = ScenarioParams(), robot: robots.Robot | None = None) -> Envs:
     """Build every environment of ``sp`` as one :class:`Envs` batch (deterministic); the robot
-    starts on its reference, moving with it (wheel rates from ``robot``'s geometry)."""
+    (default: the DDMR) starts on its reference, moving with it (``Robot.start``)."""
+    robot = robots.ddmr() if robot is None else robot
     trajs = _trajectories(sp)
     n, pad, dt, T = sp.n_steps, sp.pad, sp.dt, sp.duration
     refs = [reference(tr, dt, n, pad, T) for tr in trajs]
@@ -236,7 +237,7 @@ def make_envs(sp: ScenarioParams = ScenarioParams(), robot: dynamics.DDMRParams 
                 break
         t_meet = k_meet * dt
         out["obstacle"].append(jnp.column_stack([pos + shift, vel]))
-        out["x0"].append(_start_state(robot, refs[i][0]))
+        out["x0"].append(robot.start(refs[i][0]))
         out["ref"].append(refs[i])
         out["robot_traj"].append(i)
         out["obstacle_traj"].append(j)
@@ -245,25 +246,21 @@ def make_envs(sp: ScenarioParams = ScenarioParams(), robot: dynamics.DDMRParams 
     return Envs(**{k: jnp.asarray(np.stack([np.asarray(a) for a in v])) for k, v in out.items()})
 
 
-def time_shift(envs: Envs, start: Array, dt: float, robot: dynamics.DDMRParams = dynamics.DDMRParams()) -> Envs:
+def time_shift(envs: Envs, start: Array, dt: float, robot: robots.Robot | None = None) -> Envs:
     """The same environments started ``start`` (E,) steps later, the robot on its reference.
 
     Rows before ``start`` are dropped and the arrays padded at the end by repeating their last
     row, so shapes stay the same; ``t_meet`` moves accordingly. Used to start closed loops just
     before an obstacle encounter, or in the second half of a run.
     """
+    robot = robots.ddmr() if robot is None else robot
     L = envs.ref.shape[1]
     start = jnp.asarray(start)
     idx = jnp.minimum(start[:, None] + jnp.arange(L)[None], L - 1)
     ref = jnp.take_along_axis(envs.ref, idx[..., None], axis=1)
     obstacle = jnp.take_along_axis(envs.obstacle, idx[..., None], axis=1)
-    x0 = jax.vmap(lambda r: _start_state(robot, r))(ref[:, 0])
+    x0 = jax.vmap(robot.start)(ref[:, 0])
     return envs._replace(ref=ref, obstacle=obstacle, x0=x0, t_meet=envs.t_meet - start * dt)
-
-
-def _start_state(robot: dynamics.DDMRParams, ref_row: Array) -> Array:
-    """Robot state on a reference row, moving with it (forward speed and yaw rate)."""
-    return dynamics.state_on_manifold(robot, ref_row[:3], jnp.hypot(ref_row[3], ref_row[4]), ref_row[5])
 
 
 def check_finite(envs: Envs) -> None:

@@ -31,6 +31,7 @@ from gpcjax import dynamics
 from gpcjax.cost import CostParams
 from gpcjax.features import FeatureSpec, features
 from gpcjax.mpc import MPCParams, OCPData, ocp_cost
+from gpcjax.robot import Robot
 
 Array = jax.Array
 
@@ -70,9 +71,7 @@ def active_set(z: Array, g: Array, tol: float = ACTIVE_TOL) -> Array:
     return ((z >= 1.0 - tol) & (g < 0)) | ((z <= -1.0 + tol) & (g > 0))
 
 
-def solution_sensitivity(
-    mp: MPCParams, robot: dynamics.DDMRParams, cp: CostParams, data: OCPData, U: Array
-) -> Sensitivity:
+def solution_sensitivity(mp: MPCParams, robot: Robot, cp: CostParams, data: OCPData, U: Array) -> Sensitivity:
     """``∂U*/∂p`` at a (converged) solution ``U`` (N, 2) of the OCP ``data``; see the module
     docstring. Single instance; ``jax.vmap`` it over a batch. The result is as accurate as ``U``
     is stationary: solve tightly first (e.g. :func:`gpcjax.mpc.solve` with ``solver="newton"``
@@ -150,12 +149,17 @@ def feature_slope(
     return G, residual
 
 
-def lift(robot: dynamics.DDMRParams, x: Array, s: Array) -> Array:
+def lift(robot: Robot, x: Array, s: Array) -> Array:
     """The state ``x`` moved along the constraint manifold by ``s`` (:data:`DIRECTIONS`: longitudinal and
     lateral offset in the robot's frame, heading, forward speed, yaw rate; wheel angles kept): the public
     state stays consistent (``q̇ = S(q) η``), which the MPC (wheel rates) and the GP (body velocities) read
-    through different coordinates."""
+    through different coordinates. The DDMR's (``robot.params`` a ``DDMRParams``)."""
+    if robot.name != "ddmr":
+        raise ValueError(
+            f"sensitivity.lift: moves a DDMR state along its constraint manifold, got robot {robot.name!r}"
+        )
+    p = robot.params
     c, sn = jnp.cos(x[2]), jnp.sin(x[2])
     pose = jnp.stack([x[0] + c * s[0] - sn * s[1], x[1] + sn * s[0] + c * s[1], x[2] + s[2]])
-    v, w = dynamics.body_rates(robot, x[8:10])
-    return dynamics.state_on_manifold(robot, pose, v + s[3], w + s[4], wheels=x[3:5])
+    v, w = dynamics.body_rates(p, x[8:10])
+    return dynamics.state_on_manifold(p, pose, v + s[3], w + s[4], wheels=x[3:5])

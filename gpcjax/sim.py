@@ -3,7 +3,7 @@
 A policy is a pair of pure functions (:class:`Policy`)::
 
     init(params, obs)  -> policy_state
-    apply(params, policy_state, obs) -> (tau (2,), policy_state, info)
+    apply(params, policy_state, obs) -> (u (nu,), policy_state, info)
 
 ``params`` is shared by all environments (e.g. GP weights); ``policy_state`` is per
 environment (e.g. an MPC's warm start). The MPC, the GP controller and the switching
@@ -19,8 +19,8 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from gpcjax import dynamics
 from gpcjax.cost import CostParams, running_cost
+from gpcjax.robot import Robot
 from gpcjax.scenarios import Envs
 
 Array = jax.Array
@@ -30,7 +30,7 @@ class Observation(NamedTuple):
     """What a policy sees at step ``t`` of one environment.
 
     Attributes:
-        x: (10,) robot state ``(q, q̇)``.
+        x: (nx,) robot state (:class:`gpcjax.robot.Robot`).
         ref: (P+1, 8) reference rows ``t … t+P`` (the preview; see ``scenarios.REF_COLS``).
         obstacle: (4,) obstacle position and velocity at ``t``.
         t: () integer step index.
@@ -50,20 +50,19 @@ class Policy(NamedTuple):
 
 
 class SimParams(NamedTuple):
-    """Closed-loop settings: period, length, the policy's preview length and the torque bound."""
+    """Closed-loop settings: period, length, the policy's preview length and the input bound."""
 
     dt: float = 0.1
     n_steps: int = 400
     preview: int = 10
     tau_max: float = 0.2
-    form: str = "reduced"
 
 
 class Record(NamedTuple):
     """A closed-loop run (one env; :func:`rollout` adds a leading env axis E to each field).
 
     Attributes:
-        x: (T+1, 10) states. tau: (T, 2) applied torques. ref: (T+1, 8) reference rows.
+        x: (T+1, nx) states. tau: (T, nu) applied inputs. ref: (T+1, 8) reference rows.
         obstacle: (T+1, 4) obstacle states. cost: (T+1,) running cost ``C`` at each state.
         obs_ref: (T, P+1, 8) the previews the policy saw. tau_ok: (T,) False where the policy
         returned a non-finite torque (the step then applied zero torque). info: the policy's
@@ -88,22 +87,22 @@ def observe(envs_row: Envs, x: Array, t: Array, preview: int) -> Observation:
 
 class Carry(NamedTuple):
     """Closed-loop state between chunks (one env; batched by :func:`init_carry`):
-    robot state x (10,), the policy's state, the next step index t ()."""
+    robot state x (nx,), the policy's state, the next step index t ()."""
 
     x: Array
     policy_state: Any
     t: Array
 
 
-def advance(robot: dynamics.DDMRParams, sp: SimParams, x: Array, tau: Array) -> tuple[Array, Array, Array]:
-    """Apply a policy's torque for one period: ``(x_next (10,), applied tau (2,), ok ())``.
+def advance(robot: Robot, sp: SimParams, x: Array, tau: Array) -> tuple[Array, Array, Array]:
+    """Apply a policy's input for one period: ``(x_next (nx,), applied u (nu,), ok ())``.
 
-    The torque is clipped to ``±sp.tau_max``; a non-finite one is flagged (``ok`` False) and
-    replaced by zero torque, so one faulty environment of a batch cannot poison the others.
+    The input is clipped to ``±sp.tau_max``; a non-finite one is flagged (``ok`` False) and
+    replaced by zero input, so one faulty environment of a batch cannot poison the others.
     """
     ok = jnp.all(jnp.isfinite(tau))
     tau = jnp.where(ok, jnp.clip(tau, -sp.tau_max, sp.tau_max), 0.0)
-    return dynamics.step(robot, x, tau, sp.dt, sp.form), tau, ok
+    return robot.step(x, tau, sp.dt), tau, ok
 
 
 def _check_length(env: Envs, sp: SimParams) -> None:
@@ -124,7 +123,7 @@ def _chunk_one(
     policy: Policy,
     params: Any,
     env: Envs,
-    robot: dynamics.DDMRParams,
+    robot: Robot,
     cost: CostParams,
     sp: SimParams,
     carry: Carry,
@@ -132,7 +131,7 @@ def _chunk_one(
 ) -> tuple[Carry, Record]:
     """``n`` closed-loop steps of one environment from ``carry``.
 
-    The returned record holds the steps' *pre-decision* states ``x_t`` (n, 10) (its ``x`` has
+    The returned record holds the steps' *pre-decision* states ``x_t`` (n, nx) (its ``x`` has
     no final row; the final state is in the returned carry), the running cost at ``x_t``, and
     ``ref``/``obstacle`` rows at t.
     """
@@ -146,7 +145,7 @@ def _chunk_one(
             tau=tau,
             ref=obs.ref[0],
             obstacle=obs.obstacle,
-            cost=running_cost(cost, c.x, obs.ref[0], obs.obstacle[:2]),
+            cost=running_cost(cost, robot.planar_state(c.x), obs.ref[0], obs.obstacle[:2]),
             obs_ref=obs.ref,
             tau_ok=ok,
             info=info,
@@ -168,7 +167,7 @@ def rollout_chunk(
     policy: Policy,
     params: Any,
     envs: Envs,
-    robot: dynamics.DDMRParams,
+    robot: Robot,
     cost: CostParams,
     sp: SimParams,
     carry: Carry,
@@ -203,11 +202,11 @@ def in_blocks(f: Callable, block: int | None, *batched: Any) -> Any:
     return jax.tree.map(lambda a: a.reshape(E, *a.shape[2:]), out)
 
 
-def _finish(rows: Record, final: Carry, env: Envs, cost: CostParams) -> Record:
+def _finish(rows: Record, final: Carry, env: Envs, robot: Robot, cost: CostParams) -> Record:
     """Whole-run record of one env from its per-step rows and the final carry: appends the
     final state, its reference and obstacle rows and its running cost."""
     ref_T, obs_T = env.ref[final.t], env.obstacle[final.t]
-    cost_T = running_cost(cost, final.x, ref_T, obs_T[:2])
+    cost_T = running_cost(cost, robot.planar_state(final.x), ref_T, obs_T[:2])
     return rows._replace(
         x=jnp.concatenate([rows.x, final.x[None]]),
         ref=jnp.concatenate([rows.ref, ref_T[None]]),
@@ -216,13 +215,11 @@ def _finish(rows: Record, final: Carry, env: Envs, cost: CostParams) -> Record:
     )
 
 
-def rollout_one(
-    policy: Policy, params: Any, env: Envs, robot: dynamics.DDMRParams, cost: CostParams, sp: SimParams
-) -> Record:
+def rollout_one(policy: Policy, params: Any, env: Envs, robot: Robot, cost: CostParams, sp: SimParams) -> Record:
     """Closed loop of one environment (an unbatched ``Envs`` row) for ``sp.n_steps`` steps."""
     _check_length(env, sp)
     final, rows = _chunk_one(policy, params, env, robot, cost, sp, init_one(policy, params, env, sp), sp.n_steps)
-    return _finish(rows, final, env, cost)
+    return _finish(rows, final, env, robot, cost)
 
 
 @partial(jax.jit, static_argnames=("policy", "sp", "block"))
@@ -230,7 +227,7 @@ def rollout(
     policy: Policy,
     params: Any,
     envs: Envs,
-    robot: dynamics.DDMRParams,
+    robot: Robot,
     cost: CostParams,
     sp: SimParams,
     block: int | None = None,
@@ -244,10 +241,10 @@ def rollout(
     return in_blocks(jax.vmap(lambda e: rollout_one(policy, params, e, robot, cost, sp)), block, envs)
 
 
-def concat_chunks(chunks: list[Record], final: Carry, envs: Envs, cost: CostParams) -> Record:
+def concat_chunks(chunks: list[Record], final: Carry, envs: Envs, robot: Robot, cost: CostParams) -> Record:
     """Join batched chunk records (time axis 1) into a whole-run record like :func:`rollout`'s."""
     rows = jax.tree.map(lambda *a: jnp.concatenate(a, axis=1), *chunks)
-    return jax.vmap(lambda r, c, e: _finish(r, c, e, cost))(rows, final, envs)
+    return jax.vmap(lambda r, c, e: _finish(r, c, e, robot, cost))(rows, final, envs)
 
 
 def summarize(rec: Record, collision_radius: float) -> dict[str, Array]:

@@ -7,6 +7,7 @@ os.environ.setdefault("GPCJAX_CPU_DEVICES", "1")
 import pytest  # noqa: E402
 
 import gpcjax  # noqa: E402  (switches JAX to float64)
+from gpcjax import robot as robots
 
 gpcjax.setup()  # the CLI's process settings (one device, from GPCJAX_CPU_DEVICES above; BLAS threads; dispatch)
 
@@ -35,23 +36,22 @@ def encounter_envs(paper_envs):
     meeting (``scenarios.time_shift``): ``(rows, shifted envs)``."""
     import numpy as np
 
-    from gpcjax import dynamics
     from gpcjax import scenarios as S
 
     _, envs = paper_envs
     rows = np.linspace(0, 89, 8).astype(int)
     k = np.round(np.asarray(envs.t_meet)[rows] / 0.1).astype(int) - 30
-    return rows, S.time_shift(S.select(envs, rows.tolist()), k, 0.1, dynamics.DDMRParams())
+    return rows, S.time_shift(S.select(envs, rows.tolist()), k, 0.1, robots.ddmr())
 
 
 @pytest.fixture(scope="session")
 def encounter_closed_loop(encounter_envs):
     """Closed-loop runs of the default MPC through an obstacle encounter in the 8 environments of
     ``encounter_envs`` (45 steps): the OCP instances and warm starts the MPC met (``mpc.instances_from_record``)."""
-    from gpcjax import dynamics, mpc, sim
+    from gpcjax import mpc, sim
     from gpcjax.cost import CostParams
 
-    robot, mp = dynamics.DDMRParams(), mpc.MPCParams()
+    robot, mp = robots.ddmr(), mpc.MPCParams()
     _, shifted = encounter_envs
     spm = sim.SimParams(dt=0.1, n_steps=45, preview=mp.horizon, tau_max=mp.tau_max)
     return sim.rollout(mpc.mpc_policy(mp), (robot, CostParams()), shifted, robot, CostParams(), spm)

@@ -14,14 +14,15 @@ from scipy.optimize import minimize
 
 import gpcjax  # noqa: F401  (x64, devices)
 from gpcjax import barrier, dynamics, policies, scenarios, sim
+from gpcjax import robot as robots
 from gpcjax.cost import CostParams
 
-ROBOT = dynamics.DDMRParams()
+ROBOT = robots.ddmr()
 BP = barrier.BarrierParams()
 
 
 def random_state(rng: np.random.Generator) -> jax.Array:
-    return dynamics.state_on_manifold(ROBOT, jnp.array(rng.normal(size=3)), 0.7 * rng.normal(), rng.normal())
+    return dynamics.state_on_manifold(ROBOT.params, jnp.array(rng.normal(size=3)), 0.7 * rng.normal(), rng.normal())
 
 
 @partial(jax.jit, static_argnums=0)
@@ -35,7 +36,7 @@ def psi2_by_autodiff(bp: barrier.BarrierParams, x, obstacle, tau):
 
     def F(z):
         q, qd = z[:5], z[5:10]
-        return jnp.concatenate([qd, dynamics.qdd_manipulator(ROBOT, q, qd, tau), jnp.ones(1)])
+        return jnp.concatenate([qd, dynamics.qdd_manipulator(ROBOT.params, q, qd, tau), jnp.ones(1)])
 
     def LH(z):
         return jax.grad(H)(z) @ F(z)
@@ -125,7 +126,7 @@ def test_filter_keeps_a_tracker_that_ignores_the_obstacle_clear_of_it():
     sp = scenarios.ScenarioParams()
     envs = scenarios.make_envs(sp, ROBOT)
     spm = sim.SimParams(tau_max=0.2)
-    tp = policies.TrackerParams(robot=ROBOT)
+    tp = policies.TrackerParams(robot=ROBOT.params)
     plain = sim.summarize(sim.rollout(policies.TRACKER, tp, envs, ROBOT, CostParams(), spm), sp.collision_radius)
     pol = barrier.filtered_policy(policies.TRACKER, ROBOT, bp, spm.tau_max)
     rec = sim.rollout(pol, tp, envs, ROBOT, CostParams(), spm)

@@ -12,8 +12,9 @@ from gpcjax.config import ConfigError, parse
 
 def test_defaults_match_dataclass_defaults():
     rp = parse(composed())
+    assert rp.robot.name == "ddmr"
     for name in dynamics.DDMRParams._fields:
-        assert getattr(rp.robot, name) == pytest.approx(getattr(dynamics.DDMRParams(), name), rel=1e-12), name
+        assert getattr(rp.robot.params, name) == pytest.approx(getattr(dynamics.DDMRParams(), name), rel=1e-12), name
     assert rp.scenario.n_steps == 400 and len(rp.scenario.trajectories) == 10
 
 

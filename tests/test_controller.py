@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from gpcjax import barrier, controller, features
-from gpcjax.dynamics import DDMRParams
+from gpcjax import robot as robots
 from gpcjax.gp import checkpoint
 from gpcjax.gp import fit as gpfit
 
@@ -113,7 +113,7 @@ def test_compiled_decision_equals_decide(fitted, variance):
     with_var = controller.compile_decide(c, True)
     mean_only = controller.compile_decide(c, False, ref_rows=long_ref.shape[1])
     packed = controller.compile_decide(c, True, ref_rows=long_ref.shape[1], packed=True)
-    bp, robot = barrier.BarrierParams(radius=1.0, gamma=2.0), DDMRParams()  # wide: it acts on these observations
+    bp, robot = barrier.BarrierParams(radius=1.0, gamma=2.0), robots.ddmr()  # wide: it acts on these observations
     safe = controller.compile_decide(c, False, packed=True, safety=barrier.torque_filter(bp, robot, TAU))
     changed = 0
     for i in range(5):

@@ -15,11 +15,12 @@ from gpcjax import dataset as DS
 from gpcjax import devices, mpc
 from gpcjax import dynamics as D
 from gpcjax import features as F
+from gpcjax import robot as robots
 from gpcjax import scenarios as S
 from gpcjax.cost import CostParams
 
 TINY = DS.DatasetSpec(
-    robot=D.DDMRParams(),
+    robot=robots.ddmr(),
     scenario=S.ScenarioParams(duration=3.0, pad=20, trajectories=("lemniscate_1", "ellipse_1", "sine_1")),
     cost=CostParams(),
     mpc=mpc.MPCParams(),
@@ -40,7 +41,7 @@ def test_shapes_and_labels(tiny):
     # the stored state sequence is the simulated one: x_{t+1} = step(x_t, u_t)
     import jax
 
-    step = jax.jit(jax.vmap(lambda x, u: D.step(TINY.robot, x, u, 0.1)))
+    step = jax.jit(jax.vmap(lambda x, u: TINY.robot.step(x, u, 0.1)))
     nxt = np.asarray(step(ds.x[:, :-1].reshape(-1, 10), ds.tau[:, :-1].reshape(-1, 2))).reshape(6, 29, 10)
     np.testing.assert_allclose(nxt, ds.x[:, 1:], atol=1e-12)
     X, Y = DS.training_arrays(ds, F.FeatureSpec(preview=(0, 5)))
@@ -75,9 +76,11 @@ def test_interrupted_run_resumes_without_redoing_chunks(tiny, tmp_path, capsys):
 def test_different_settings_get_a_different_key():
     assert TINY.key != DS.DatasetSpec(**{**TINY.__dict__, "mpc": TINY.mpc._replace(horizon=8)}).key
     # float noise below 12 significant digits (a config's 0.000125 vs a computed one) is the same data set
-    noisy = TINY.robot._replace(I_m=TINY.robot.I_m * (1 + 1e-15))
+    params = TINY.robot.params
+    noisy = TINY.robot.replace(params=params._replace(I_m=params.I_m * (1 + 1e-15)))
     assert TINY.key == DS.DatasetSpec(**{**TINY.__dict__, "robot": noisy}).key
-    assert TINY.key != DS.DatasetSpec(**{**TINY.__dict__, "robot": TINY.robot._replace(I_m=1.01 * TINY.robot.I_m)}).key
+    moved = TINY.robot.replace(params=params._replace(I_m=1.01 * params.I_m))
+    assert TINY.key != DS.DatasetSpec(**{**TINY.__dict__, "robot": moved}).key
     assert TINY.key != DS.DatasetSpec(**{**TINY.__dict__, "modified_seed": 1}).key
 
 
@@ -86,7 +89,7 @@ def test_different_settings_get_a_different_key():
 # this configuration deadlocked on two devices (jaxlib's batched LAPACK Cholesky blocked both
 # pool threads); the 6-environment, horizon-10 data set never reached that code path.
 SHARDED = DS.DatasetSpec(
-    robot=D.DDMRParams(),
+    robot=robots.ddmr(),
     scenario=S.ScenarioParams(run_steps=12),
     cost=CostParams(),
     mpc=mpc.MPCParams(horizon=20),
@@ -197,12 +200,12 @@ def test_stalled_chunk_names_the_settings_and_leaves_a_resumable_cache(tiny, tmp
 
 def test_validate_names_the_bad_field(tiny):
     _, ds = tiny
-    DS.validate(ds, 6, 30, TINY.mpc.horizon)
+    DS.validate(ds, 6, 30, TINY.mpc.horizon, TINY.robot)
     with pytest.raises(ValueError, match="'x' has shape"):
-        DS.validate(ds, 6, 60, TINY.mpc.horizon)
+        DS.validate(ds, 6, 60, TINY.mpc.horizon, TINY.robot)
     bad = ds._replace(tau=np.where(np.arange(6)[:, None, None] == 4, np.nan, ds.tau))
     with pytest.raises(ValueError, match="'tau' is not finite in environment row 4"):
-        DS.validate(bad, 6, 30, TINY.mpc.horizon)
+        DS.validate(bad, 6, 30, TINY.mpc.horizon, TINY.robot)
 
 
 def test_nan_in_environment_rejected_before_compute(tmp_path):

@@ -132,7 +132,7 @@ def test_closest_approach_features_are_weighted_and_numpy_equals_jax():
     for a in (-6, -3):  # each block of 3 scaled by exp(-|gap|^2 / scale^2) of its own gap
         gap2 = np.sum(fr[a + 1 : a + 3] ** 2)
         np.testing.assert_allclose(fw[a : a + 3], np.exp(-gap2) * fr[a : a + 3], rtol=1e-12)
-    np.testing.assert_allclose(featuremath.features(np, *w, x, ref, obs), fw, rtol=1e-13, atol=1e-15)
+    np.testing.assert_allclose(featuremath.features(np, *w[:-1], x, ref, obs), fw, rtol=1e-13, atol=1e-15)
     assert features.FeatureSpec.from_dict({**w._asdict(), "cpa": True}) == w
 
 
@@ -159,7 +159,7 @@ def test_barrier_features_are_the_look_ahead_points_polar_rates_by_finite_differ
         assert f.shape == (spec.dim,) == (spec._replace(barrier=False).dim + 3,)
         w = np.exp(-(rho**2) / scale**2)
         np.testing.assert_allclose(f[-3:], [w, w * rate, w * rho * turn], rtol=1e-7, atol=1e-9)
-        np.testing.assert_allclose(featuremath.features(np, *spec, x, ref, obs), f, rtol=1e-13, atol=1e-15)
+        np.testing.assert_allclose(featuremath.features(np, *spec[:-1], x, ref, obs), f, rtol=1e-13, atol=1e-15)
     before = {k: v for k, v in features.FeatureSpec()._asdict().items() if k != "barrier"}  # saved before the block
     assert features.FeatureSpec.from_dict(before).barrier is False
     from gpcjax import barrier

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from gpcjax import controller, features, gpc, mpc, scenarios, sim
+from gpcjax import robot as robots
 from gpcjax.cost import CostParams
-from gpcjax.dynamics import DDMRParams
 from gpcjax.experiments.insample import in_sample
 from gpcjax.gp import fit as gpfit
 
@@ -21,7 +21,7 @@ T = 12
 def setup():
     sp = scenarios.ScenarioParams(trajectories=("lemniscate_1", "ellipse_1", "sine_1"), pad=20)
     envs = scenarios.select(scenarios.make_envs(sp), [0, 3], sp)
-    robot, cp = DDMRParams(), CostParams()
+    robot, cp = robots.ddmr(), CostParams()
     spm = sim.SimParams(dt=sp.dt, n_steps=T, preview=MP.horizon, tau_max=MP.tau_max)
     rec_m = sim.rollout(mpc.mpc_policy(MP), (robot, cp), envs, robot, cp, spm)
     # a small exact GP of the MPC's own first steps: any fitted model serves these tests
@@ -167,7 +167,6 @@ def test_fit_starts_from_given_hyperparameters(setup, kind):
 def test_predicted_costs_equal_an_explicit_rollout(setup):
     """The look-ahead's prediction (either cost it checks) against a plain Python loop over the
     public pieces."""
-    from gpcjax import dynamics
     from gpcjax.cost import collision_cost, running_cost
 
     envs, robot, cp, spm, _, model = setup
@@ -185,9 +184,9 @@ def test_predicted_costs_equal_an_explicit_rollout(setup):
         pos = np.asarray(obs.obstacle[:2]) + i * MP.dt * np.asarray(obs.obstacle[2:])
         ob = jnp.asarray(np.concatenate([pos, np.asarray(obs.obstacle[2:])]))
         tau, _ = controller.decide(p.gp, x, jnp.asarray(ref[i : i + FEAT.max_preview + 1]), ob, False)
-        x = dynamics.step(robot, x, tau, MP.dt)
+        x = robot.step(x, tau, MP.dt)
         nxt = np.asarray(obs.obstacle[:2]) + (i + 1) * MP.dt * np.asarray(obs.obstacle[2:])
-        want.append(float(running_cost(cp, x, jnp.asarray(ref[i + 1]), jnp.asarray(nxt))))
+        want.append(float(running_cost(cp, robot.planar_state(x), jnp.asarray(ref[i + 1]), jnp.asarray(nxt))))
         want_c.append(float(collision_cost(cp, x, jnp.asarray(nxt))))
         want_d.append(float(np.hypot(*(np.asarray(x[:2]) - nxt))))
     np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)

@@ -8,12 +8,13 @@ import pytest
 
 from gpcjax import dynamics as D
 from gpcjax import mpc
+from gpcjax import robot as robots
 from gpcjax.cost import CostParams
 
 ca = pytest.importorskip("casadi")
 from gpcjax import ipopt  # noqa: E402
 
-ROBOT, COST = D.DDMRParams(), CostParams()
+ROBOT, COST = robots.ddmr(), CostParams()
 MP = mpc.MPCParams(starts=1, encounter_dist=None)  # one start; ``MP._replace(starts=3)``: all three at every step
 
 
@@ -22,7 +23,7 @@ def random_instance(rng, envs, mp=MP):
     e, t = int(rng.integers(envs.n_envs)), int(rng.integers(50, 350))
     ref = envs.ref[e, t : t + mp.horizon + 1]
     pose = ref[0, :3] + 0.1 * rng.standard_normal(3)
-    x0 = D.state_on_manifold(ROBOT, pose, 0.3 + 0.1 * rng.standard_normal(), 0.2 * rng.standard_normal())
+    x0 = D.state_on_manifold(ROBOT.params, pose, 0.3 + 0.1 * rng.standard_normal(), 0.2 * rng.standard_normal())
     obstacle = jnp.concatenate([ref[4, :2] + 0.3 * rng.standard_normal(2), 0.2 * rng.standard_normal(2)])
     return mpc.OCPData(x0=x0, ref=ref, obstacle=obstacle, u_prev=jnp.asarray(rng.uniform(-1, 1, 2)))
 
@@ -43,11 +44,11 @@ def test_casadi_step_equals_the_manipulator_form_rk4():
     the constraint manifold (two codes of the same equations)."""
     rng = np.random.default_rng(0)
     x, tau = ca.SX.sym("x", 10), ca.SX.sym("tau", 2)
-    step = ca.Function("step", [x, tau], [ipopt.rk4_step(ROBOT, x, tau, 0.1)])
+    step = ca.Function("step", [x, tau], [ipopt.rk4_step(ROBOT.params, x, tau, 0.1)])
     for _ in range(5):
         x0 = rng.standard_normal(10) * np.array([1, 1, 2, 3, 3, 0.3, 0.3, 0.5, 5, 5])
         t0 = rng.uniform(-0.2, 0.2, 2)
-        ref = np.asarray(D.step(ROBOT, jnp.asarray(x0), jnp.asarray(t0), 0.1, form="manipulator"))
+        ref = np.asarray(D.step(ROBOT.params, jnp.asarray(x0), jnp.asarray(t0), 0.1, form="manipulator"))
         np.testing.assert_allclose(np.asarray(step(x0, t0)).ravel(), ref, rtol=1e-12, atol=1e-12)
 
 
@@ -122,7 +123,7 @@ def multistart_case(envs):
     multi = jax.jit(
         jax.vmap(lambda d, u, mp: mpc.solve_multistart(mp, ROBOT, COST, d, u), in_axes=(0, 0, None)), static_argnums=2
     )
-    starts = jax.vmap(lambda u: mpc.warm_starts(mp3, u))(U0)  # (3 instances, 3 starts, N, 2)
+    starts = jax.vmap(lambda u: mpc.warm_starts(mp3, ROBOT, u))(U0)  # (3 instances, 3 starts, N, 2)
     rep = jax.tree.map(lambda a: jnp.repeat(a, 3, axis=0), data)
     U_s, info_s, _ = mpc.solve_batch(MP, ROBOT, COST, rep, starts.reshape(9, MP.horizon, 2))
     return data, U0, multi, U_s.reshape(3, 3, MP.horizon, 2), info_s.cost.reshape(3, 3)
@@ -137,7 +138,7 @@ def test_multistart_keeps_the_cheapest_start(paper_envs):
     # U within the solver's tolerance (1e-5) and the cost by ~1e-11
     np.testing.assert_allclose(np.asarray(info3.cost), np.asarray(single.min(axis=1)), rtol=1e-8)
     assert np.all(np.asarray(info3.cost) <= np.asarray(single[:, 0]) + 1e-12)
-    s = mpc.warm_starts(MP._replace(starts=3), jnp.full((MP.horizon, 2), 0.8))
+    s = mpc.warm_starts(MP._replace(starts=3), ROBOT, jnp.full((MP.horizon, 2), 0.8))
     assert s.shape == (3, MP.horizon, 2) and float(s.max()) == 1.0 and float(s.min()) >= -1.0
 
 
@@ -200,7 +201,7 @@ def test_one_environment_skips_the_turned_starts_outright(paper_envs):
 def test_plan_clearance_of_a_robot_at_rest():
     """A robot at rest under zero torque stays put: its plan's clearance is the closest distance
     from its position to the constant-velocity obstacle at ``k dt + δ``, k = 1..N."""
-    x0 = D.state_on_manifold(ROBOT, jnp.array([1.0, -2.0, 0.3]), 0.0, 0.0)
+    x0 = D.state_on_manifold(ROBOT.params, jnp.array([1.0, -2.0, 0.3]), 0.0, 0.0)
     obstacle = jnp.array([4.0, 1.0, -5.0, -5.0])
     mp = MP._replace(delta=0.05)
     data = mpc.OCPData(x0=x0, ref=jnp.zeros((mp.horizon + 1, 8)), obstacle=obstacle, u_prev=jnp.zeros(2))

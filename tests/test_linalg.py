@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from gpcjax import dynamics, linalg, mpc
+from gpcjax import linalg, mpc
+from gpcjax import robot as robots
 from gpcjax.cost import CostParams
 
 
@@ -51,7 +52,7 @@ def test_gauss_newton_solver_lowers_without_lapack_calls():
         x0=jnp.zeros((K, 10)), ref=jnp.zeros((K, 31, 8)), obstacle=jnp.ones((K, 4)), u_prev=jnp.zeros((K, 2))
     )
     # the lowered module (independent of any compilation cache) names every custom call
-    text = mpc.solve_batch.lower(mp, dynamics.DDMRParams(), CostParams(), data, jnp.zeros((K, 30, 2))).as_text()
+    text = mpc.solve_batch.lower(mp, robots.ddmr(), CostParams(), data, jnp.zeros((K, 30, 2))).as_text()
     calls = set(re.findall(r"custom_call @(\w+)", text))
     assert "stablehlo.while" in text  # the solver's loop is there: the search below is not vacuous
     assert not {c for c in calls if "lapack" in c}, calls

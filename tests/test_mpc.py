@@ -5,12 +5,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from gpcjax import dynamics as D
 from gpcjax import mpc
+from gpcjax import robot as robots
 from gpcjax import scenarios as S
 from gpcjax.cost import CostParams
 
-ROBOT, COST = D.DDMRParams(), CostParams()
+ROBOT, COST = robots.ddmr(), CostParams()
 MP = mpc.MPCParams()
 
 

@@ -8,11 +8,12 @@ import pytest
 
 from gpcjax import dynamics as D
 from gpcjax import mpc
+from gpcjax import robot as robots
 from gpcjax import sensitivity as SE
 from gpcjax.cost import CostParams
 from gpcjax.features import FeatureSpec, features
 
-ROBOT, COST = D.DDMRParams(), CostParams()
+ROBOT, COST = robots.ddmr(), CostParams()
 MP = mpc.MPCParams()
 TIGHT = MP._replace(solver="newton", iters=100, tol=1e-11)  # the same OCP, solved to round-off
 FIELDS = ("x0", "obstacle", "ref")
@@ -171,9 +172,9 @@ def test_lift_stays_on_the_manifold_and_moves_as_asked(solved):
     s = jnp.asarray(np.random.default_rng(0).normal(size=(20, 5)) * 0.1)
     xs = jax.vmap(lambda a, b: SE.lift(ROBOT, a, b))(x, s)
     np.testing.assert_allclose(jax.vmap(lambda a: SE.lift(ROBOT, a, jnp.zeros(5)))(x), x, atol=1e-12)
-    want = jax.vmap(lambda a: D.velocity_map(ROBOT, a[:5]) @ a[8:10])(xs)  # q̇ = S(q) η
+    want = jax.vmap(lambda a: D.velocity_map(ROBOT.params, a[:5]) @ a[8:10])(xs)  # q̇ = S(q) η
     np.testing.assert_allclose(xs[:, 5:10], want, atol=1e-12)
-    rates = lambda a: jnp.stack(D.body_rates(ROBOT, a[8:10]))  # noqa: E731
+    rates = lambda a: jnp.stack(D.body_rates(ROBOT.params, a[8:10]))  # noqa: E731
     np.testing.assert_allclose(jax.vmap(rates)(xs) - jax.vmap(rates)(x), s[:, 3:5], atol=1e-12)
     th = x[:, 2]
     lateral = -jnp.sin(th) * (xs[:, 0] - x[:, 0]) + jnp.cos(th) * (xs[:, 1] - x[:, 1])

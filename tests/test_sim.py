@@ -6,17 +6,19 @@ import numpy as np
 
 from gpcjax import cost as C
 from gpcjax import dynamics as D
+from gpcjax import robot as robots
 from gpcjax import scenarios as S
 from gpcjax import sim
 from gpcjax.policies import TRACKER, TrackerParams
 
 P = D.DDMRParams()
+ROBOT = robots.ddmr(P)
 
 
 def test_tracker_follows_every_reference_within_bounds(paper_envs):
     sp, envs = paper_envs
     spm = sim.SimParams(dt=sp.dt, n_steps=sp.n_steps, preview=5, tau_max=0.2)
-    rec = sim.rollout(TRACKER, TrackerParams(), envs, P, C.CostParams(), spm)
+    rec = sim.rollout(TRACKER, TrackerParams(), envs, ROBOT, C.CostParams(), spm)
     summ = sim.summarize(rec, sp.collision_radius)
     assert rec.x.shape == (90, sp.n_steps + 1, 10)
     assert rec.tau.shape == (90, sp.n_steps, 2)
@@ -34,9 +36,9 @@ def test_vmap_over_envs_equals_loop(paper_envs):
     sp, envs = paper_envs
     sub = S.select(envs, [0, 41, 89], sp)
     spm = sim.SimParams(dt=sp.dt, n_steps=50, preview=2, tau_max=0.2)
-    rec = sim.rollout(TRACKER, TrackerParams(), sub, P, C.CostParams(), spm)
+    rec = sim.rollout(TRACKER, TrackerParams(), sub, ROBOT, C.CostParams(), spm)
     for i in range(3):
-        one = sim.rollout_one(TRACKER, TrackerParams(), jax.tree.map(lambda a: a[i], sub), P, C.CostParams(), spm)
+        one = sim.rollout_one(TRACKER, TrackerParams(), jax.tree.map(lambda a: a[i], sub), ROBOT, C.CostParams(), spm)
         np.testing.assert_allclose(rec.x[i], one.x, rtol=1e-12, atol=1e-13)
         np.testing.assert_allclose(rec.cost[i], one.cost, rtol=1e-12, atol=1e-13)
 
@@ -51,12 +53,12 @@ def test_nan_from_policy_is_flagged_and_contained(paper_envs):
         return jnp.where(bad, jnp.nan, tau), state, info
 
     spm = sim.SimParams(dt=sp.dt, n_steps=20, preview=0, tau_max=0.2)
-    rec = sim.rollout(sim.Policy(TRACKER.init, apply), TrackerParams(), sub, P, C.CostParams(), spm)
+    rec = sim.rollout(sim.Policy(TRACKER.init, apply), TrackerParams(), sub, ROBOT, C.CostParams(), spm)
     ok = np.asarray(rec.tau_ok)
     assert not ok[0, 7] and ok[0].sum() == 19 and ok[1].all()
     np.testing.assert_array_equal(rec.tau[0, 7], 0.0)
     assert np.isfinite(np.asarray(rec.x)).all()
-    clean = sim.rollout(TRACKER, TrackerParams(), sub, P, C.CostParams(), spm)
+    clean = sim.rollout(TRACKER, TrackerParams(), sub, ROBOT, C.CostParams(), spm)
     np.testing.assert_allclose(rec.x[1], clean.x[1], rtol=1e-13, atol=1e-12)  # components cross zero
 
 
@@ -64,7 +66,7 @@ def test_running_cost_terms():
     cp = C.CostParams()
     ref = jnp.array([1.0, 2.0, 0.3, 0.2, 0.1, 0.05, 0.0, 0.0])
     x = D.state_on_manifold(P, ref[:3], jnp.hypot(0.2, 0.1), 0.05)
-    x = x.at[5:8].set(ref[3:6])
+    x = ROBOT.planar_state(x.at[5:8].set(ref[3:6]))  # the cost reads the planar state
     far = jnp.array([100.0, 100.0])
     assert abs(float(C.running_cost(cp, x, ref, far))) < 1e-12
     at_threshold = ref[:2] + jnp.array([cp.r_th, 0.0])

@@ -44,7 +44,7 @@ def test_traced_features_equal_numpy_and_jax_for_every_option(frame, scale, enco
     d = spec._asdict()
     traced = feature_function(d)
     for x, ref, ob in scenes(12, spec.max_preview + 3):  # longer reference than traced: leading rows taken
-        want_np = featuremath.features(np, *spec, x, ref, ob)
+        want_np = featuremath.features(np, *spec[:-1], x, ref, ob)
         want_jax = np.asarray(features.features(spec, jnp.asarray(x), jnp.asarray(ref), jnp.asarray(ob)))
         got = traced(x, ref, ob)
         assert got.shape == (spec.dim,) and got.dtype == np.float64

@@ -84,7 +84,7 @@ def dagger_material(rp, dataset_key: str, rows: Any, cfg, feat, gp_params: GPCPa
         "dagger": [gp_params.dagger_rounds, gp_params.dagger_steps, gp_params.dagger_keep],
         "select": [gp_params.dagger_select, gp_params.validation_seed if gp_params.dagger_select != "last" else None],
         "mpc": rp.mpc._asdict(),
-        "robot": rp.robot._asdict(),
+        "robot": rp.robot.as_dict(),
         "cost": rp.cost._asdict(),
     }
 

@@ -15,8 +15,8 @@ from __future__ import annotations
 import numpy as np
 
 from gpcjax import controller, features, gpc, mpc, scenarios, sim
+from gpcjax import robot as robots
 from gpcjax.cost import CostParams
-from gpcjax.dynamics import DDMRParams
 from gpcjax.gp import fit as gpfit
 
 # three trajectories -> six environments, 6 s each, the obstacle met between 3 and 5.4 s (the smoke
@@ -38,7 +38,7 @@ def in_sample(kernel: str = "rbf", steps: int = 50, sp: scenarios.ScenarioParams
     ``mpc_collision``, ``gpc_min_distance`` (m).
     """
     envs = scenarios.make_envs(sp)
-    robot, cp, mp = DDMRParams(), CostParams(), mpc.MPCParams()
+    robot, cp, mp = robots.ddmr(), CostParams(), mpc.MPCParams()
     feat = features.FeatureSpec(dt=sp.dt, cpa=False, barrier=False)  # d = 36, as the study measured it
     T = sp.n_steps
     spm = sim.SimParams(dt=sp.dt, n_steps=T, preview=mp.horizon, tau_max=mp.tau_max)

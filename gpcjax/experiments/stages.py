@@ -10,7 +10,6 @@ import numpy as np
 
 from gpcjax import dataset, plots, scenarios, sim
 from gpcjax.config import RunParams
-from gpcjax.policies import TRACKER, TrackerParams
 from gpcjax.runio import update_metrics, write_json
 
 
@@ -36,14 +35,16 @@ def scenario_stage(rp: RunParams, envs: scenarios.Envs, run_dir: Path) -> dict:
     )
     metrics = {"n_envs": envs.n_envs, "n_steps": sp.n_steps, "obstacle_interaction_share": share}
     if rp.figures:
-        n = sp.n_steps + 1
         refs = [
             np.asarray(scenarios.reference(t, sp.dt, sp.n_steps, 0, sp.duration)) for t in scenarios._trajectories(sp)
         ]
         plots.trajectories(refs, sp.trajectories, run_dir / "figures" / "trajectories.png")
-        # a baseline closed loop (the feedback-linearising tracker, which ignores the obstacle)
+    if rp.figures and rp.robot.tracker is not None:
+        # a baseline closed loop (the robot's tracker, which ignores the obstacle)
+        n = sp.n_steps + 1
         spm = sim.SimParams(dt=sp.dt, n_steps=sp.n_steps, preview=0, tau_max=rp.tau_max)
-        rec = sim.rollout(TRACKER, TrackerParams(robot=rp.robot), envs, rp.robot, rp.cost, spm)
+        policy, params = rp.robot.tracker(rp.robot.params)
+        rec = sim.rollout(policy, params, envs, rp.robot, rp.cost, spm)
         names = scenarios.env_names(sp)
         e0 = 0
         plots.environment(

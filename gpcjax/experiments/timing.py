@@ -17,14 +17,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from gpcjax import dynamics, mpc, scenarios, sim
+from gpcjax import mpc, scenarios, sim
+from gpcjax.robot import Robot
 
 
 def _rows(envs: scenarios.Envs | Sequence[scenarios.Envs]) -> list[scenarios.Envs]:
     return [envs] if isinstance(envs, scenarios.Envs) else list(envs)
 
 
-def _plant(robot: dynamics.DDMRParams, sp: sim.SimParams) -> tuple[Callable, Callable]:
+def _plant(robot: Robot, sp: sim.SimParams) -> tuple[Callable, Callable]:
     """``observe(env, x, t)`` and ``advance(x, tau)``, jitted once for every environment (the
     environment is an argument, not a constant of the program)."""
     observe = jax.jit(lambda env, x, t: sim.observe(env, x, t, sp.preview))
@@ -36,7 +37,7 @@ def time_policy(
     policy: sim.Policy,
     params: Any,
     envs: scenarios.Envs | Sequence[scenarios.Envs],
-    robot: dynamics.DDMRParams,
+    robot: Robot,
     sp: sim.SimParams,
     n: int,
 ) -> tuple[np.ndarray, float]:
@@ -73,7 +74,7 @@ def time_policy(
 def time_decider(
     decide,
     envs: scenarios.Envs | Sequence[scenarios.Envs],
-    robot: dynamics.DDMRParams,
+    robot: Robot,
     sp: sim.SimParams,
     n: int,
     as_numpy: bool = False,
@@ -110,7 +111,7 @@ def time_decider(
 
 def time_slsqp(
     mp: mpc.MPCParams,
-    robot: dynamics.DDMRParams,
+    robot: Robot,
     cost,
     env: scenarios.Envs,
     sp: sim.SimParams,
@@ -126,7 +127,7 @@ def time_slsqp(
 def stepped_closed_loop(
     decide: Callable,
     mp: mpc.MPCParams,
-    robot: dynamics.DDMRParams,
+    robot: Robot,
     cost,
     env: scenarios.Envs,
     sp: sim.SimParams,
@@ -137,13 +138,13 @@ def stepped_closed_loop(
     ``decide(state, obs) -> (tau, state, info)`` with the state of :func:`gpcjax.mpc.mpc_policy`
     (e.g. :func:`gpcjax.mpc.slsqp_decide`, :func:`gpcjax.ipopt.ipopt_decide`); the plant and the
     recorded cost are :func:`gpcjax.sim.rollout`'s. Returns decision times (ms, (n,)), states
-    (n+1, 10) and running costs ``C(x_t)`` (n+1,). One decision is made (and discarded) before
+    (n+1, nx) and running costs ``C(x_t)`` (n+1,). One decision is made (and discarded) before
     the loop, so a jitted objective is compiled outside the timings.
     """
     from gpcjax.cost import running_cost
 
     observe, advance = _plant(robot, sp)
-    c_of = jax.jit(lambda x, t: running_cost(cost, x, env.ref[t], env.obstacle[t, :2]))
+    c_of = jax.jit(lambda x, t: running_cost(cost, robot.planar_state(x), env.ref[t], env.obstacle[t, :2]))
     pol = mpc.mpc_policy(mp)
     x = env.x0
     obs = observe(env, x, 0)

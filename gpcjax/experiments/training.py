@@ -164,7 +164,7 @@ def aggregate(
     rec = devices.run_split(run, (ctrl, rp.robot, rp.cost), (envs,), envs.n_envs, B)  # every device, any batch
     T = spm.n_steps
     X = np.asarray(features.batch(feat, rec.x[:, :T], rec.obs_ref, rec.obstacle[:, :T]))
-    Y = shadow_labels(rp, rec).reshape(-1, 2)
+    Y = shadow_labels(rp, rec).reshape(-1, rp.robot.nu)
     ok = np.isfinite(X).all(1) & np.isfinite(Y).all(1)
     if keep == "until_collision":
         dist = np.linalg.norm(np.asarray(rec.x[:, :T, :2]) - np.asarray(rec.obstacle[:, :T, :2]), axis=-1)  # (E, T)

@@ -1,3 +1,4 @@
+name: ddmr      # a registered robot (gpcjax.robot.ROBOTS)
 # DDMR constants (SI). Same as gpcjax.dynamics.DDMRParams() -- see its docstring for sources.
 m_B: 3.0        # chassis mass (first author's MPC code)
 m_w: 0.2        # wheel mass (first author's MPC code)
