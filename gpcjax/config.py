@@ -438,7 +438,7 @@ def _filter_for(gp_params: Any, robot: robots.Robot) -> Any:
     """``gpc.barrier`` (the safety filter's closed loop and timing) holds only for a robot with the unicycle
     hooks and two inputs (:func:`gpcjax.robot.require_unicycle`); for any other it is off, and its keys absent."""
     if gp_params.barrier and (robot.unicycle_rates is None or robot.nu != 2):
-        return gp_params._replace(barrier=False)
+        return dataclasses.replace(gp_params, barrier=False)
     return gp_params
 
 

@@ -125,7 +125,7 @@ def _shadow_states(mp, robot, cost, obs0: sim.Observation, tau_g):
 
 
 def shadow_labels(rp, rec: sim.Record, block: int = LABEL_BLOCK) -> np.ndarray:
-    """The MPC's labels (E, T, 2) at every state of the GPC's batched closed loop ``rec`` (a
+    """The MPC's labels (E, T, nu) at every state of the GPC's batched closed loop ``rec`` (a
     :func:`gpcjax.sim.rollout` of :func:`gpcjax.gpc.gpc_policy`): what :func:`gpcjax.gpc.shadow_policy`
     labels along the same loop, solved as one batch over all E·T states (blocks of ``block``
     instances on every device) instead of inside the time scan. Exact because the shadow's MPC
@@ -143,7 +143,7 @@ def shadow_labels(rp, rec: sim.Record, block: int = LABEL_BLOCK) -> np.ndarray:
     flat = lambda t: jax.tree.map(lambda a: a.reshape(E * T, *a.shape[2:]), t)  # noqa: E731
     run = lambda robot, cost, o, st: _label_blocks(rp.mpc, robot, cost, o, st, block)  # noqa: E731
     tau = devices.run_split(run, (rp.robot, rp.cost), (flat(obs), flat(states)), E * T, block)
-    return np.asarray(tau).reshape(E, T, 2)
+    return np.asarray(tau).reshape(E, T, -1)
 
 
 def aggregate(
