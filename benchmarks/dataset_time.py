@@ -18,10 +18,10 @@ import jax
 
 import gpcjax
 from gpcjax import dataset as DS
-from gpcjax import dynamics as D
 from gpcjax import mpc
 from gpcjax import scenarios as S
 from gpcjax.cost import CostParams
+from gpcjax.robot import ddmr
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -33,7 +33,7 @@ def main(argv: list[str] | None = None) -> None:
     H = int(argv[0]) if argv else 10
     overrides = dict(a.split("=", 1) for a in argv[1:])
     mp = mpc.replace_from_text(mpc.MPCParams(horizon=H), overrides)
-    spec = DS.DatasetSpec(robot=D.DDMRParams(), scenario=S.ScenarioParams(), cost=CostParams(), mpc=mp)
+    spec = DS.DatasetSpec(robot=ddmr(), scenario=S.ScenarioParams(), cost=CostParams(), mpc=mp)
     root = tempfile.mkdtemp(prefix="gpcjax-dstime-")
     try:
         t0 = time.perf_counter()

@@ -37,8 +37,8 @@ import numpy as np
 import gpcjax
 from gpcjax import ipopt, mpc, scenarios, sim
 from gpcjax.cost import CostParams
-from gpcjax.dynamics import DDMRParams
 from gpcjax.experiments.timing import stepped_closed_loop, summary, time_policy
+from gpcjax.robot import Robot, ddmr
 from gpcjax.runio import write_json, write_text
 
 OUT = Path(__file__).resolve().parent / "results"
@@ -48,7 +48,7 @@ IPOPT_TOLS = (1e-8, 1e-6, 1e-4)
 SLSQP_FTOLS = (1e-12, 1e-9, 1e-6)
 
 
-def environment_sets(sp: scenarios.ScenarioParams, robot: DDMRParams, k: int = 8) -> dict[str, scenarios.Envs]:
+def environment_sets(sp: scenarios.ScenarioParams, robot: Robot, k: int = 8) -> dict[str, scenarios.Envs]:
     """``encounter``: the ``k`` default environments whose reference passes closest to the
     obstacle; ``other``: ``k`` spread over a modified scenario (trajectories not the default's)."""
     base = scenarios.make_envs(sp, robot)
@@ -71,9 +71,9 @@ def parse_setting(text: str, mp: mpc.MPCParams) -> tuple[str, mpc.MPCParams]:
 OCP_FIELDS = ("horizon", "delta", "r_u", "r_du", "tau_max", "dt")  # what the references' OCP depends on
 
 
-def reference_key(mp: mpc.MPCParams, robot: DDMRParams, cp: CostParams, spm: sim.SimParams) -> str:
+def reference_key(mp: mpc.MPCParams, robot: Robot, cp: CostParams, spm: sim.SimParams) -> str:
     """The cache key of a reference closed loop: the OCP (not our solver's settings), the plant, the run."""
-    return repr(({f: getattr(mp, f) for f in OCP_FIELDS}, robot, cp, spm))
+    return repr(({f: getattr(mp, f) for f in OCP_FIELDS}, robot.params, cp, spm))  # the parameters: a stable repr
 
 
 def describe(mp: mpc.MPCParams) -> str:
@@ -139,7 +139,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--no-slsqp", action="store_true", help="skip SLSQP on the environment sets")
     args = ap.parse_args(argv)
 
-    sp, robot, cp = scenarios.ScenarioParams(), DDMRParams(), CostParams()
+    sp, robot, cp = scenarios.ScenarioParams(), ddmr(), CostParams()
     base = mpc.MPCParams(dt=sp.dt)
     settings = [parse_setting(s, base) for s in args.settings]
     T = args.steps or sp.n_steps

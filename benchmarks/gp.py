@@ -29,11 +29,11 @@ import numpy as np
 import gpcjax
 from gpcjax import dataset, scenarios
 from gpcjax.cost import CostParams
-from gpcjax.dynamics import DDMRParams
 from gpcjax.experiments.training import gp_accuracy, split_rows
 from gpcjax.features import FeatureSpec
 from gpcjax.gp import fit as gpfit
 from gpcjax.mpc import MPCParams
+from gpcjax.robot import ddmr
 
 OUT = Path(__file__).resolve().parent / "results"
 CACHE = Path(__file__).resolve().parent.parent / "runs" / "cache" / "datasets"
@@ -99,9 +99,7 @@ def main() -> None:
     ap.add_argument("--only", default="", help="comma list of config indices to run (default: all)")
     ap.add_argument("--out", default="gp.md", help="results file name under benchmarks/results/")
     args = ap.parse_args()
-    spec = dataset.DatasetSpec(
-        robot=DDMRParams(), scenario=scenarios.ScenarioParams(), cost=CostParams(), mpc=MPCParams()
-    )
+    spec = dataset.DatasetSpec(robot=ddmr(), scenario=scenarios.ScenarioParams(), cost=CostParams(), mpc=MPCParams())
     ds = dataset.generate(spec, CACHE, progress=True)
     train, test = split_rows(ds, spec.scenario, "env", 0.2, 0)
     feat = FeatureSpec()

@@ -47,7 +47,6 @@ from gpcjax import barrier, controller, dataset, gpc, mpc, scenarios, sim
 from gpcjax.cli import composed
 from gpcjax.config import parse
 from gpcjax.cost import CostParams
-from gpcjax.dynamics import DDMRParams
 from gpcjax.experiments.evaluation import timing_runs
 from gpcjax.experiments.loops import row
 from gpcjax.experiments.timing import time_calls, time_decider, time_policy, time_slsqp, us_stats
@@ -55,6 +54,7 @@ from gpcjax.experiments.training import split_rows
 from gpcjax.features import FeatureSpec
 from gpcjax.gp import checkpoint
 from gpcjax.gp import fit as gpfit
+from gpcjax.robot import ddmr
 from gpcjax.runtime import NumpyController
 
 OUT = Path(__file__).resolve().parent / "results"
@@ -86,7 +86,7 @@ def main() -> None:
     ap.add_argument("--out", default="gpc.md", help="file name under benchmarks/results/")
     ap.add_argument("--run", type=Path, default=None, help="time this run's controller (its gp_checkpoint) instead")
     args = ap.parse_args()
-    robot, cp = DDMRParams(), CostParams()
+    robot, cp = ddmr(), CostParams()
     mp = mpc.MPCParams()
     spec = dataset.DatasetSpec(robot=robot, scenario=scenarios.ScenarioParams(), cost=cp, mpc=mp)
     ds = dataset.generate(spec, CACHE / "datasets", progress=True)

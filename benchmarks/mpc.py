@@ -25,7 +25,7 @@ import numpy as np
 import gpcjax
 from gpcjax import dataset, mpc, scenarios, sim
 from gpcjax.cost import CostParams
-from gpcjax.dynamics import DDMRParams
+from gpcjax.robot import ddmr
 
 OUT = Path(__file__).resolve().parent / "results"
 
@@ -58,7 +58,7 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="skip the full data-set generation")
     ap.add_argument("--solvers", default="", help="comma list of solver:iters to run (default: all)")
     args = ap.parse_args()
-    robot, cp, mp = DDMRParams(), CostParams(), mpc.MPCParams()
+    robot, cp, mp = ddmr(), CostParams(), mpc.MPCParams()
     sp = scenarios.ScenarioParams()
     lines = [
         f"# MPC benchmark ({time.strftime('%Y-%m-%d %H:%M')}, {jax.devices()[0].platform}, "

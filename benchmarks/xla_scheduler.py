@@ -47,10 +47,10 @@ def child(run: Path, steps: int, npz: Path) -> dict:
     import gpcjax  # noqa: F401
     from gpcjax import barrier, controller, dataset, mpc, scenarios
     from gpcjax.cost import CostParams
-    from gpcjax.dynamics import DDMRParams
     from gpcjax.experiments.timing import time_calls
+    from gpcjax.robot import ddmr
 
-    robot, cp, mp = DDMRParams(), CostParams(), mpc.MPCParams()
+    robot, cp, mp = ddmr(), CostParams(), mpc.MPCParams()
     ds = dataset.generate(
         dataset.DatasetSpec(robot=robot, scenario=scenarios.ScenarioParams(), cost=cp, mpc=mp),
         CACHE / "datasets",

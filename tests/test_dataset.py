@@ -13,7 +13,6 @@ from conftest import JAX_CACHE
 
 from gpcjax import dataset as DS
 from gpcjax import devices, mpc
-from gpcjax import dynamics as D
 from gpcjax import features as F
 from gpcjax import robot as robots
 from gpcjax import scenarios as S

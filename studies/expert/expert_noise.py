@@ -27,7 +27,7 @@ import numpy as np
 import gpcjax  # noqa: F401  (float64, devices)
 from gpcjax import dataset, devices, mpc, scenarios, sim
 from gpcjax.cost import CostParams
-from gpcjax.dynamics import DDMRParams
+from gpcjax.robot import ddmr
 from gpcjax.runio import write_text
 
 OUT = Path(__file__).resolve().parent / "results"
@@ -75,7 +75,7 @@ def main(argv: list[str] | None = None) -> None:
     if any(s <= 0 for s in sigmas):
         raise SystemExit(f"--sigmas: each must be > 0, got {sigmas}")
 
-    sp, robot, cp, mp = scenarios.ScenarioParams(), DDMRParams(), CostParams(), mpc.MPCParams()
+    sp, robot, cp, mp = scenarios.ScenarioParams(), ddmr(), CostParams(), mpc.MPCParams()
     spm = sim.SimParams(dt=sp.dt, n_steps=sp.n_steps, preview=mp.horizon, tau_max=mp.tau_max)
     envs = scenarios.make_envs(sp, robot)
     rows = []

@@ -49,10 +49,10 @@ def ipopt_cost(env_id: int) -> dict[str, float]:
     import gpcjax
     from gpcjax import ipopt, mpc, scenarios, sim
     from gpcjax.cost import CostParams
-    from gpcjax.dynamics import DDMRParams
+    from gpcjax.robot import ddmr
 
     gpcjax.setup()
-    sp, robot, cp = scenarios.ScenarioParams(), DDMRParams(), CostParams()
+    sp, robot, cp = scenarios.ScenarioParams(), ddmr(), CostParams()
     mp = mpc.MPCParams(dt=sp.dt)
     spm = sim.SimParams(dt=sp.dt, n_steps=sp.n_steps, preview=mp.horizon, tau_max=mp.tau_max)
     envs = scenarios.take(scenarios.make_envs(sp, robot), np.array([env_id]))
@@ -74,9 +74,9 @@ def encounter_ids() -> np.ndarray:
     import expert
 
     from gpcjax import scenarios
-    from gpcjax.dynamics import DDMRParams
+    from gpcjax.robot import ddmr
 
-    return np.asarray(expert.environment_sets(scenarios.ScenarioParams(), DDMRParams())["encounter"].env_id)
+    return np.asarray(expert.environment_sets(scenarios.ScenarioParams(), ddmr())["encounter"].env_id)
 
 
 def held_out_rows(arm: dict, mpc: dict[int, float]) -> dict[str, np.ndarray]:
