@@ -31,9 +31,8 @@ class FitConfig:
         kind: ``exact`` (Cholesky; up to a few thousand points) or ``sgpr`` (Titsias).
         kernel: one of :data:`gpcjax.gp.kernels.KERNELS` (default Matérn-5/2; the paper's is ``rbf``).
         n_inducing: m for ``sgpr``.
-        inducing_init: ``kmeans`` or ``farthest`` (farthest-point subset).
         learn_inducing: also optimise the inducing inputs (default; ``False`` leaves them where
-            ``inducing_init`` put them).
+            k-means put them).
         optimizer: ``lbfgs`` (optax.lbfgs with its zoom line search) or ``adam``.
         steps: optimiser steps. lr: Adam's step size. seed: subset / k-means seed.
         max_exact: an ``exact`` fit on more points raises (O(n³)).
@@ -48,7 +47,6 @@ class FitConfig:
     kind: str = "sgpr"
     kernel: str = "matern52"
     n_inducing: int = 512
-    inducing_init: str = "kmeans"
     learn_inducing: bool = True
     optimizer: str = "adam"
     steps: int = 100
@@ -133,21 +131,6 @@ def kmeans(X: Array, m: int, seed: int, iters: int = 15) -> Array:
     return jax.lax.scan(body, C, None, length=iters)[0]
 
 
-def farthest_points(X: Array, m: int, seed: int) -> Array:
-    """Greedy farthest-point subset (m, d), starting from a seeded random point."""
-    i0 = jax.random.randint(jax.random.PRNGKey(seed), (), 0, X.shape[0])
-
-    def body(carry, _):
-        dmin, idx = carry
-        j = jnp.argmax(dmin)
-        dmin = jnp.minimum(dmin, jnp.sum((X - X[j]) ** 2, axis=1))
-        return (dmin, idx), j
-
-    d0 = jnp.sum((X - X[i0]) ** 2, axis=1)
-    _, rest = jax.lax.scan(body, (d0, 0), None, length=m - 1)
-    return X[jnp.concatenate([i0[None], rest])]
-
-
 def init_raw(d: int, n_outputs: int) -> M.RawParams:
     """Length scales √d (standardised inputs: unit-order scaled distances), unit signal variance,
     noise variance 0.1, α = 1; stacked over outputs."""
@@ -173,15 +156,11 @@ def _validate(cfg: FitConfig, n: int) -> None:
         raise ValueError(f"gp.kind=exact on {n} points exceeds gp.max_exact={cfg.max_exact} (O(n³)); use sgpr")
     if cfg.kind == "sgpr" and not 1 <= cfg.n_inducing <= n:
         raise ValueError(f"gp.n_inducing: must be in [1, {n}], got {cfg.n_inducing}")
-    if cfg.inducing_init not in ("kmeans", "farthest"):
-        raise ValueError(f"gp.inducing_init: must be 'kmeans' or 'farthest', got {cfg.inducing_init!r}")
 
 
 def inducing_inputs(cfg: FitConfig, Xs: Array) -> Array:
-    """The m initial inducing inputs (m, d) among the standardised rows ``Xs`` (n, d), placed by
-    ``cfg.inducing_init``."""
-    pick = jax.jit(kmeans if cfg.inducing_init == "kmeans" else farthest_points, static_argnums=(1, 2))
-    return pick(Xs, cfg.n_inducing, cfg.seed)
+    """The m initial inducing inputs (m, d) among the standardised rows ``Xs`` (n, d): k-means centres."""
+    return jax.jit(kmeans, static_argnums=(1, 2))(Xs, cfg.n_inducing, cfg.seed)
 
 
 def _optimise(cfg: FitConfig, params, X, y, steps: int, progress: bool, label: str = ""):

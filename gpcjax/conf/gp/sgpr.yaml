@@ -3,7 +3,6 @@ kind: sgpr
 kernel: matern52          # the paper's is rbf; Matérn-5/2 chosen in studies/ablation/ablation.md (3 seeds,
                           #   both splits) after studies/imitation/insample.md and a higher ML-II objective
 n_inducing: 512
-inducing_init: kmeans     # kmeans | farthest
 learn_inducing: true      # the inducing inputs learnt with the hyperparameters (ML-II on the bound), not
                           #   left where k-means put them; chosen in studies/ablation/ablation.md (row
                           #   learnz: fewer DAgger training collisions over three seeds)
