@@ -16,7 +16,7 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
-from gpcjax import mpc, scenarios
+from gpcjax import mpc, objective, scenarios
 from gpcjax import robot as robots
 from gpcjax.cost import CostParams
 
@@ -145,13 +145,14 @@ COST_CHECKS: dict[str, Check] = {
 
 
 def parse_robot(section: Mapping[str, Any] | None) -> robots.Robot:
-    """``robot``: ``name`` (a registered robot, :data:`gpcjax.robot.ROBOTS`; default ``ddmr``) and its
-    parameters, every one of them > 0."""
+    """``robot``: ``name`` (a registered robot, :data:`gpcjax.robot.ROBOTS`, or ``"module:ENTRY"``; default
+    ``ddmr``) and its parameters, every one of them > 0."""
     section = dict(section or {})
     name = section.pop("name", "ddmr")
-    if name not in robots.names():
-        raise ConfigError(f"robot.name: unknown robot {name!r}; allowed: {robots.names()}")
-    cls = robots.entry(name).params
+    try:
+        cls = robots.entry(str(name)).params
+    except ValueError as e:
+        raise ConfigError(str(e)) from e
     params = build(cls, section, "robot", {f: positive for f in cls._fields})
     try:
         return robots.make(name, params)
@@ -192,8 +193,17 @@ def parse_env_selection(section: Mapping[str, Any] | None, sp: scenarios.Scenari
     return out
 
 
-def parse_cost(section: Mapping[str, Any] | None) -> CostParams:
-    return build(CostParams, section, "cost", COST_CHECKS)
+def parse_cost(section: Mapping[str, Any] | None) -> Any:
+    """``cost``: ``name`` (a registered cost, :data:`gpcjax.objective.COSTS`; default ``paper``) and its
+    weights (the paper's checked by :data:`COST_CHECKS`, another's each >= 0)."""
+    section = dict(section or {})
+    name = str(section.pop("name", "paper"))
+    try:
+        cls = objective.cost_class(name)
+    except ValueError as e:
+        raise ConfigError(str(e)) from e
+    checks = COST_CHECKS if cls is CostParams else {f: nonnegative for f in cls._fields}
+    return build(cls, section, "cost", checks)
 
 
 MPC_CHECKS: dict[str, Check] = {
@@ -243,9 +253,9 @@ def parse_gp(section: Mapping[str, Any] | None):
     section = dict(section or {})
     if "dt" in (section.get("features") or {}):
         raise ConfigError("gp.features.dt: set scenario.dt instead (the features use the control period)")
-    for k in ("planar", "nx"):
+    for k in ("planar", "nx", "barrier_offset"):
         if k in (section.get("features") or {}):
-            raise ConfigError(f"gp.features.{k}: set by the robot (robot=<name>), not here")
+            raise ConfigError(f"gp.features.{k}: set by the robot (robot=<name>) or gpc.barrier_offset, not here")
     feat = build(
         FeatureSpec,
         section.pop("features", None),
@@ -264,7 +274,6 @@ def parse_gp(section: Mapping[str, Any] | None):
             "kind": one_of(*KINDS),
             "kernel": one_of(*KERNELS),
             "n_inducing": positive,
-            "inducing_init": one_of("kmeans", "farthest"),
             "optimizer": one_of("adam", "lbfgs"),
             "steps": positive,
             "lr": positive,
@@ -375,7 +384,7 @@ class RunParams:
 
     robot: robots.Robot
     scenario: scenarios.ScenarioParams
-    cost: CostParams
+    cost: objective.Cost
     envs: list[int] | None
     mpc: mpc.MPCParams
     watchdog: Any
@@ -409,7 +418,9 @@ def parse(cfg: Mapping[str, Any]) -> RunParams:
     robot = parse_robot(cfg.get("robot"))
     gp_cfg, feat = parse_gp(cfg.get("gp"))
     # offsets -> seconds for the encounter features; the robot's state layout
-    feat = features.for_robot(feat._replace(dt=sp.dt), robot)
+    gpc = _filter_for(parse_gpc(cfg.get("gpc")), robot)
+    # the barrier features look from the filter's point
+    feat = features.for_robot(feat._replace(dt=sp.dt, barrier_offset=gpc.barrier_offset), robot)
     if feat.max_preview > mp.horizon:
         raise ConfigError(f"gp.features.preview: offsets up to {feat.max_preview} exceed mpc.horizon={mp.horizon}")
     if sp.pad < mp.horizon:
@@ -421,7 +432,7 @@ def parse(cfg: Mapping[str, Any]) -> RunParams:
         watchdog=watchdog,
         gp=gp_cfg,
         features=feat,
-        gpc=_filter_for(parse_gpc(cfg.get("gpc")), robot),
+        gpc=gpc,
         scenario=sp,
         cost=parse_cost(cfg.get("cost")),
         envs=parse_env_selection(cfg.get("scenario"), sp),

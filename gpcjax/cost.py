@@ -16,7 +16,7 @@ Array = jax.Array
 
 
 class CostParams(NamedTuple):
-    """Weights of the running cost.
+    """Weights of the running cost, and the cost itself (the :mod:`gpcjax.objective` protocol's methods).
 
     ``Q_x = diag(q_pos, q_pos, q_theta, q_vel, q_vel, q_omega)`` weighs the tracking error
     ``(x − x_r, y − y_r, wrap(θ − θ_r), ẋ − ẋ_r, ẏ − ẏ_r, θ̇ − θ̇_r)``; the collision term is
@@ -30,6 +30,32 @@ class CostParams(NamedTuple):
     q_c: float = 50.0
     k: float = 20.0
     r_th: float = 0.5
+
+    name = "paper"  # its name in gpcjax.objective.COSTS
+    residual_rows = (0, 1, 2, 3, 4, 5)  # the tracking error selects the planar state's rows (gpcjax.objective)
+
+    def running(self, s: Array, ref_row: Array, obstacle_xy: Array) -> Array:
+        """:func:`running_cost`."""
+        return running_cost(self, s, ref_row, obstacle_xy)
+
+    def collision(self, s: Array, obstacle_xy: Array) -> Array:
+        """:func:`collision_cost`."""
+        return collision_cost(self, s, obstacle_xy)
+
+    def residual(self, s: Array, ref_row: Array) -> Array:
+        """:func:`tracking_error`."""
+        return tracking_error(s, ref_row)
+
+    def weights(self) -> Array:
+        """:func:`tracking_weights`."""
+        return tracking_weights(self)
+
+    def proximity(self, d: Array) -> tuple[Array, Array, Array]:
+        """The collision term ``φ(d) = q_c σ(−k (d − r_th))`` and its first two derivatives in ``d``."""
+        sig = jax.nn.sigmoid(-self.k * (d - self.r_th))
+        d1 = -self.k * self.q_c * sig * (1 - sig)
+        d2 = self.k**2 * self.q_c * sig * (1 - sig) * (1 - 2 * sig)
+        return self.q_c * sig, d1, d2
 
 
 def wrap_angle(a: Array) -> Array:

@@ -33,7 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from gpcjax import devices, features, fingerprint, mpc, scenarios, sim
-from gpcjax.cost import CostParams
+from gpcjax.objective import Cost, as_dict
 from gpcjax.robot import Robot
 from gpcjax.runio import file_lock, write_json, write_npz
 
@@ -49,7 +49,7 @@ class DatasetSpec:
 
     robot: Robot
     scenario: scenarios.ScenarioParams
-    cost: CostParams
+    cost: Cost
     mpc: mpc.MPCParams
     envs: tuple[int, ...] | None = None
     modified_seed: int | None = None
@@ -62,7 +62,7 @@ class DatasetSpec:
             "format": FORMAT_VERSION,
             "robot": self.robot.as_dict(),
             "scenario": sc,
-            "cost": self.cost._asdict(),
+            "cost": as_dict(self.cost),
             "mpc": self.mpc._asdict(),
             "envs": None if self.envs is None else list(self.envs),
             "modified_seed": self.modified_seed,

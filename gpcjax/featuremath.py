@@ -2,13 +2,15 @@
 
 :mod:`gpcjax.features` (JAX: data set, GPC, training) and :mod:`gpcjax.runtime` (numpy only, a
 robot computer) both evaluate :func:`features` with their array module ``xp``, so the two can
-never drift apart. This module imports nothing but the standard library; see
+never drift apart. This module imports nothing but the standard library and :mod:`gpcjax.prediction`; see
 :mod:`gpcjax.features` for what the features are.
 """
 
 from __future__ import annotations
 
 from typing import Any
+
+from gpcjax.prediction import obstacle_at
 
 
 def features(
@@ -20,6 +22,7 @@ def features(
     dt: float,
     cpa: bool,
     barrier: bool,
+    barrier_offset: float,
     planar: tuple[int, ...],
     x: Any,
     ref_rows: Any,
@@ -61,7 +64,7 @@ def features(
     parts = [robot, refs.ravel(), obs]
     if encounter:
         tau = dt * xp.asarray(preview, dtype=x.dtype)[:, None]  # (P, 1) preview times
-        po_k = po + tau * vo  # the obstacle at constant velocity (eq:pred), (P, 2)
+        po_k = obstacle_at(obstacle, tau)  # the obstacle at constant velocity (eq:pred), (P, 2)
         for rel in (po_k - rows[:, :2], po_k - (p + tau * pd)):  # vs the reference, vs the robot coasting
             rel = body(rel)
             if obstacle_scale is not None:
@@ -76,26 +79,24 @@ def features(
             wc = 1.0 if obstacle_scale is None else xp.exp(-_sq(gap) / obstacle_scale**2)
             parts.append(wc * xp.concatenate([xp.stack([t / span]), body(gap)]))
     if barrier:
-        parts.append(_barrier_block(xp, p, pd, om, c, s, obstacle, 1.0 if obstacle_scale is None else obstacle_scale))
+        scale = 1.0 if obstacle_scale is None else obstacle_scale
+        parts.append(_barrier_block(xp, p, pd, om, c, s, obstacle, scale, barrier_offset))
     return xp.concatenate(parts)
 
 
-BARRIER_OFFSET = 0.1  # m: the look-ahead point of the barrier features (gpcjax.barrier's default offset l)
-
-
-def _barrier_block(xp: Any, p: Any, pd: Any, om: Any, c: Any, s: Any, obstacle: Any, scale: float) -> Any:
+def _barrier_block(xp: Any, p: Any, pd: Any, om: Any, c: Any, s: Any, obstacle: Any, scale: float, l: float) -> Any:
     """The obstacle seen from the safety filter's look-ahead point ``p_l = p + l e`` (``l`` =
-    :data:`BARRIER_OFFSET`, ``gpcjax.barrier``), in polar form: the proximity weight ``w =
+    ``barrier_offset``, the filter's ``gpc.barrier_offset``), in polar form: the proximity weight ``w =
     exp(−ρ²/s²)`` of its distance ``ρ = |r|``, ``r = p_o − p_l``, and the weighted rates ``w ρ̇``
     (radial, ``r·u / ρ``; negative while they close in) and ``w ρ φ̇`` (transverse, ``r × u / ρ``:
     its sign says on which side the obstacle passes), with ``u = v_o − ṗ_l`` and ``ṗ_l = ṗ + l ω n``
     (the yaw rate moves the point sideways). ``h = ρ² − R²`` and ``ḣ = 2 r·u`` of the barrier are
     functions of these three. ``p, pd, om``: position, velocity and yaw rate; ``c, s``: the heading's cosine and
     sine (computed once by the caller)."""
-    r0 = obstacle[0] - (p[0] + BARRIER_OFFSET * c)
-    r1 = obstacle[1] - (p[1] + BARRIER_OFFSET * s)
-    u0 = obstacle[2] - (pd[0] - BARRIER_OFFSET * om * s)
-    u1 = obstacle[3] - (pd[1] + BARRIER_OFFSET * om * c)
+    r0 = obstacle[0] - (p[0] + l * c)
+    r1 = obstacle[1] - (p[1] + l * s)
+    u0 = obstacle[2] - (pd[0] - l * om * s)
+    u1 = obstacle[3] - (pd[1] + l * om * c)
     rho = xp.sqrt(r0**2 + r1**2 + 1e-12)
     w = xp.exp(-(rho**2) / scale**2)
     return xp.stack([w, w * (r0 * u0 + r1 * u1) / rho, w * (r0 * u1 - r1 * u0) / rho])

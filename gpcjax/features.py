@@ -35,9 +35,10 @@ the proximity weight of the gap. They condense the evasive decision into when, h
 on which side (the sign of the lateral gap) the meeting will be.
 
 ``barrier`` (optional) adds the obstacle as the safety filter (:mod:`gpcjax.barrier`) sees it,
-from the look-ahead point ``l`` = 0.1 m ahead of the axle: its proximity weight and the weighted
-radial and transverse rates of the relative motion (3; the barrier's ``h`` and ``ḣ`` are functions
-of them). They include the yaw rate's sideways motion of that point, which no other feature has.
+from the look-ahead point ``l`` (``barrier_offset``, the filter's; 0.1 m) ahead of the axle: its
+proximity weight and the weighted radial and transverse rates of the relative motion (3; the
+barrier's ``h`` and ``ḣ`` are functions of them). They include the yaw rate's sideways motion of
+that point, which no other feature has.
 
 The arithmetic lives in :mod:`gpcjax.featuremath`, shared with the numpy runtime.
 """
@@ -61,7 +62,8 @@ class FeatureSpec(NamedTuple):
     """Which features: ``preview`` offsets (steps ahead, 0 = now) of the reference, the frame,
     the optional obstacle proximity weighting (``None``: raw obstacle features), the optional
     ``encounter`` features, the control period ``dt`` (s) that turns offsets into times, the
-    optional closest-approach features ``cpa``, the optional ``barrier`` features, and the robot's
+    optional closest-approach features ``cpa``, the optional ``barrier`` features seen from the point
+    ``barrier_offset`` ahead (the filter's ``gpc.barrier_offset``, set by the config), and the robot's
     state layout: its ``planar`` rows ``(x, y, θ, ẋ, ẏ, θ̇)`` and size ``nx`` (set from the robot by
     :func:`for_robot`; the defaults are the DDMR's). The defaults are the pipeline's (d = 45); the
     paper's inputs are state and reference alone (``encounter=False, cpa=False, barrier=False``,
@@ -74,6 +76,7 @@ class FeatureSpec(NamedTuple):
     dt: float = 0.1
     cpa: bool = True
     barrier: bool = True
+    barrier_offset: float = 0.1
     planar: tuple[int, ...] = (0, 1, 2, 5, 6, 7)
     nx: int = 10
 

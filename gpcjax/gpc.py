@@ -4,7 +4,7 @@
   (``gpcjax.features``), clipped to the bounds; the predictive variance is recorded each step.
 * :func:`supervisor_policy`: the paper's switching rule (``eq:cg``, ``eq:switch_condition``):
   the GPC is in control while ``C_g < μ_m − α σ_m``, with ``C_g = J_x + J_c`` the running cost at
-  the current state (``gpcjax.cost.running_cost``) and ``μ_m, σ_m`` the mean and standard
+  the current state (the cost's ``running``, :mod:`gpcjax.objective`) and ``μ_m, σ_m`` the mean and standard
   deviation of the MPC's running costs in the training data; otherwise the MPC decides. An
   optional variance gate hands control back to the MPC where the GP's predictive standard
   deviation (either torque, in N·m) exceeds ``std_gate``.
@@ -36,7 +36,7 @@ import numpy as np
 from gpcjax import controller, mpc
 from gpcjax.barrier import BarrierParams
 from gpcjax.controller import Controller
-from gpcjax.cost import collision_cost, running_cost
+from gpcjax.prediction import obstacle_at
 from gpcjax.sim import Observation, Policy
 
 Array = jax.Array
@@ -214,7 +214,7 @@ def supervisor_policy(mp: mpc.MPCParams, lookahead: int = 0, lookahead_cost: str
         return mpc_pol.init(p.mpc, obs)
 
     def apply(p: SupervisorParams, state, obs):
-        c_g = running_cost(p.mpc[1], p.mpc[0].planar_state(obs.x), obs.ref[0], obs.obstacle[:2])  # eq:cg
+        c_g = p.mpc[1].running(p.mpc[0].planar_state(obs.x), obs.ref[0], obs.obstacle[:2])  # eq:cg
         extra = {}
         c_rule, clear = c_g, jnp.asarray(True)
         if lookahead > 0 and lookahead_cost == "distance":
@@ -252,7 +252,7 @@ def predicted_costs(
     P = p.gp.spec.max_preview
     ref = jnp.concatenate([obs.ref, jnp.repeat(obs.ref[-1:], steps + 1, axis=0)])
     k = jnp.arange(steps + 1) * mp.dt + mp.delta
-    pos = obs.obstacle[None, :2] + k[:, None] * obs.obstacle[None, 2:4]  # (steps+1, 2)
+    pos = obstacle_at(obs.obstacle, k[:, None])  # (steps+1, 2)
 
     def body(x, i):
         rows = jax.lax.dynamic_slice_in_dim(ref, i, P + 1)
@@ -260,10 +260,10 @@ def predicted_costs(
         tau, _ = controller.decide(p.gp, x, rows, ob, False)
         xn = robot.step(x, tau, mp.dt)
         if which == "collision":
-            return xn, collision_cost(cost, xn, pos[i + 1])
+            return xn, cost.collision(xn, pos[i + 1])
         if which == "distance":
             return xn, jnp.linalg.norm(xn[:2] - pos[i + 1])
-        return xn, running_cost(cost, robot.planar_state(xn), ref[i + 1], pos[i + 1])
+        return xn, cost.running(robot.planar_state(xn), ref[i + 1], pos[i + 1])
 
     return jax.lax.scan(body, obs.x, jnp.arange(steps))[1]
 

@@ -30,6 +30,7 @@ import numpy as np
 from gpcjax.cost import CostParams
 from gpcjax.dynamics import DDMRParams
 from gpcjax.mpc import MPCParams, MPCState, OCPData, shift
+from gpcjax.prediction import obstacle_at
 from gpcjax.robot import Robot
 from gpcjax.sim import Observation
 
@@ -81,12 +82,14 @@ def _wrap(a: ca.SX) -> ca.SX:
 
 def _stage_cost(mp: MPCParams, cp: CostParams, k: int, x, u, u_last, ref, ob):
     """Running cost (``eq:jx`` + ``eq:jc``) at predicted state ``x`` = x_{k+1} plus the input terms of ``u_k``."""
+    if not isinstance(cp, CostParams):
+        raise ValueError(f"ipopt: the CasADi objective is the paper's cost (CostParams), got {type(cp).__name__}")
     q = [cp.q_pos, cp.q_pos, cp.q_theta, cp.q_vel, cp.q_vel, cp.q_omega]
     r = ref[8 * (k + 1) : 8 * (k + 2)]
     e = [x[0] - r[0], x[1] - r[1], _wrap(x[2] - r[2]), x[5] - r[3], x[6] - r[4], x[7] - r[5]]
     J = sum(qi * ei**2 for qi, ei in zip(q, e))
-    t = (k + 1) * mp.dt + mp.delta
-    dist = ca.sqrt((x[0] - ob[0] - t * ob[2]) ** 2 + (x[1] - ob[1] - t * ob[3]) ** 2 + 1e-12)
+    pred = obstacle_at(ob, (k + 1) * mp.dt + mp.delta)
+    dist = ca.sqrt((x[0] - pred[0]) ** 2 + (x[1] - pred[1]) ** 2 + 1e-12)
     J += cp.q_c / (1 + ca.exp(cp.k * (dist - cp.r_th)))
     return J + mp.r_u * ca.sumsqr(u) + mp.r_du * ca.sumsqr(u - u_last)
 
@@ -186,7 +189,7 @@ class IpoptMPC:
 
 def ipopt_decide(solver: IpoptMPC, state: MPCState, obs: Observation) -> tuple[np.ndarray, MPCState, dict]:
     """One decision of the IPOPT MPC warm-started from the shifted last solution, as
-    :func:`gpcjax.mpc.slsqp_decide`: ``(tau (2,), new state, info)``."""
+    :func:`gpcjax.slsqp.slsqp_decide`: ``(tau (2,), new state, info)``."""
     data = OCPData(x0=obs.x, ref=obs.ref, obstacle=obs.obstacle, u_prev=state.u_prev)
     res = solver.solve(data, shift(state.U))
     U = np.asarray(res.U)

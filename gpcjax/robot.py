@@ -20,13 +20,15 @@ Optional hooks (``None``: the feature is unavailable for the robot and says so):
 safety filter (:mod:`gpcjax.barrier`, two inputs); ``tracker``, a tracking policy that ignores the obstacle
 (the scenario stage's baseline figure).
 
-Robots are registered by name (:data:`ROBOTS`); ``robot=<name>`` in the config picks one and its group file sets
-its parameters. :func:`ddmr` is the paper's robot, :mod:`gpcjax.holonomic` a second one.
+Robots are registered by name (:data:`ROBOTS`, :func:`register`) or named ``"package.module:ENTRY"`` (a
+:class:`RobotEntry` in an importable module); the config's ``robot.name`` picks one and the ``robot`` group's other
+keys set its parameters. :func:`ddmr` is the paper's robot, :mod:`gpcjax.holonomic` a second one.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import importlib
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -138,10 +140,21 @@ def names() -> list[str]:
 
 
 def entry(name: str) -> RobotEntry:
-    """The registry entry of ``name``; ``ValueError`` naming ``robot.name`` if there is none."""
+    """The registry entry of ``name``, or with ``name = "package.module:ATTR"`` the :class:`RobotEntry` that
+    module defines (imported on first use: a robot outside the package, chosen from the command line);
+    ``ValueError`` naming ``robot.name`` if there is none."""
     _register_builtin()
+    if name not in ROBOTS and ":" in name:
+        module, attr = name.split(":", 1)
+        try:
+            found = getattr(importlib.import_module(module), attr)
+        except (ImportError, AttributeError) as e:
+            raise ValueError(f"robot.name: cannot load {name!r} ({e})") from e
+        if not isinstance(found, RobotEntry):
+            raise ValueError(f"robot.name: {name!r} is a {type(found).__name__}, not a gpcjax.robot.RobotEntry")
+        ROBOTS[name] = found
     if name not in ROBOTS:
-        raise ValueError(f"robot.name: unknown robot {name!r}; registered: {sorted(ROBOTS)}")
+        raise ValueError(f"robot.name: unknown robot {name!r}; registered: {sorted(ROBOTS)} (or 'module:ENTRY')")
     return ROBOTS[name]
 
 

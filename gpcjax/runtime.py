@@ -80,6 +80,7 @@ def _featuremath(xp: Any, spec: dict, x: Any, ref_rows: Any, obstacle: Any) -> A
         float(spec.get("dt", 0.1)),
         bool(spec.get("cpa", False)),
         bool(spec.get("barrier", False)),
+        float(spec.get("barrier_offset", 0.1)),
         tuple(spec.get("planar", (0, 1, 2, 5, 6, 7))),
         x,
         ref_rows,

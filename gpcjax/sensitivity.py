@@ -28,9 +28,9 @@ import jax
 import jax.numpy as jnp
 
 from gpcjax import dynamics
-from gpcjax.cost import CostParams
 from gpcjax.features import FeatureSpec, features
 from gpcjax.mpc import MPCParams, OCPData, ocp_cost
+from gpcjax.objective import Cost
 from gpcjax.robot import Robot
 
 Array = jax.Array
@@ -71,7 +71,7 @@ def active_set(z: Array, g: Array, tol: float = ACTIVE_TOL) -> Array:
     return ((z >= 1.0 - tol) & (g < 0)) | ((z <= -1.0 + tol) & (g > 0))
 
 
-def solution_sensitivity(mp: MPCParams, robot: Robot, cp: CostParams, data: OCPData, U: Array) -> Sensitivity:
+def solution_sensitivity(mp: MPCParams, robot: Robot, cp: Cost, data: OCPData, U: Array) -> Sensitivity:
     """``∂U*/∂p`` at a (converged) solution ``U`` (N, 2) of the OCP ``data``; see the module
     docstring. Single instance; ``jax.vmap`` it over a batch. The result is as accurate as ``U``
     is stationary: solve tightly first (e.g. :func:`gpcjax.mpc.solve` with ``solver="newton"``

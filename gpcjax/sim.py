@@ -19,7 +19,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from gpcjax.cost import CostParams, running_cost
+from gpcjax.objective import Cost
 from gpcjax.robot import Robot
 from gpcjax.scenarios import Envs
 
@@ -124,7 +124,7 @@ def _chunk_one(
     params: Any,
     env: Envs,
     robot: Robot,
-    cost: CostParams,
+    cost: Cost,
     sp: SimParams,
     carry: Carry,
     n: int,
@@ -145,7 +145,7 @@ def _chunk_one(
             tau=tau,
             ref=obs.ref[0],
             obstacle=obs.obstacle,
-            cost=running_cost(cost, robot.planar_state(c.x), obs.ref[0], obs.obstacle[:2]),
+            cost=cost.running(robot.planar_state(c.x), obs.ref[0], obs.obstacle[:2]),
             obs_ref=obs.ref,
             tau_ok=ok,
             info=info,
@@ -168,7 +168,7 @@ def rollout_chunk(
     params: Any,
     envs: Envs,
     robot: Robot,
-    cost: CostParams,
+    cost: Cost,
     sp: SimParams,
     carry: Carry,
     n: int,
@@ -202,11 +202,11 @@ def in_blocks(f: Callable, block: int | None, *batched: Any) -> Any:
     return jax.tree.map(lambda a: a.reshape(E, *a.shape[2:]), out)
 
 
-def _finish(rows: Record, final: Carry, env: Envs, robot: Robot, cost: CostParams) -> Record:
+def _finish(rows: Record, final: Carry, env: Envs, robot: Robot, cost: Cost) -> Record:
     """Whole-run record of one env from its per-step rows and the final carry: appends the
     final state, its reference and obstacle rows and its running cost."""
     ref_T, obs_T = env.ref[final.t], env.obstacle[final.t]
-    cost_T = running_cost(cost, robot.planar_state(final.x), ref_T, obs_T[:2])
+    cost_T = cost.running(robot.planar_state(final.x), ref_T, obs_T[:2])
     return rows._replace(
         x=jnp.concatenate([rows.x, final.x[None]]),
         ref=jnp.concatenate([rows.ref, ref_T[None]]),
@@ -215,7 +215,7 @@ def _finish(rows: Record, final: Carry, env: Envs, robot: Robot, cost: CostParam
     )
 
 
-def rollout_one(policy: Policy, params: Any, env: Envs, robot: Robot, cost: CostParams, sp: SimParams) -> Record:
+def rollout_one(policy: Policy, params: Any, env: Envs, robot: Robot, cost: Cost, sp: SimParams) -> Record:
     """Closed loop of one environment (an unbatched ``Envs`` row) for ``sp.n_steps`` steps."""
     _check_length(env, sp)
     final, rows = _chunk_one(policy, params, env, robot, cost, sp, init_one(policy, params, env, sp), sp.n_steps)
@@ -228,7 +228,7 @@ def rollout(
     params: Any,
     envs: Envs,
     robot: Robot,
-    cost: CostParams,
+    cost: Cost,
     sp: SimParams,
     block: int | None = None,
 ) -> Record:
@@ -241,7 +241,7 @@ def rollout(
     return in_blocks(jax.vmap(lambda e: rollout_one(policy, params, e, robot, cost, sp)), block, envs)
 
 
-def concat_chunks(chunks: list[Record], final: Carry, envs: Envs, robot: Robot, cost: CostParams) -> Record:
+def concat_chunks(chunks: list[Record], final: Carry, envs: Envs, robot: Robot, cost: Cost) -> Record:
     """Join batched chunk records (time axis 1) into a whole-run record like :func:`rollout`'s."""
     rows = jax.tree.map(lambda *a: jnp.concatenate(a, axis=1), *chunks)
     return jax.vmap(lambda r, c, e: _finish(r, c, e, robot, cost))(rows, final, envs)

@@ -142,26 +142,31 @@ def test_barrier_features_are_the_look_ahead_points_polar_rates_by_finite_differ
     distance and bearing from that point, the robot moving on at (ṗ, ω), the obstacle at v_o."""
     from gpcjax import featuremath
 
-    l, scale, dt = featuremath.BARRIER_OFFSET, 1.5, 1e-6
-    spec = features.FeatureSpec(obstacle_scale=scale, encounter=False, cpa=False, barrier=True)
-    for _ in range(5):
-        x, ref, obs = scene()
-        obs[:2] = x[:2] + rng.uniform(-1.0, 1.0, 2)
+    scale, dt = 1.5, 1e-6
+    for l in (features.FeatureSpec().barrier_offset, 0.25):  # the default and another point
+        spec = features.FeatureSpec(obstacle_scale=scale, encounter=False, cpa=False, barrier=True, barrier_offset=l)
+        for _ in range(3):
+            x, ref, obs = scene()
+            obs[:2] = x[:2] + rng.uniform(-1.0, 1.0, 2)
 
-        def polar(t):
-            th = x[2] + t * x[7]
-            r = obs[:2] + t * obs[2:] - (x[:2] + t * x[5:7] + l * np.array([np.cos(th), np.sin(th)]))
-            return np.hypot(*r), np.arctan2(r[1], r[0])
+            def polar(t):
+                th = x[2] + t * x[7]
+                r = obs[:2] + t * obs[2:] - (x[:2] + t * x[5:7] + l * np.array([np.cos(th), np.sin(th)]))
+                return np.hypot(*r), np.arctan2(r[1], r[0])
 
-        (rho, _), (rp, ap), (rm, am) = polar(0.0), polar(dt), polar(-dt)
-        rate, turn = (rp - rm) / (2 * dt), (ap - am) / (2 * dt)
-        f = np.asarray(features.features(spec, jnp.asarray(x), jnp.asarray(ref), jnp.asarray(obs)))
-        assert f.shape == (spec.dim,) == (spec._replace(barrier=False).dim + 3,)
-        w = np.exp(-(rho**2) / scale**2)
-        np.testing.assert_allclose(f[-3:], [w, w * rate, w * rho * turn], rtol=1e-7, atol=1e-9)
-        np.testing.assert_allclose(featuremath.features(np, *spec[:-1], x, ref, obs), f, rtol=1e-13, atol=1e-15)
+            (rho, _), (rp, ap), (rm, am) = polar(0.0), polar(dt), polar(-dt)
+            rate, turn = (rp - rm) / (2 * dt), (ap - am) / (2 * dt)
+            f = np.asarray(features.features(spec, jnp.asarray(x), jnp.asarray(ref), jnp.asarray(obs)))
+            assert f.shape == (spec.dim,) == (spec._replace(barrier=False).dim + 3,)
+            w = np.exp(-(rho**2) / scale**2)
+            np.testing.assert_allclose(f[-3:], [w, w * rate, w * rho * turn], rtol=1e-7, atol=1e-9)
+            np.testing.assert_allclose(featuremath.features(np, *spec[:-1], x, ref, obs), f, rtol=1e-13, atol=1e-15)
     before = {k: v for k, v in features.FeatureSpec()._asdict().items() if k != "barrier"}  # saved before the block
     assert features.FeatureSpec.from_dict(before).barrier is False
-    from gpcjax import barrier
+    from conftest import composed
 
-    assert l == barrier.BarrierParams().offset  # the filter's look-ahead point (two sources: JAX-free here)
+    from gpcjax import barrier, config
+
+    assert features.FeatureSpec().barrier_offset == barrier.BarrierParams().offset  # the defaults agree
+    run = config.parse(composed("gpc.barrier_offset=0.2"))
+    assert run.features.barrier_offset == 0.2  # the features look from the filter's point

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from gpcjax import dynamics as D
-from gpcjax import mpc
+from gpcjax import mpc, solvers
 from gpcjax import robot as robots
 from gpcjax.cost import CostParams
 
@@ -108,8 +108,8 @@ def test_ipopt_and_our_solver_reach_the_same_optimum(paper_envs):
     np.testing.assert_allclose(np.asarray(U[:3]), np.asarray(U_ip[:3]), atol=1e-2)
     np.testing.assert_allclose(np.asarray(f_ip[:3]), np.asarray(info.cost[:3]), rtol=1e-5)
     z, g, g0 = U_ip.reshape(6, -1), g_ip.reshape(6, -1), g_0.reshape(6, -1)
-    pg = jax.vmap(mpc._proj_grad_norm)(z, g)
-    pg0 = jax.vmap(mpc._proj_grad_norm)(jnp.zeros_like(z), g0)
+    pg = jax.vmap(solvers.proj_grad_norm)(z, g)
+    pg0 = jax.vmap(solvers.proj_grad_norm)(jnp.zeros_like(z), g0)
     assert np.all(np.asarray(pg) < 1e-3 * np.asarray(pg0)), (pg, pg0)
 
 

@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from gpcjax import mpc
+from gpcjax import mpc, slsqp
 from gpcjax import robot as robots
 from gpcjax import scenarios as S
 from gpcjax.cost import CostParams
@@ -60,7 +60,7 @@ def test_default_solver_matches_slsqp_on_closed_loop_instances(encounter_closed_
     ratios = []
     for k in range(e.size):
         d = jax.tree.map(lambda a: a[k], data)
-        _, c_ref, _ = mpc.solve_slsqp(MP, ROBOT, COST, d, U0[k])
+        _, c_ref, _ = slsqp.solve_slsqp(MP, ROBOT, COST, d, U0[k])
         ratios.append(float(info.cost[k]) / c_ref)
     ratios = np.array(ratios)
     assert np.mean(ratios <= 1.01) >= 0.95, np.sort(ratios)[-5:]

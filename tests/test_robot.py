@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from conftest import composed
 
-from gpcjax import barrier, config, controller, features, holonomic, mpc, scenarios, sim
+from gpcjax import barrier, config, controller, features, holonomic, mpc, scenarios, sim, slsqp
 from gpcjax import robot as robots
 from gpcjax.cost import CostParams
 from gpcjax.gp import fit as gpfit
@@ -96,7 +96,7 @@ def test_default_solver_reaches_slsqp_on_holonomic_instances():
         data = _instance(seed)
         U0 = jnp.zeros((MP.horizon, 3))
         U, info, fallback = mpc.solve(MP._replace(iters=100, tol=1e-8), HOLO, CostParams(), data, U0)
-        _, c_ref, res = mpc.solve_slsqp(MP, HOLO, CostParams(), data, U0)
+        _, c_ref, res = slsqp.solve_slsqp(MP, HOLO, CostParams(), data, U0)
         assert res["success"] and not bool(fallback)
         assert float(info.cost) <= c_ref * (1 + 1e-6) + 1e-9, (seed, float(info.cost), c_ref)
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from gpcjax import dynamics as D
-from gpcjax import mpc
+from gpcjax import mpc, slsqp
 from gpcjax import robot as robots
 from gpcjax import sensitivity as SE
 from gpcjax.cost import CostParams
@@ -109,8 +109,8 @@ def test_decision_sensitivity_agrees_with_slsqp_resolves(solved):
     nonzero = 0
     for k in [*held, *free]:
         d = jax.tree.map(lambda a: a[k], data)
-        up, _, rp = mpc.solve_slsqp(MP, ROBOT, COST, d._replace(x0=d.x0 + h * v[k]), U[k], ftol=1e-14)
-        um, _, rm = mpc.solve_slsqp(MP, ROBOT, COST, d._replace(x0=d.x0 - h * v[k]), U[k], ftol=1e-14)
+        up, _, rp = slsqp.solve_slsqp(MP, ROBOT, COST, d._replace(x0=d.x0 + h * v[k]), U[k], ftol=1e-14)
+        um, _, rm = slsqp.solve_slsqp(MP, ROBOT, COST, d._replace(x0=d.x0 - h * v[k]), U[k], ftol=1e-14)
         assert rp["success"] and rm["success"]
         fd = MP.tau_max * (up[0] - um[0]) / (2 * h)
         pred = np.asarray(dtau.x0[k]) @ v[k]

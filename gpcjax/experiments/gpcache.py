@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from gpcjax import features, fingerprint
+from gpcjax import features, fingerprint, objective
 from gpcjax.gp import checkpoint
 from gpcjax.gp import fit as gpfit
 from gpcjax.gpc import GPCParams
@@ -85,7 +85,7 @@ def dagger_material(rp, dataset_key: str, rows: Any, cfg, feat, gp_params: GPCPa
         "select": [gp_params.dagger_select, gp_params.validation_seed if gp_params.dagger_select != "last" else None],
         "mpc": rp.mpc._asdict(),
         "robot": rp.robot.as_dict(),
-        "cost": rp.cost._asdict(),
+        "cost": objective.as_dict(rp.cost),
     }
 
 

@@ -29,7 +29,7 @@ from typing import Any
 import jax.numpy as jnp
 import numpy as np
 
-from gpcjax import controller, dataset, mpc, plots, scenarios
+from gpcjax import controller, dataset, mpc, plots, scenarios, slsqp
 from gpcjax.config import RunParams
 from gpcjax.experiments import evaluation, gpcache, loops, report, timing, training
 from gpcjax.experiments.stages import SHOWCASE, build_envs, dataset_spec, dataset_stage, log
@@ -507,7 +507,7 @@ def timing_exp(rp: RunParams, run_dir: Path) -> dict:
     slsqp_rows = []
     if k_s:
         # SLSQP at scipy's default tolerance (the keys without a suffix) and at the tight one of the reference
-        for tag, ftol in (("", 1e-6), ("_tight", mpc.SLSQP_FTOL)):
+        for tag, ftol in (("", 1e-6), ("_tight", slsqp.SLSQP_FTOL)):
             log(f"timing: the SLSQP MPC (the paper's solver, ftol {ftol:g}), {n} steps in each of {k_s} environments")
             t_s = np.concatenate(
                 [timing.time_slsqp(rp.mpc, rp.robot, rp.cost, rows[i], spm, n, ftol=ftol) for i in range(k_s)]

@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from gpcjax import mpc, scenarios, sim
+from gpcjax import mpc, scenarios, sim, slsqp
 from gpcjax.robot import Robot
 
 
@@ -54,20 +54,13 @@ def time_policy(
     out, compile_s = [], None
     for env in _rows(envs):
         carry = sim.init_one(policy, params, env, sp)
-        x, state = carry.x, carry.policy_state
-        obs = observe(env, x, 0)
         if compile_s is None:
             t0 = time.perf_counter()
-            jax.block_until_ready(decide(state, obs))
+            jax.block_until_ready(decide(carry.policy_state, observe(env, carry.x, 0)))
             compile_s = time.perf_counter() - t0
-        ms = np.empty(n)
-        for t in range(n):
-            obs = jax.block_until_ready(observe(env, x, t))
-            t1 = time.perf_counter()
-            tau, state = jax.block_until_ready(decide(state, obs))
-            ms[t] = 1000 * (time.perf_counter() - t1)
-            x = advance(x, tau)
-        out.append(ms)
+        out.append(
+            stepped(lambda s, o: jax.block_until_ready(decide(s, o)), carry.policy_state, env, observe, advance, n)[0]
+        )
     return np.concatenate(out), compile_s
 
 
@@ -90,22 +83,17 @@ def time_decider(
         a = (obs.x, obs.ref, obs.obstacle)
         return tuple(np.asarray(v) for v in a) if as_numpy else a
 
+    def step(state, obs):
+        return jax.block_until_ready(decide(*obs))[0], state
+
     out, first_s = [], None
     for env in _rows(envs):
-        x = env.x0
         if first_s is None:
-            obs = observe(env, x, 0)
+            obs = observe(env, env.x0, 0)
             t0 = time.perf_counter()
             jax.block_until_ready(decide(*arrays(obs)))
             first_s = time.perf_counter() - t0
-        ms = np.empty(n)
-        for t in range(n):
-            obs = arrays(jax.block_until_ready(observe(env, x, t)))
-            t1 = time.perf_counter()
-            tau, _ = jax.block_until_ready(decide(*obs))
-            ms[t] = 1000 * (time.perf_counter() - t1)
-            x = advance(x, tau)
-        out.append(ms)
+        out.append(stepped(step, (), env, observe, advance, n, prepare=arrays)[0])
     return np.concatenate(out), first_s
 
 
@@ -116,11 +104,11 @@ def time_slsqp(
     env: scenarios.Envs,
     sp: sim.SimParams,
     n: int,
-    ftol: float = mpc.SLSQP_FTOL,
+    ftol: float = slsqp.SLSQP_FTOL,
 ) -> np.ndarray:
-    """Decision wall times (ms, (n,)) of the SLSQP MPC (:func:`gpcjax.mpc.slsqp_decide`) over
+    """Decision wall times (ms, (n,)) of the SLSQP MPC (:func:`gpcjax.slsqp.slsqp_decide`) over
     the first ``n`` steps of one environment; its jitted objective is compiled before timing."""
-    decide = partial(mpc.slsqp_decide, mp, robot, cost, ftol=ftol)
+    decide = partial(slsqp.slsqp_decide, mp, robot, cost, ftol=ftol)
     return stepped_closed_loop(decide, mp, robot, cost, env, sp, n)[0]
 
 
@@ -136,29 +124,46 @@ def stepped_closed_loop(
     """An MPC stepped from Python in closed loop on one environment for ``n`` steps.
 
     ``decide(state, obs) -> (tau, state, info)`` with the state of :func:`gpcjax.mpc.mpc_policy`
-    (e.g. :func:`gpcjax.mpc.slsqp_decide`, :func:`gpcjax.ipopt.ipopt_decide`); the plant and the
+    (e.g. :func:`gpcjax.slsqp.slsqp_decide`, :func:`gpcjax.ipopt.ipopt_decide`); the plant and the
     recorded cost are :func:`gpcjax.sim.rollout`'s. Returns decision times (ms, (n,)), states
     (n+1, nx) and running costs ``C(x_t)`` (n+1,). One decision is made (and discarded) before
     the loop, so a jitted objective is compiled outside the timings.
     """
-    from gpcjax.cost import running_cost
-
     observe, advance = _plant(robot, sp)
-    c_of = jax.jit(lambda x, t: running_cost(cost, robot.planar_state(x), env.ref[t], env.obstacle[t, :2]))
-    pol = mpc.mpc_policy(mp)
-    x = env.x0
-    obs = observe(env, x, 0)
-    state = pol.init((robot, cost), obs)
+    c_of = jax.jit(lambda x, t: cost.running(robot.planar_state(x), env.ref[t], env.obstacle[t, :2]))
+    obs = observe(env, env.x0, 0)
+    state = mpc.mpc_policy(mp).init((robot, cost), obs)
     decide(state, obs)  # compile the objective and its gradient
-    out, xs, cs = np.empty(n), [np.asarray(x)], [float(c_of(x, 0))]
+    return stepped(lambda s, o: decide(s, o)[:2], state, env, observe, advance, n, cost_of=c_of)
+
+
+def stepped(
+    decide: Callable,
+    state: Any,
+    env: scenarios.Envs,
+    observe: Callable,
+    advance: Callable,
+    n: int,
+    prepare: Callable = lambda obs: obs,
+    cost_of: Callable | None = None,
+) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+    """The one Python stepper of the timings: ``n`` decisions ``decide(state, prepare(obs)) -> (tau, state)``
+    (finished when it returns) along their own closed loop on one environment from its start, only the
+    decision timed. Returns the times (ms, (n,)) and, with ``cost_of(x, t)``, the states (n+1, nx) and
+    running costs (n+1,) visited, else ``None`` for both."""
+    x = env.x0
+    out, xs, cs = np.empty(n), [np.asarray(x)], [] if cost_of is None else [float(cost_of(x, 0))]
     for t in range(n):
-        obs = jax.block_until_ready(observe(env, x, t))
+        obs = prepare(jax.block_until_ready(observe(env, x, t)))
         t1 = time.perf_counter()
-        tau, state, _ = decide(state, obs)
+        tau, state = decide(state, obs)
         out[t] = 1000 * (time.perf_counter() - t1)
         x = advance(x, jnp.asarray(tau))
-        xs.append(np.asarray(x))
-        cs.append(float(c_of(x, t + 1)))
+        if cost_of is not None:
+            xs.append(np.asarray(x))
+            cs.append(float(cost_of(x, t + 1)))
+    if cost_of is None:
+        return out, None, None
     return out, np.stack(xs), np.asarray(cs)
 
 

@@ -1,4 +1,5 @@
 # Running cost C = J_x + J_c (eq:jx, eq:jc); the MPC sums it over its horizon (eq:opt).
+name: paper     # a registered cost (gpcjax.objective.COSTS)
 q_pos: 10.0     # Q_x on x, y position error
 q_theta: 1.0    # Q_x on wrapped heading error
 q_vel: 1.0      # Q_x on xdot, ydot error
