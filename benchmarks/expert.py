@@ -167,7 +167,7 @@ def main(argv: list[str] | None = None) -> None:
                 f"slsqp1e-6-{set_name}",
                 key,
                 lambda: stepped_quality(  # noqa: B023
-                    partial(mpc.slsqp_decide, base, robot, cp, ftol=1e-6), base, robot, cp, envs, spm, R
+                    partial(slsqp.slsqp_decide, base, robot, cp, ftol=1e-6), base, robot, cp, envs, spm, R
                 ),
             )
             print(f"SLSQP on {set_name} done", flush=True)
@@ -186,7 +186,7 @@ def main(argv: list[str] | None = None) -> None:
         print(speed[-1], flush=True)
     for ftol in SLSQP_FTOLS:
         ms, _, cs = stepped_closed_loop(
-            partial(mpc.slsqp_decide, base, robot, cp, ftol=ftol), base, robot, cp, env0, spm, T
+            partial(slsqp.slsqp_decide, base, robot, cp, ftol=ftol), base, robot, cp, env0, spm, T
         )
         speed.append(
             {

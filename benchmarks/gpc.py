@@ -43,7 +43,7 @@ import jax
 import numpy as np
 
 import gpcjax
-from gpcjax import barrier, controller, dataset, gpc, mpc, scenarios, sim
+from gpcjax import barrier, controller, dataset, gpc, mpc, scenarios, sim, slsqp
 from gpcjax.cli import composed
 from gpcjax.config import parse
 from gpcjax.cost import CostParams
@@ -220,7 +220,7 @@ def main() -> None:
         m_i = mp._replace(iters=iters)
         ms, first = time_policy(mpc.mpc_policy(m_i), (robot, cp), env, robot, spm, n)
         rows.append((f"MPC JAX Gauss-Newton, {iters} iterations, closed loop", 1000 * ms, first))
-    for ftol, tag in ((1e-6, "scipy's default ftol 1e-6"), (mpc.SLSQP_FTOL, "ftol 1e-12")):
+    for ftol, tag in ((1e-6, "scipy's default ftol 1e-6"), (slsqp.SLSQP_FTOL, "ftol 1e-12")):
         ms = time_slsqp(mp, robot, cp, env, spm, args.slsqp_steps, ftol=ftol)
         rows.append((f"MPC scipy SLSQP (the paper's), {tag}, closed loop", 1000 * ms, None))
 

@@ -23,7 +23,7 @@ import jax
 import numpy as np
 
 import gpcjax
-from gpcjax import dataset, mpc, scenarios, sim
+from gpcjax import dataset, mpc, scenarios, sim, slsqp
 from gpcjax.cost import CostParams
 from gpcjax.robot import ddmr
 
@@ -110,9 +110,9 @@ def main() -> None:
     for g, i in sub:
         data, U0 = groups[g]
         d = jax.tree.map(lambda a: a[i], data)
-        mpc.solve_slsqp(mp, robot, cp, d, U0[i])  # compile the jitted objective once
+        slsqp.solve_slsqp(mp, robot, cp, d, U0[i])  # compile the jitted objective once
         t = time.perf_counter()
-        _, c, _ = mpc.solve_slsqp(mp, robot, cp, d, U0[i])
+        _, c, _ = slsqp.solve_slsqp(mp, robot, cp, d, U0[i])
         slsqp_t.append(time.perf_counter() - t)
         slsqp_cost.append(c)
     slsqp_cost = np.array(slsqp_cost)
