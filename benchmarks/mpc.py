@@ -54,7 +54,7 @@ def median_time(fn, *args, repeat: int = 5) -> float:
 def main() -> None:
     gpcjax.setup()  # the CLI's process settings: devices per core, BLAS threads, inline dispatch
     ap = argparse.ArgumentParser()
-    ap.add_argument("--slsqp", type=int, default=60, help="instances solved by SLSQP")
+    ap.add_argument("--slsqp", type=int, default=60, help="instances solved by SLSQP (at least one per step sampled)")
     ap.add_argument("--quick", action="store_true", help="skip the full data-set generation")
     ap.add_argument("--solvers", default="", help="comma list of solver:iters to run (default: all)")
     args = ap.parse_args()
@@ -105,7 +105,7 @@ def main() -> None:
     groups = [mpc.instances_from_record(rec, mp, np.arange(90), np.full(90, t)) for t in ts_pick]
     groups = [dataset.shard_envs(g) for g in groups]  # the batch of 90 over every CPU device
     rng = np.random.default_rng(0)
-    sub = [(g, int(i)) for g in range(len(groups)) for i in rng.choice(90, args.slsqp // len(groups), replace=False)]
+    sub = [(g, int(i)) for g in range(len(groups)) for i in rng.choice(90, max(1, args.slsqp // len(groups)), replace=False)]
     slsqp_cost, slsqp_t = [], []
     for g, i in sub:
         data, U0 = groups[g]
