@@ -105,7 +105,11 @@ def main() -> None:
     groups = [mpc.instances_from_record(rec, mp, np.arange(90), np.full(90, t)) for t in ts_pick]
     groups = [dataset.shard_envs(g) for g in groups]  # the batch of 90 over every CPU device
     rng = np.random.default_rng(0)
-    sub = [(g, int(i)) for g in range(len(groups)) for i in rng.choice(90, max(1, args.slsqp // len(groups)), replace=False)]
+    sub = [
+        (g, int(i))
+        for g in range(len(groups))
+        for i in rng.choice(90, max(1, args.slsqp // len(groups)), replace=False)
+    ]
     slsqp_cost, slsqp_t = [], []
     for g, i in sub:
         data, U0 = groups[g]
