@@ -18,8 +18,8 @@ sideways), the obstacle at ``o`` with velocity ``v_o``::
     ψ2  = ψ̇1 + γ ψ1 = ḧ + 2γ ḣ + γ² h ≥ 0         (the constraint, affine in the torques)
 
 with ``ṗ_l = v e + l ω n`` and ``p̈_l = v̇ e + v ω n + l ω̇ n − l ω² e`` (``v, ω`` the forward
-speed and yaw rate; ``v̇, ω̇`` affine in the torques through the reduced dynamics
-:func:`gpcjax.dynamics.eta_dot`). Keeping ``ψ1, ψ2 ≥ 0`` keeps ``h ≥ 0`` in continuous time; the
+speed and yaw rate, ``v̇, ω̇`` affine in the inputs: the robot's ``unicycle_rates`` and ``unicycle_accel``
+hooks, the DDMR's from its reduced dynamics). Keeping ``ψ1, ψ2 ≥ 0`` keeps ``h ≥ 0`` in continuous time; the
 robot's axle midpoint then stays ``R − l`` or more from the obstacle's centre.
 
 The filter (:func:`project`) solves ``min ‖τ − τ_g‖² s.t. a·τ ≥ b, |τ_i| ≤ τ_max`` exactly in

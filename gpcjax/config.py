@@ -146,14 +146,15 @@ COST_CHECKS: dict[str, Check] = {
 
 def parse_robot(section: Mapping[str, Any] | None) -> robots.Robot:
     """``robot``: ``name`` (a registered robot, :data:`gpcjax.robot.ROBOTS`, or ``"module:ENTRY"``; default
-    ``ddmr``) and its parameters, every one of them > 0."""
+    ``ddmr``) and its parameters, each > 0 (>= 0 where the robot's entry allows it)."""
     section = dict(section or {})
     name = section.pop("name", "ddmr")
     try:
-        cls = robots.entry(str(name)).params
+        entry = robots.entry(str(name))
     except ValueError as e:
         raise ConfigError(str(e)) from e
-    params = build(cls, section, "robot", {f: positive for f in cls._fields})
+    checks = {f: nonnegative if f in entry.may_be_zero else positive for f in entry.params._fields}
+    params = build(entry.params, section, "robot", checks)
     try:
         return robots.make(name, params)
     except ValueError as e:
@@ -253,7 +254,7 @@ def parse_gp(section: Mapping[str, Any] | None):
     section = dict(section or {})
     if "dt" in (section.get("features") or {}):
         raise ConfigError("gp.features.dt: set scenario.dt instead (the features use the control period)")
-    for k in ("planar", "nx", "barrier_offset"):
+    for k in ("planar", "nx", "barrier_offset", "lateral"):
         if k in (section.get("features") or {}):
             raise ConfigError(f"gp.features.{k}: set by the robot (robot=<name>) or gpc.barrier_offset, not here")
     feat = build(
@@ -419,6 +420,9 @@ def parse(cfg: Mapping[str, Any]) -> RunParams:
     gp_cfg, feat = parse_gp(cfg.get("gp"))
     # offsets -> seconds for the encounter features; the robot's state layout
     gpc = _filter_for(parse_gpc(cfg.get("gpc")), robot)
+    cost = parse_cost(cfg.get("cost"))
+    if gpc.lookahead and gpc.lookahead_cost == "collision" and not hasattr(cost, "collision"):
+        raise ConfigError("gpc.lookahead_cost: 'collision' needs a cost with a collision method")
     # the barrier features look from the filter's point
     feat = features.for_robot(feat._replace(dt=sp.dt, barrier_offset=gpc.barrier_offset), robot)
     if feat.max_preview > mp.horizon:
@@ -434,7 +438,7 @@ def parse(cfg: Mapping[str, Any]) -> RunParams:
         features=feat,
         gpc=gpc,
         scenario=sp,
-        cost=parse_cost(cfg.get("cost")),
+        cost=cost,
         envs=parse_env_selection(cfg.get("scenario"), sp),
         tau_max=tau_max,
         seed=_coerce("seed", int, cfg.get("seed", run_default("seed"))),

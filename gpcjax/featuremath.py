@@ -23,6 +23,7 @@ def features(
     cpa: bool,
     barrier: bool,
     barrier_offset: float,
+    lateral: bool,
     planar: tuple[int, ...],
     x: Any,
     ref_rows: Any,
@@ -30,7 +31,8 @@ def features(
 ) -> Any:
     """Feature vector from state ``x`` (nx,), reference rows ``ref_rows`` (P+1, 8) starting at the
     current step and obstacle ``(x, y, vx, vy)``; ``xp`` is ``numpy`` or ``jax.numpy``. ``planar``: the rows
-    of ``x`` holding ``(x, y, θ, ẋ, ẏ, θ̇)`` (``gpcjax.robot.Robot.planar``, the position first).
+    of ``x`` holding ``(x, y, θ, ẋ, ẏ, θ̇)`` (``gpcjax.robot.Robot.planar``, the position first); ``lateral``: the
+    body frame's robot block carries the sideways velocity too (a robot that moves sideways, ``Robot.lateral``).
 
     Written as elementwise arithmetic on slices (the preview rows stacked from static slices, not
     gathered; sums of two components written out, not reduced): XLA then fuses the vector into
@@ -57,7 +59,8 @@ def features(
         def body(v):  # world -> body: R(θ)ᵀ v on the last axis (elementwise: no 2 × 2 matmul to dispatch)
             return xp.stack([c * v[..., 0] + s * v[..., 1], c * v[..., 1] - s * v[..., 0]], axis=-1)
 
-        robot = xp.stack([c * pd[0] + s * pd[1], om])
+        fwd = c * pd[0] + s * pd[1]
+        robot = xp.stack([fwd, c * pd[1] - s * pd[0], om]) if lateral else xp.stack([fwd, om])
         dth = rows[:, 2] - th
         refs = xp.column_stack([body(rows[:, :2] - p), xp.cos(dth), xp.sin(dth), body(rows[:, 3:5])])
         obs = w * body(xp.stack([po - p, vo])).ravel()

@@ -64,7 +64,8 @@ class FeatureSpec(NamedTuple):
     ``encounter`` features, the control period ``dt`` (s) that turns offsets into times, the
     optional closest-approach features ``cpa``, the optional ``barrier`` features seen from the point
     ``barrier_offset`` ahead (the filter's ``gpc.barrier_offset``, set by the config), and the robot's
-    state layout: its ``planar`` rows ``(x, y, θ, ẋ, ẏ, θ̇)`` and size ``nx`` (set from the robot by
+    state layout: its ``planar`` rows ``(x, y, θ, ẋ, ẏ, θ̇)``, size ``nx`` and whether it moves sideways
+    (``lateral``: the body frame adds the sideways velocity) (set from the robot by
     :func:`for_robot`; the defaults are the DDMR's). The defaults are the pipeline's (d = 45); the
     paper's inputs are state and reference alone (``encounter=False, cpa=False, barrier=False``,
     d = 24). The field order, but for ``nx``, is :func:`gpcjax.featuremath.features`'s argument order."""
@@ -77,6 +78,7 @@ class FeatureSpec(NamedTuple):
     cpa: bool = True
     barrier: bool = True
     barrier_offset: float = 0.1
+    lateral: bool = False
     planar: tuple[int, ...] = (0, 1, 2, 5, 6, 7)
     nx: int = 10
 
@@ -88,7 +90,8 @@ class FeatureSpec(NamedTuple):
     def dim(self) -> int:
         per_ref = 6 + (4 if self.encounter else 0)
         extra = (6 if self.cpa else 0) + (3 if self.barrier else 0)
-        return (2 if self.frame == "body" else 7) + per_ref * len(self.preview) + 4 + extra
+        robot = (3 if self.lateral else 2) if self.frame == "body" else 7
+        return robot + per_ref * len(self.preview) + 4 + extra
 
     @classmethod
     def from_dict(cls, d: dict) -> FeatureSpec:
@@ -106,7 +109,7 @@ class FeatureSpec(NamedTuple):
 
 def for_robot(spec: FeatureSpec, robot) -> FeatureSpec:
     """``spec`` reading the state layout of ``robot`` (a :class:`gpcjax.robot.Robot`)."""
-    return spec._replace(planar=tuple(robot.planar), nx=robot.nx)
+    return spec._replace(planar=tuple(robot.planar), nx=robot.nx, lateral=robot.lateral)
 
 
 def validate(spec: FeatureSpec) -> None:
@@ -130,6 +133,10 @@ def batch(spec: FeatureSpec, x: Array, ref_rows: Array, obstacle: Array) -> Arra
     """:func:`features` over any leading axes, flattened: ``x`` (..., nx), ``ref_rows``
     (..., P+1, 8), ``obstacle`` (..., 4) → (n, spec.dim)."""
     validate(spec)
+    if x.shape[-1] != spec.nx:
+        raise ValueError(
+            f"features: states of size {x.shape[-1]}, the spec's robot has nx={spec.nx} (features.for_robot)"
+        )
     return _batch(spec, x.reshape(-1, spec.nx), ref_rows.reshape(-1, *ref_rows.shape[-2:]), obstacle.reshape(-1, 4))
 
 

@@ -7,7 +7,7 @@
   the current state (the cost's ``running``, :mod:`gpcjax.objective`) and ``μ_m, σ_m`` the mean and standard
   deviation of the MPC's running costs in the training data; otherwise the MPC decides. An
   optional variance gate hands control back to the MPC where the GP's predictive standard
-  deviation (either torque, in N·m) exceeds ``std_gate``.
+  deviation (either input, in its units: N·m for the DDMR) exceeds ``std_gate``.
 * :func:`lookahead_supervisor_policy`: the same rule applied to the future: before a GPC step
   the GPC is rolled out over ``lookahead`` steps with the prediction model (the MPC's
   the robot's step, the obstacle at constant velocity, ``eq:pred``), and the MPC decides when
@@ -164,7 +164,7 @@ def gpc_policy(with_variance: bool = True) -> Policy:
 class SupervisorParams(NamedTuple):
     """``gp``: the GPC's :class:`~gpcjax.controller.Controller`; ``mpc``: (robot, cost) of the MPC;
     ``mu_m``, ``sigma_m``: MPC cost statistics of the training data; ``alpha``
-    (eq:switch_condition); ``std_gate``: largest GP predictive std (N·m) the GPC may act with
+    (eq:switch_condition); ``std_gate``: largest GP predictive std (input units) the GPC may act with
     (``inf``: no gate); ``d_ahead``: the closest predicted robot–obstacle distance (m) the GPC may
     drive into, for the look-ahead on ``distance``."""
 
@@ -260,7 +260,7 @@ def predicted_costs(
         tau, _ = controller.decide(p.gp, x, rows, ob, False)
         xn = robot.step(x, tau, mp.dt)
         if which == "collision":
-            return xn, cost.collision(xn, pos[i + 1])
+            return xn, cost.collision(robot.planar_state(xn), pos[i + 1])
         if which == "distance":
             return xn, jnp.linalg.norm(xn[:2] - pos[i + 1])
         return xn, cost.running(robot.planar_state(xn), ref[i + 1], pos[i + 1])

@@ -88,4 +88,5 @@ def robot(p: HolonomicParams = HolonomicParams()):
         start_fn=start_state,
         turn=(0.0, 1.0, 0.0),
         tracker=tracker,
+        lateral=True,
     )

@@ -59,7 +59,7 @@ def cost_class(name: str) -> type:
         from gpcjax.cost import CostParams
 
         register("paper", CostParams)
-    if name not in COSTS and ":" in name:
+    if name not in COSTS and ":" in name:  # name and residual_rows are class attributes, not fields
         module, attr = name.split(":", 1)
         try:
             found = getattr(importlib.import_module(module), attr)
@@ -67,6 +67,9 @@ def cost_class(name: str) -> type:
             raise ValueError(f"cost.name: cannot load {name!r} ({e})") from e
         if not (isinstance(found, type) and hasattr(found, "_fields") and hasattr(found, "running")):
             raise ValueError(f"cost.name: {name!r} is not a NamedTuple class with a running method")
+        static = sorted({"name", "residual_rows"} & set(found._fields))
+        if static:
+            raise ValueError(f"cost.name: {name!r} declares {static} as fields; they must be plain class attributes")
         COSTS[name] = found
     if name not in COSTS:
         raise ValueError(f"cost.name: unknown cost {name!r}; registered: {sorted(COSTS)} (or 'module:Class')")
@@ -74,5 +77,11 @@ def cost_class(name: str) -> type:
 
 
 def as_dict(cost: Any) -> dict:
-    """Name and weights, for cache keys and manifests."""
-    return {"name": getattr(cost, "name", type(cost).__name__), **cost._asdict()}
+    """Name and weights, for cache keys and manifests; for a cost class defined outside the package, its module
+    and a digest of the module's source (:func:`gpcjax.robot.source_digests`)."""
+    from gpcjax.robot import source_digests
+
+    cls = type(cost)
+    code = source_digests([cls])
+    name = getattr(cost, "name", None) or f"{cls.__module__}:{cls.__qualname__}"
+    return {"name": name, **cost._asdict(), **({"code": code} if code else {})}

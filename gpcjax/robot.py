@@ -18,7 +18,8 @@ reads a state goes through it; none imports a robot's dynamics. A model needs
 Optional hooks (``None``: the feature is unavailable for the robot and says so): ``unicycle_rates`` and
 ``unicycle_accel``, the forward speed and yaw rate ``(v, ω)`` and their derivative (affine in ``u``), for the
 safety filter (:mod:`gpcjax.barrier`, two inputs); ``tracker``, a tracking policy that ignores the obstacle
-(the scenario stage's baseline figure).
+(the scenario stage's baseline figure). ``lateral``: the robot moves sideways on its own (holonomic), so the
+GP's body-frame inputs carry its sideways velocity as well as its forward speed and yaw rate.
 
 Robots are registered by name (:data:`ROBOTS`, :func:`register`) or named ``"package.module:ENTRY"`` (a
 :class:`RobotEntry` in an importable module); the config's ``robot.name`` picks one and the ``robot`` group's other
@@ -28,7 +29,10 @@ keys set its parameters. :func:`ddmr` is the paper's robot, :mod:`gpcjax.holonom
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import importlib
+import inspect
+import sys
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -53,6 +57,11 @@ class Robot:
     unicycle_rates: Callable[[Any, Array], tuple[Array, Array]] | None = None
     unicycle_accel: Callable[[Any, Array, Array], tuple[Array, Array]] | None = None
     tracker: Any = None
+    lateral: bool = False
+
+    def __post_init__(self) -> None:  # static fields must hash: tuples of plain numbers
+        object.__setattr__(self, "planar", tuple(int(i) for i in self.planar))
+        object.__setattr__(self, "turn", tuple(float(t) for t in self.turn))
 
     def step(self, x: Array, u: Array, dt: float) -> Array:
         """One control period from state ``x`` (nx,) under input ``u`` (nu,)."""
@@ -67,8 +76,11 @@ class Robot:
         return x[..., np.asarray(self.planar)]
 
     def as_dict(self) -> dict:
-        """Name and parameters, for cache keys and manifests."""
-        return {"name": self.name, **self.params._asdict()}
+        """Name and parameters, for cache keys and manifests; for functions defined outside the package, a
+        digest of their modules' source (the package's own code is in the keys' fingerprint already)."""
+        fns = (self.step_fn, self.start_fn, self.unicycle_rates, self.unicycle_accel, self.tracker)
+        code = source_digests(fns)
+        return {"name": self.name, **self.params._asdict(), **({"code": code} if code else {})}
 
     def replace(self, **changes: Any) -> Robot:
         return dataclasses.replace(self, **changes)
@@ -79,6 +91,22 @@ jax.tree_util.register_dataclass(
     data_fields=["params"],
     meta_fields=[f.name for f in dataclasses.fields(Robot) if f.name != "params"],
 )
+
+
+def source_digests(objects: Any) -> dict[str, str]:
+    """sha256 (16 hex digits) of the source of each module outside ``gpcjax`` that defines one of ``objects``
+    (functions or classes; ``None`` skipped), keyed by module name: a cache key changes when that code does."""
+    out = {}
+    for obj in objects:
+        module = getattr(obj, "__module__", None)
+        if obj is None or module is None or module == "gpcjax" or module.startswith("gpcjax."):
+            continue
+        try:
+            src = inspect.getsource(sys.modules[module]).encode()
+        except (KeyError, OSError, TypeError):  # no source file: the function's bytecode
+            src = getattr(getattr(obj, "__code__", None), "co_code", repr(obj).encode())
+        out[module] = hashlib.sha256(src).hexdigest()[:16]
+    return out
 
 
 def validate(robot: Robot) -> None:
@@ -119,18 +147,20 @@ def require_unicycle(robot: Robot, what: str) -> None:
 
 
 class RobotEntry(NamedTuple):
-    """A registered robot: its parameter class (the config group's keys) and ``make(params) -> Robot``."""
+    """A registered robot: its parameter class (the config group's keys), ``make(params) -> Robot`` and the
+    parameters that may be zero (every other one must be > 0)."""
 
     params: type
     make: Callable[[Any], Robot]
+    may_be_zero: tuple[str, ...] = ()
 
 
 ROBOTS: dict[str, RobotEntry] = {}
 
 
-def register(name: str, params: type, make: Callable[[Any], Robot]) -> None:
+def register(name: str, params: type, make: Callable[[Any], Robot], may_be_zero: tuple[str, ...] = ()) -> None:
     """Make ``robot=<name>`` available: ``params`` is a NamedTuple of floats (the config group's keys)."""
-    ROBOTS[name] = RobotEntry(params, make)
+    ROBOTS[name] = RobotEntry(params, make, may_be_zero)
 
 
 def names() -> list[str]:
@@ -176,4 +206,4 @@ def _register_builtin() -> None:
         from gpcjax import dynamics, holonomic
 
         register("ddmr", dynamics.DDMRParams, dynamics.robot)
-        register("holonomic", holonomic.HolonomicParams, holonomic.robot)
+        register("holonomic", holonomic.HolonomicParams, holonomic.robot, may_be_zero=("drag",))

@@ -33,7 +33,9 @@ import numpy as np
 
 from gpcjax import featuremath, straightline
 
-NPZ_FORMAT = "gpcjax-controller-npz-v4"  # v4: the ARD metric in raw feature units (qd, Zq, zq); v3 standardised
+NPZ_FORMAT = "gpcjax-controller-npz-v5"  # v5: the robot's state layout and the barrier point in the features
+# v4 (the ARD metric in raw feature units; v3 standardised) had the DDMR's layout and the 0.1 m point: read with them
+READS = (NPZ_FORMAT, "gpcjax-controller-npz-v4")
 
 
 # the kernel profiles of ``gpcjax.gp.kernels`` as κ(r²) = v · g(c r²): the scale c is folded into the
@@ -81,6 +83,7 @@ def _featuremath(xp: Any, spec: dict, x: Any, ref_rows: Any, obstacle: Any) -> A
         bool(spec.get("cpa", False)),
         bool(spec.get("barrier", False)),
         float(spec.get("barrier_offset", 0.1)),
+        bool(spec.get("lateral", False)),
         tuple(spec.get("planar", (0, 1, 2, 5, 6, 7))),
         x,
         ref_rows,
@@ -92,7 +95,7 @@ class NumpyController:
     """A loaded controller; see the module docstring. Arrays as in ``gpcjax.controller.Controller``."""
 
     def __init__(self, arrays: dict[str, np.ndarray], meta: dict):
-        if meta.get("format") != NPZ_FORMAT:
+        if meta.get("format") not in READS:
             raise ValueError(
                 f"controller file format {meta.get('format')!r}, expected {NPZ_FORMAT!r}: export it again "
                 "(gpcjax.controller.export_npz of the controller restored from its checkpoint)"

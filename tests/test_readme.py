@@ -48,6 +48,7 @@ def test_the_own_robot_example_plugs_in_from_the_command_line(tmp_path, monkeypa
     overrides = re.search(r"python -m gpcjax '(~robot)' (\+robot\.name=mine:POINT) (\+robot\.gain=8)", text).groups()
     rp = parse(composed(*overrides))
     assert (rp.robot.name, rp.robot.nx, rp.robot.nu, rp.robot.params.gain) == ("point", 6, 3, 8.0)
+    assert set(rp.robot.as_dict()["code"]) == {"mine"}  # its source is in the cache keys: an edit rebuilds
     mp = rp.mpc._replace(horizon=4)
     sp = rp.scenario
     envs = scenarios.select(scenarios.make_envs(sp, rp.robot), [0], sp)

@@ -122,6 +122,9 @@ def test_numpy_runtime_equals_the_jax_decision_for_six_states_and_three_inputs(t
     ref = x[:, None, [0, 1, 2, 3, 4, 5, 0, 1]] + 0.3 * rng.normal(size=(80, 4, 8))
     ob = np.concatenate([x[:, :2] + rng.normal(size=(80, 2)), rng.normal(size=(80, 2))], axis=1)
     X = np.asarray(features.batch(spec, jnp.asarray(x), jnp.asarray(ref), jnp.asarray(ob)))
+    assert spec.lateral and spec.dim == features.FeatureSpec(preview=(0, 3)).dim + 1 == X.shape[1]
+    c, s = np.cos(x[:, 2]), np.sin(x[:, 2])
+    np.testing.assert_allclose(X[:, :3], np.stack([c * x[:, 3] + s * x[:, 4], c * x[:, 4] - s * x[:, 3], x[:, 5]], 1))
     Y = 0.2 * np.tanh(X[:, :3])
     model, _ = gpfit.fit(X, Y, gpfit.FitConfig(kind="exact", kernel="rbf", steps=5, hyper_subset=None), progress=False)
     c = controller.from_model(model, spec, 0.2)
@@ -146,7 +149,12 @@ def test_robot_group_picks_the_model_and_its_layout():
     assert rp.robot.name == "holonomic" and rp.robot.params.drag == 0.7
     assert (rp.features.nx, rp.features.planar) == (6, (0, 1, 2, 3, 4, 5))
     assert rp.gpc.barrier is False  # no unicycle hooks: the filter's arm is off, its keys absent
-    for bad, key in (("robot.name=tricycle", "robot.name"), ("+robot.mass=1.0", "robot.mass")):
+    assert config.parse(composed("robot=holonomic", "robot.drag=0.0")).robot.params.drag == 0.0  # frictionless
+    for bad, key in (
+        ("robot.name=tricycle", "robot.name"),
+        ("+robot.mass=1.0", "robot.mass"),
+        ("robot.yaw_gain=0", "robot.yaw_gain"),
+    ):
         with pytest.raises(config.ConfigError, match=key):
             config.parse(composed("robot=holonomic", bad))
     ddmr = config.parse(composed())

@@ -10,7 +10,7 @@ defaults:
   - _self_
 
 seed: 0
-tau_max: 0.2        # torque bound |tau_i| <= tau_max (N m), the set U
+tau_max: 0.2        # input bound |u_i| <= tau_max, the set U (the robot's units: the DDMR's torques in N m)
 figures: true
 cache_dir: runs/cache   # data sets and the JAX compilation cache, shared by runs and sweeps
 cache: use              # use | refresh: rebuild this run's data set and GP fits (one run, not a sweep)

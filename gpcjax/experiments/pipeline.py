@@ -55,12 +55,12 @@ def _heldout_figures(rp: RunParams, ds: dataset.Dataset, res: dict, run_dir: Pat
         )
         t = ds.time
         sd = np.sqrt(np.asarray(rec.info["var"][i]))
+        nu = ds.tau.shape[-1]  # the robot's inputs (the DDMR's torques in N·m)
         plots.time_series(
             t,
             [
-                ("τ1 (N·m)", {"MPC": ds.tau[r, :, 0], "GPC": np.asarray(rec.tau[i, :, 0])}),
-                ("τ2 (N·m)", {"MPC": ds.tau[r, :, 1], "GPC": np.asarray(rec.tau[i, :, 1])}),
-                ("GP variance", {"τ1": sd[:, 0] ** 2, "τ2": sd[:, 1] ** 2}),
+                *((f"τ{j + 1}", {"MPC": ds.tau[r, :, j], "GPC": np.asarray(rec.tau[i, :, j])}) for j in range(nu)),
+                ("GP variance", {f"τ{j + 1}": sd[:, j] ** 2 for j in range(nu)}),
             ],
             figs / "gpc_torques_heldout.png",
             f"held-out env {e}: {names[e]} (GPC in closed loop)",
