@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import os
 import signal
 import sys
@@ -78,7 +79,11 @@ def main(cfg: DictConfig) -> float | None:
             file=sys.stderr,
             flush=True,
         )
-        sys.exit(130)
+        # the interrupted computation may still hold XLA's threads, whose teardown at interpreter exit can abort
+        # (seen once: "terminate called ... exception not rethrown", exit -6): every write is atomic already
+        sys.stdout.flush()
+        logging.shutdown()
+        os._exit(130)
     except ConfigError as e:
         print(f"config error: {e}", file=sys.stderr)
         sys.exit(2)
