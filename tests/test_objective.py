@@ -32,16 +32,10 @@ class Computed(CostParams):
 class PlainCost(NamedTuple):
     """The paper's running cost with no declared structure: only ``running``."""
 
-    q_pos: float = 10.0
-    q_theta: float = 1.0
-    q_vel: float = 1.0
-    q_omega: float = 0.1
-    q_c: float = 50.0
-    k: float = 20.0
-    r_th: float = 0.5
+    weights_of: CostParams = CostParams()
 
     def running(self, s, ref_row, obstacle_xy):
-        return running_cost(CostParams(*self), s, ref_row, obstacle_xy)
+        return running_cost(self.weights_of, s, ref_row, obstacle_xy)
 
 
 def test_gauss_newton_model_equals_with_the_residual_jacobian_computed(encounter_closed_loop):
