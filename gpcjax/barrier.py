@@ -37,6 +37,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from gpcjax.constants import BARRIER_OFFSET
 from gpcjax.robot import Robot, require_unicycle
 from gpcjax.sim import Policy
 
@@ -63,7 +64,7 @@ class BarrierParams(NamedTuple):
     """
 
     radius: float = 0.4
-    offset: float = 0.1
+    offset: float = BARRIER_OFFSET
     gamma: float = 8.0
 
 

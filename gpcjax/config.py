@@ -18,6 +18,7 @@ from typing import Any
 
 from gpcjax import mpc, objective, scenarios
 from gpcjax import robot as robots
+from gpcjax.constants import TAU_MAX
 from gpcjax.cost import CostParams
 
 
@@ -394,7 +395,7 @@ class RunParams:
     gpc: Any
     experiment: ExperimentParams
     chunk_steps: int = 50  # mpc.chunk_steps: the data set's steps per resumable chunk
-    tau_max: float = 0.2  # the input bound |u_i| <= tau_max (the robot's units; the DDMR's N m), the set U
+    tau_max: float = TAU_MAX  # the input bound |u_i| <= tau_max (the robot's units; the DDMR's N m), the set U
     seed: int = 0
     figures: bool = True
     cache_dir: Path = Path("runs/cache")

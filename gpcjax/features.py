@@ -59,6 +59,7 @@ import jax
 import jax.numpy as jnp
 
 from gpcjax import featuremath
+from gpcjax.constants import BARRIER_OFFSET, DT
 
 Array = jax.Array
 
@@ -81,10 +82,10 @@ class FeatureSpec(NamedTuple):
     frame: str = "body"
     obstacle_scale: float | None = 1.0
     encounter: bool = True
-    dt: float = 0.1
+    dt: float = DT
     cpa: bool = True
     barrier: bool = True
-    barrier_offset: float = 0.1
+    barrier_offset: float = BARRIER_OFFSET
     lateral: bool = False
     planar: tuple[int, ...] = (0, 1, 2, 5, 6, 7)
     nx: int = 10

@@ -26,6 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from gpcjax.constants import DT, TAU_MAX
 from gpcjax.objective import Cost
 from gpcjax.prediction import obstacle_at
 from gpcjax.robot import Robot
@@ -71,8 +72,8 @@ class MPCParams(NamedTuple):
     delta: float = 0.0
     r_u: float = 1e-3
     r_du: float = 0.0
-    tau_max: float = 0.2
-    dt: float = 0.1
+    tau_max: float = TAU_MAX
+    dt: float = DT
     lr: float = 0.05
     starts: int = 3
     turn: float = 0.5

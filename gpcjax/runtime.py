@@ -4,9 +4,9 @@ Loads a controller exported by :func:`gpcjax.controller.export_npz` (one ``.npz`
 decision from the robot state, the reference rows and the obstacle state: the same features
 (``gpcjax.features``), kernel vector, mean and optional variance as the JAX controller
 (:mod:`gpcjax.controller`), which the tests hold it to 1e-9 against. Copy this file and the
-``.npz`` to the robot with ``gpcjax/__init__.py``, ``gpcjax/featuremath.py`` and
-``gpcjax/straightline.py``; they import nothing but numpy and the standard library (``gpcjax``'s
-package import does not need JAX).
+``.npz`` to the robot with the other modules of :data:`FILES` (``gpcjax/__init__.py``, ``featuremath.py``,
+``prediction.py``, ``straightline.py``, ``constants.py``); they import nothing but numpy and the standard
+library (``gpcjax``'s package import does not need JAX).
 
 Speed: on loading, the features (:mod:`gpcjax.featuremath`, written once for numpy and JAX) are
 traced into straight-line float arithmetic (:mod:`gpcjax.straightline`), and the kernel's scale
@@ -32,6 +32,10 @@ from typing import Any
 import numpy as np
 
 from gpcjax import featuremath, straightline
+from gpcjax.constants import BARRIER_OFFSET, DT
+
+FILES = ("__init__.py", "runtime.py", "featuremath.py", "prediction.py", "straightline.py", "constants.py")
+"""The package's files the runtime needs on a robot computer (``gpcjax/`` of each), and all it imports."""
 
 NPZ_FORMAT = "gpcjax-controller-npz-v5"  # v5: the robot's state layout and the barrier point in the features
 # v4 (the ARD metric in raw feature units; v3 standardised) had the DDMR's layout and the 0.1 m point: read with them
@@ -79,10 +83,10 @@ def _featuremath(xp: Any, spec: dict, x: Any, ref_rows: Any, obstacle: Any) -> A
         spec["frame"],
         spec["obstacle_scale"],
         bool(spec.get("encounter", False)),
-        float(spec.get("dt", 0.1)),
+        float(spec.get("dt", DT)),
         bool(spec.get("cpa", False)),
         bool(spec.get("barrier", False)),
-        float(spec.get("barrier_offset", 0.1)),
+        float(spec.get("barrier_offset", BARRIER_OFFSET)),
         bool(spec.get("lateral", False)),
         tuple(spec.get("planar", (0, 1, 2, 5, 6, 7))),
         x,

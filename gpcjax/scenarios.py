@@ -30,6 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from gpcjax import robot as robots
+from gpcjax.constants import DT
 
 Array = jax.Array
 
@@ -140,7 +141,7 @@ class ScenarioParams:
             their speed; for quick runs). ``None``: the full pass.
     """
 
-    dt: float = 0.1
+    dt: float = DT
     duration: float = 40.0
     pad: int = 40
     meet_window: tuple[float, float] = (0.25, 0.75)

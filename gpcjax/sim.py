@@ -19,6 +19,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
+from gpcjax.constants import DT, TAU_MAX
 from gpcjax.objective import Cost
 from gpcjax.robot import Robot
 from gpcjax.scenarios import Envs
@@ -52,10 +53,10 @@ class Policy(NamedTuple):
 class SimParams(NamedTuple):
     """Closed-loop settings: period, length, the policy's preview length and the input bound."""
 
-    dt: float = 0.1
+    dt: float = DT
     n_steps: int = 400
     preview: int = 10
-    tau_max: float = 0.2
+    tau_max: float = TAU_MAX
 
 
 class Record(NamedTuple):

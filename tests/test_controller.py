@@ -2,16 +2,18 @@
 against scikit-learn), its variance paths, its checkpoint and the numpy-only runtime."""
 
 import os
+import shutil
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from gpcjax import barrier, controller, features
+from gpcjax import barrier, controller, features, runtime
 from gpcjax import robot as robots
 from gpcjax.gp import checkpoint
 from gpcjax.gp import fit as gpfit
@@ -255,16 +257,23 @@ def test_numpy_runtime_equals_the_jax_controller_without_jax(fitted, tmp_path, v
     controller.export_npz(c, tmp_path / "gpc.npz")
     x, ref, ob = observations(40, 4)
     np.savez(tmp_path / "obs.npz", x=x, ref=ref, ob=ob)
+    robot_computer = tmp_path / "robot" / "gpcjax"  # only the files the runtime's docstring lists
+    robot_computer.mkdir(parents=True)
+    for name in runtime.FILES:
+        shutil.copy(Path(runtime.__file__).parent / name, robot_computer / name)
     code = textwrap.dedent(
         f"""
         import sys
         sys.modules["jax"] = None  # importing jax now fails: the runtime must not need it
+        sys.path.insert(0, {str(robot_computer.parent)!r})
         import numpy as np
         from gpcjax.runtime import NumpyController
         ctrl = NumpyController.load({str(tmp_path / "gpc.npz")!r})
         z = np.load({str(tmp_path / "obs.npz")!r})
         out = [ctrl.decide(z["x"][i], z["ref"][i], z["ob"][i]) for i in range(len(z["x"]))]
         np.savez({str(tmp_path / "out.npz")!r}, tau=np.array([o[0] for o in out]), var=np.array([o[1] for o in out]))
+        loaded = {{m.__file__ for n, m in sys.modules.items() if n.split(".")[0] == "gpcjax"}}
+        assert all(f.startswith({str(robot_computer)!r}) for f in loaded), loaded  # nothing from elsewhere
         """
     )
     subprocess.run([sys.executable, "-c", code], check=True, env=dict(os.environ), timeout=120)

@@ -11,6 +11,8 @@ import numpy as np
 import pytest
 from conftest import PAPER_EXPERIMENTS, composed
 
+from gpcjax.experiments import paper
+
 EXPECT = {
     "s1": ("s1", ["s1_torques", "s1_closed_loop"]),
     "s2": ("s2", ["s2_torques", "s2_closed_loop"]),
@@ -159,3 +161,23 @@ def test_dagger_select_and_output_gain_return_what_scores_best_on_the_validation
     # two compiled programs (the blocked shadow rollout, the GPC alone): the same closed loop up to rounding that
     # the encounter amplifies by a CPU-dependent factor
     assert mm["dagger_1_train_cost"] == pytest.approx(alone, rel=1e-6)
+
+
+def test_closed_loop_summary_counts_and_ranks_the_rows():
+    rows = [
+        {
+            "mpc_total_cost": m,
+            "gpc_total_cost": g,
+            "gpc_collision": gc,
+            "supervised_total_cost": s,
+            "supervised_collision": False,
+            "supervised_gpc_share": share,
+        }
+        for m, g, gc, s, share in ((2.0, 3.0, True, 2.0, 0.5), (4.0, 4.0, False, 5.0, 1.0), (1.0, 1.2, False, 1.1, 0.0))
+    ]
+    cl = paper.closed_loop_summary(rows)
+    assert cl["test_envs"] == 3 and cl["mpc_total_cost"] == 7.0 and cl["gpc_total_cost"] == pytest.approx(8.2)
+    assert cl["cost_ratio_median"] == pytest.approx(1.2)  # ratios 1.5, 1.0, 1.2
+    assert cl["cost_ratio_p90"] == pytest.approx(1.2 + 0.8 * 0.3)  # linear between the two largest
+    assert cl["gpc_collisions"] == 1 and cl["supervised_collisions"] == 0
+    assert cl["supervised_cost_ratio_median"] == pytest.approx(1.1) and cl["supervised_gpc_share"] == 0.5

@@ -128,16 +128,19 @@ def closed_loops(
 def versus_mpc(summary: dict[str, np.ndarray], mpc_total_cost: np.ndarray) -> dict[str, float | int]:
     """A closed loop's per-environment ``summary`` (:func:`gpcjax.sim.summarize`) against the MPC's
     total costs on the same environments (E,): ``total_cost`` (sum), the median and 90th percentile
-    of the per-environment cost ratio, ``collisions`` and the closest approach over all
-    environments, ``min_obstacle_distance``."""
+    of the per-environment cost ratio, ``collisions`` and, where the summary has the distances, the
+    closest approach over all environments, ``min_obstacle_distance``. The one summary of a controller
+    against the MPC: the pipeline's metrics and the paper experiments' are built from it."""
     ratio = np.asarray(summary["total_cost"]) / mpc_total_cost
-    return {
+    out = {
         "total_cost": float(np.asarray(summary["total_cost"]).sum()),
         "cost_ratio_median": float(np.median(ratio)),
         "cost_ratio_p90": float(np.percentile(ratio, 90)),
         "collisions": int(np.sum(summary["collision"])),
-        "min_obstacle_distance": float(np.asarray(summary["min_obstacle_distance"]).min()),
     }
+    if "min_obstacle_distance" in summary:
+        out["min_obstacle_distance"] = float(np.asarray(summary["min_obstacle_distance"]).min())
+    return out
 
 
 def prefixed(s: dict[str, Any], prefix: str, keys: tuple[str, ...]) -> dict[str, Any]:

@@ -157,17 +157,27 @@ def row_cells(r: dict) -> list:
 
 
 def closed_loop_summary(rows: list[dict]) -> dict[str, Any]:
-    """The ``closed_loop.*`` keys of docs/metrics.md over ``rows``."""
+    """The ``closed_loop.*`` keys of docs/metrics.md over ``rows`` (:func:`closed_loop_rows`), from
+    :func:`gpcjax.experiments.loops.versus_mpc` for the GPC alone and the supervisor."""
+
+    def col(key: str) -> np.ndarray:
+        return np.asarray([r[key] for r in rows])
+
+    mpc_cost = col("mpc_total_cost")
+    g, s = (
+        loops.versus_mpc({"total_cost": col(f"{c}_total_cost"), "collision": col(f"{c}_collision")}, mpc_cost)
+        for c in ("gpc", "supervised")
+    )
     return {
         "test_envs": len(rows),
-        "mpc_total_cost": float(sum(r["mpc_total_cost"] for r in rows)),
-        "gpc_total_cost": float(sum(r["gpc_total_cost"] for r in rows)),
-        "cost_ratio_median": float(np.median([r["cost_ratio"] for r in rows])),
-        "cost_ratio_p90": float(np.percentile([r["cost_ratio"] for r in rows], 90)),
-        "gpc_collisions": int(sum(r["gpc_collision"] for r in rows)),
-        "supervised_gpc_share": float(np.mean([r["supervised_gpc_share"] for r in rows])),
-        "supervised_cost_ratio_median": float(np.median([r["supervised_cost_ratio"] for r in rows])),
-        "supervised_collisions": int(sum(r["supervised_collision"] for r in rows)),
+        "mpc_total_cost": float(mpc_cost.sum()),
+        "gpc_total_cost": g["total_cost"],
+        "cost_ratio_median": g["cost_ratio_median"],
+        "cost_ratio_p90": g["cost_ratio_p90"],
+        "gpc_collisions": g["collisions"],
+        "supervised_gpc_share": float(np.mean(col("supervised_gpc_share"))),
+        "supervised_cost_ratio_median": s["cost_ratio_median"],
+        "supervised_collisions": s["collisions"],
     }
 
 
