@@ -98,6 +98,9 @@ class GPCParams:
     beside the GPC alone, never chosen by it): ``barrier_radius`` ``R`` (m; ``None``: the collision
     cost's ``r_th``), ``barrier_offset`` ``l`` (m, < ``R``), ``barrier_gamma`` ``γ`` (1/s); the
     defaults are :class:`gpcjax.barrier.BarrierParams`' (chosen on validation environments).
+    ``refine_rounds``: after the gain, this many rounds of closed-loop refinement of the mean weights
+    (:mod:`gpcjax.refine`, ``refine_steps`` gradient steps each, regulariser weight ``refine_reg``), the
+    round chosen on the validation environments as DAgger's model is; 0: none (the default).
     """
 
     alpha: float = 0.0
@@ -120,6 +123,9 @@ class GPCParams:
     barrier_radius: float | None = BarrierParams().radius
     barrier_offset: float = BarrierParams().offset
     barrier_gamma: float = BarrierParams().gamma
+    refine_rounds: int = 0
+    refine_steps: int = 20
+    refine_reg: float = 1.0
     test_fraction: float = 0.2
     timing_envs: int = 4
     timing_steps: int = 400

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Iterator, Sequence
-from dataclasses import replace
+from dataclasses import asdict, replace
 from functools import partial
 from typing import Any, NamedTuple
 
@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from gpcjax import controller, dataset, devices, features, gpc, scenarios, sim
+from gpcjax import controller, dataset, devices, features, fingerprint, gpc, refine, scenarios, sim
 from gpcjax.experiments.clock import stage
 from gpcjax.experiments.gpcache import cached_model, dagger_material, fit_gp, fit_metrics
 from gpcjax.experiments.loops import make_controller, sim_params, versus_mpc
@@ -294,11 +294,79 @@ def train_gpc(
         with stage("dagger"):
             model, metrics = cached_model(rp.cache_dir, material, Xtr.shape[1], build, log, rp.refresh_cache)
     gains = gp_params.gains
-    if tuple(gains) == (1.0,):
+    if tuple(gains) != (1.0,):
+        with stage("gain"):
+            model, gain_metrics = choose_gain(rp, model, feat, gains, validation() if len(gains) > 1 else None, log)
+        metrics = {**metrics, **gain_metrics}
+    if gp_params.refine_rounds == 0:
         return model, metrics
-    with stage("gain"):
-        model, gain_metrics = choose_gain(rp, model, feat, gains, validation() if len(gains) > 1 else None, log)
-    return model, {**metrics, **gain_metrics}
+    deployed = model
+
+    def build_refined():
+        refined, ref_metrics = refine_gpc(rp, ds, envs_all, train, deployed, feat, gp_params, Xtr, validation(), log)
+        return refined, {**metrics, **ref_metrics}
+
+    material = {
+        **dagger_material(rp, dataset_key, train, fit_cfg, feat, gp_params),
+        "gains": [float(g) for g in gains],
+        "refine": asdict(refine_params(gp_params)),
+        "refine_code": fingerprint.code(("gpcjax.refine", "gpcjax.sim", "gpcjax.gpc", "gpcjax.controller")),
+    }
+    with stage("refine"):
+        return cached_model(rp.cache_dir, material, Xtr.shape[1], build_refined, log, rp.refresh_cache)
+
+
+def refine_params(gp_params: GPCParams) -> refine.RefineParams:
+    """The closed-loop refinement's settings of the ``gpc`` group (``refine_*``; the windows' defaults)."""
+    return refine.RefineParams(rounds=gp_params.refine_rounds, steps=gp_params.refine_steps, reg=gp_params.refine_reg)
+
+
+def refine_gpc(
+    rp,
+    ds: dataset.Dataset,
+    envs_all: scenarios.Envs,
+    train: np.ndarray,
+    model: gpfit.GPModel,
+    feat: features.FeatureSpec,
+    gp_params: GPCParams,
+    X_anchor: np.ndarray,
+    val: Validation,
+    log=print,
+) -> tuple[gpfit.GPModel, dict[str, Any]]:
+    """``model`` (the deployed GP: DAgger's choice at its gain) with its mean weights refined on its own
+    closed loops through the training environments' encounters (:func:`gpcjax.refine.refine`), anchored at
+    ``refine.anchors`` of the MPC's training states ``X_anchor`` (drawn with the run's seed); of the weights
+    before the first round and after each, the one whose GPC alone ranks best on ``val``
+    (:func:`chosen_model`). Metrics: ``refine_round`` (0: the weights unrefined), ``refine_val_collisions``,
+    ``refine_val_cost_ratio_median`` (one per round)."""
+    params = refine_params(gp_params)
+    rng = np.random.default_rng(rp.seed)
+    n = min(params.anchors, len(X_anchor))
+    anchors = np.asarray(X_anchor)[np.sort(rng.choice(len(X_anchor), n, replace=False))]
+    xy = ds.x[train][..., list(rp.robot.planar[:2])]
+    ws = refine.refine(
+        make_controller(rp, model, feat),
+        scenarios.take(envs_all, train),
+        xy,
+        ds.cost[train],
+        anchors,
+        rp.robot,
+        rp.cost,
+        sim_params(rp, feat),
+        params,
+        log,
+    )
+    models = [refine.with_weights(model, w) for w in ws]
+    scores = [gpc_alone_score(rp, make_controller(rp, m, feat), val) for m in models]
+    for r, v in enumerate(scores):
+        log(f"refine round {r}: {v['collisions']} validation collisions, median ratio {v['cost_ratio_median']:.3f}")
+    c = chosen_model(scores)
+    log(f"refine: round {c} selected on the validation environments")
+    return models[c], {
+        "refine_round": c,
+        "refine_val_collisions": [v["collisions"] for v in scores],
+        "refine_val_cost_ratio_median": [v["cost_ratio_median"] for v in scores],
+    }
 
 
 def choose_gain(

@@ -17,6 +17,11 @@ dagger_steps: 25    # ML-II steps of each refit, from the previous round's hyper
 dagger_keep: until_collision   # until_collision: label each DAgger rollout up to its first collision only | all
 dagger_select: validation # which DAgger model is the GPC: last (the final refit) | validation (fewest collisions,
                           #   then lowest median cost ratio, of the GPC alone on validation environments)
+refine_rounds: 0          # after the gain: rounds of closed-loop refinement of the GP's mean weights through the
+                          #   differentiable simulator, on the training encounters (gpcjax.refine); the round chosen on
+                          #   the validation environments like DAgger's model; 0: none (studies/closed_loop_refine)
+refine_steps: 20          # gradient steps per round
+refine_reg: 1.0           # weight of the mean's squared change at 4,000 of the MPC's training states (tau_max units)
 validation_seed: 1000     # validation environments: the training pairs in scenarios.modified(seed=this)
 gains: [1.0, 1.1, 1.2, 1.3, 1.4, 1.5]  # the GPC applies clip(gain * mu) with the gain of this list whose GPC
                           #   alone does best on the validation environments (as dagger_select ranks);
