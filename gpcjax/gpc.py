@@ -100,7 +100,8 @@ class GPCParams:
     defaults are :class:`gpcjax.barrier.BarrierParams`' (chosen on validation environments).
     ``refine_rounds``: after the gain, this many rounds of closed-loop refinement of the mean weights
     (:mod:`gpcjax.refine`, ``refine_steps`` gradient steps each, regulariser weight ``refine_reg``), the
-    round chosen on the validation environments as DAgger's model is; 0: none (the default).
+    round chosen on the validation environments as DAgger's model is (default 3 rounds, adopted by the gate:
+    ``studies/closed_loop_refine/RULE_gate.md``); 0: none.
     """
 
     alpha: float = 0.0
@@ -123,7 +124,7 @@ class GPCParams:
     barrier_radius: float | None = BarrierParams().radius
     barrier_offset: float = BarrierParams().offset
     barrier_gamma: float = BarrierParams().gamma
-    refine_rounds: int = 0
+    refine_rounds: int = 3
     refine_steps: int = 20
     refine_reg: float = 1.0
     test_fraction: float = 0.2

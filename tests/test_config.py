@@ -176,11 +176,12 @@ def test_variance_notebook_executes_on_the_smoke_run(smoke_run: Path, monkeypatc
 
 
 def test_gpc_paper_is_the_papers_gpc():
-    """``gpc=paper`` is the paper's GPC as the ablation defines it: no DAgger, gain 1, RBF, the state
-    and reference inputs (d = 24), every other key the default's."""
+    """``gpc=paper`` is the paper's GPC as the ablation defines it: no DAgger, gain 1, no refinement, RBF, the
+    state and reference inputs (d = 24), every other key the default's."""
     spelled = composed(
         "gpc.dagger_rounds=0",
         "gpc.gains=[1.0]",
+        "gpc.refine_rounds=0",
         "gp.kernel=rbf",
         "gp.features.encounter=false",
         "gp.features.cpa=false",
@@ -212,10 +213,11 @@ def test_ablation_collect_refuses_with_runs_missing(tmp_path, monkeypatch, capsy
 
 def test_experiment_full_is_the_default_before_its_time_bound():
     """``experiment=full``: the default run as it was before the 600 s bound (4 DAgger rounds of 50 steps,
-    a first fit of 150 steps, timing over 10 environments, one start); the default itself is the adopted faster
-    training with the multi-start expert near the obstacle."""
+    a first fit of 150 steps, timing over 10 environments, one start, no refinement); the default itself is the
+    adopted faster training with the multi-start expert near the obstacle and the closed-loop refinement."""
     old = ("gpc.dagger_rounds=4", "gpc.dagger_steps=50", "gp.steps=150", "gpc.timing_envs=10", "mpc.starts=1")
-    assert parse(composed("experiment=full")) == parse(composed(*old))
+    assert parse(composed("experiment=full")) == parse(composed(*old, "gpc.refine_rounds=0"))
     rp = parse(composed())
     assert (rp.gpc.dagger_rounds, rp.gpc.dagger_steps, rp.gp.steps, rp.gpc.timing_envs) == (2, 25, 100, 4)
+    assert rp.gpc.refine_rounds == 3
     assert (rp.mpc.starts, rp.mpc.encounter_dist, rp.mpc.encounter_iters) == (3, 0.75, 10)

@@ -13,3 +13,4 @@ gpc:
   dagger_rounds: 4
   dagger_steps: 50
   timing_envs: 10
+  refine_rounds: 0   # no closed-loop refinement then (the default's since 2026-12-25)

@@ -35,6 +35,7 @@ gpc:
   dagger_select: last     # with 4 training environments a choice on 4 validation ones is a coin toss;
                           #   tests/test_experiments.py covers gpc.dagger_select=validation at this size
   gains: [1.0]            # the same for the output gain (the tests cover its choice at this size)
+  refine_rounds: 0        # and for the closed-loop refinement (tests/test_refine.py runs it at this size)
   dagger_steps: 10
   test_fraction: 0.34
   timing_envs: 1

@@ -17,9 +17,10 @@ dagger_steps: 25    # ML-II steps of each refit, from the previous round's hyper
 dagger_keep: until_collision   # until_collision: label each DAgger rollout up to its first collision only | all
 dagger_select: validation # which DAgger model is the GPC: last (the final refit) | validation (fewest collisions,
                           #   then lowest median cost ratio, of the GPC alone on validation environments)
-refine_rounds: 0          # after the gain: rounds of closed-loop refinement of the GP's mean weights through the
+refine_rounds: 3          # after the gain: rounds of closed-loop refinement of the GP's mean weights through the
                           #   differentiable simulator, on the training encounters (gpcjax.refine); the round chosen on
-                          #   the validation environments like DAgger's model; 0: none (studies/closed_loop_refine)
+                          #   the validation environments like DAgger's model; 0: none (adopted 2026-12-25 by the gate,
+                          #   studies/closed_loop_refine/gate.md: GPC alone pooled median 1.069 -> 0.914)
 refine_steps: 20          # gradient steps per round
 refine_reg: 1.0           # weight of the mean's squared change at 4,000 of the MPC's training states (tau_max units)
 validation_seed: 1000     # validation environments: the training pairs in scenarios.modified(seed=this)
