@@ -12,7 +12,9 @@ with the paired bootstrap of :mod:`gpcjax.gate` for candidate − baseline.
 without its total cost (the gate keeps it since 2026-12-24) is its ratio times its MPC's cost. Each arm's
 MPC data set is composed from the overrides it was scored with, or from ``--*-overrides`` where the
 default has changed since (``none`` for no override). IPOPT's closed loops are cached under
-``runs/cache/expert/`` (one file per environment). The encounter rows: those of the environments of
+``runs/cache/expert/`` (one file per environment); ``--ipopt-from FILE`` reads them from an earlier result's
+JSON instead (its ``ipopt`` entry: IPOPT's closed loop does not depend on either arm), and refuses where an
+environment is missing. The encounter rows: those of the environments of
 ``benchmarks/expert.py``'s encounter set that some cell held out.
 """
 
@@ -104,6 +106,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--base-overrides", nargs="+", default=None)
     ap.add_argument("--cand-overrides", nargs="+", default=None)
     ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--ipopt-from", type=Path, default=None)
     ap.add_argument("--cache-dir", type=Path, default=ROOT / "runs" / "cache")
     ap.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "absolute.md")
     args = ap.parse_args(argv)
@@ -125,7 +128,13 @@ def main(argv: list[str] | None = None) -> None:
     if not np.array_equal(rows["baseline"]["env"], rows["candidate"]["env"]):
         raise SystemExit("absolute: the arms were not scored on the same held-out environments")
     envs = sorted(set(rows["baseline"]["env"].tolist()))
-    ref = dict(zip(envs, Parallel(n_jobs=args.jobs)(delayed(ipopt_cost)(e) for e in envs)))
+    if args.ipopt_from is not None:
+        saved = json.loads(args.ipopt_from.read_text())["ipopt"]
+        if missing := [e for e in envs if str(e) not in saved]:
+            raise SystemExit(f"absolute: {args.ipopt_from} has no IPOPT closed loop of the environments {missing}")
+        ref = {e: saved[str(e)] for e in envs}
+    else:
+        ref = dict(zip(envs, Parallel(n_jobs=args.jobs)(delayed(ipopt_cost)(e) for e in envs)))
     ip_rows = np.array([ref[e]["total_cost"] for e in rows["baseline"]["env"]])
     ip_env = np.array([ref[e]["total_cost"] for e in envs])
     rule = gate.Rule()
@@ -135,6 +144,7 @@ def main(argv: list[str] | None = None) -> None:
         "",
         f"`python studies/multistart/absolute.py {args.base} {args.cand}"
         + "".join(f" --{k[:4]}-overrides {' '.join(v)}" for k, v in given.items() if v is not None)
+        + (f" --ipopt-from {args.ipopt_from}" if args.ipopt_from is not None else "")
         + "`."
         f" Baseline MPC `{' '.join(overrides['baseline']) or '(default)'}`,"
         f" candidate MPC `{' '.join(overrides['candidate']) or '(default)'}`."
