@@ -10,7 +10,9 @@ Collecting refuses to write while a run of a row or seed is missing (it names th
 writes the results of what is there (never the README).
 
 Each row is the default pipeline (``python -m gpcjax``) with some overrides, one run per seed into
-``runs/ablation/<row>/seed<k>`` (a finished run is not rerun); the ``timing`` row is
+``runs/ablation/<row>/seed<k>`` (a finished run is not rerun unless its saved configuration differs from what the
+row composes today, e.g. after a default changed: it is then kept beside as ``seed<k>.before-<time>`` and rerun,
+and collecting never reads it); the ``timing`` row is
 ``experiment=timing`` on seed 0 (the same fit, SLSQP timed beside our MPC and the GPC). Collecting
 reads the runs' ``metrics.json`` only, never a committed table, and writes
 ``benchmarks/results/ablation.json`` (every number) and ``ablation.md``; ``--readme`` fills the
@@ -24,6 +26,7 @@ import argparse
 import json
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -80,11 +83,53 @@ def finished(path: Path) -> dict | None:
     return m if ("closed_loop_trajectory" in m or "slsqp_step_ms_mean" in m.get("timing", {})) else None
 
 
+IGNORED = ("cache_dir", "figures")  # paths and drawing: not what a run computes
+
+
+def stale_keys(path: Path, overrides: list[str], seed: int) -> list[str]:
+    """The config keys in which the run at ``path`` (its ``.hydra/config.yaml``) differs from what the row
+    composes today (a default changed since it ran, e.g.), dotted; empty where it is today's configuration."""
+    from omegaconf import OmegaConf
+
+    from gpcjax.cli import composed
+
+    saved = OmegaConf.to_container(OmegaConf.load(path / ".hydra" / "config.yaml"))
+    want = composed(f"seed={seed}", *overrides)
+
+    def diff(a: dict, b: dict, pre: str = "") -> list[str]:
+        out = []
+        for k in sorted(set(a) | set(b)):
+            if not pre and k in IGNORED:
+                continue
+            if isinstance(a.get(k), dict) and isinstance(b.get(k), dict):
+                out += diff(a[k], b[k], f"{pre}{k}.")
+            elif a.get(k) != b.get(k):
+                out.append(f"{pre}{k}")
+        return out
+
+    return diff(saved, want)
+
+
+def current(name: str, seed: int) -> dict | None:
+    """The run of row ``name`` and ``seed`` if it finished with today's configuration of that row."""
+    path = run_dir(name, seed)
+    m = finished(path)
+    return m if m is not None and not stale_keys(path, TIMING if name == "timing" else ROWS[name], seed) else None
+
+
 def run(name: str, overrides: list[str], seed: int) -> None:
     path = run_dir(name, seed)
     if finished(path) is not None:
-        print(f"[ablation] {path.relative_to(ROOT)}: finished, not rerun", flush=True)
-        return
+        if not (keys := stale_keys(path, overrides, seed)):
+            print(f"[ablation] {path.relative_to(ROOT)}: finished, not rerun", flush=True)
+            return
+        old = path.with_name(f"{path.name}.before-{time.strftime('%Y%m%d-%H%M%S')}")
+        path.rename(old)
+        print(
+            f"[ablation] {path.relative_to(ROOT)}: made with another configuration ({', '.join(keys)}); "
+            f"kept as {old.name}, rerun",
+            flush=True,
+        )
     cmd = [sys.executable, "-m", "gpcjax", f"seed={seed}", f"hydra.run.dir={path}", *overrides]
     print(f"[ablation] {' '.join(cmd[1:])}", flush=True)
     subprocess.run(cmd, cwd=ROOT, check=True)
@@ -96,7 +141,7 @@ def collect() -> dict:
     for name, overrides in ROWS.items():
         seeds = {}
         for s in SEEDS:
-            m = finished(run_dir(name, s))
+            m = current(name, s)
             if m is None:
                 continue
             cells = {split: {k: m[sec][k] for k, _ in CELLS if k in m[sec]} for sec, split in SPLITS}
@@ -107,16 +152,16 @@ def collect() -> dict:
             }
         if seeds:
             out["rows"][name] = {"overrides": overrides, "seeds": seeds}
-    m = finished(run_dir("timing", 0))
+    m = current("timing", 0)
     if m is not None:
         out["timing"] = {"seed": 0, **m["timing"]}
     return out
 
 
 def missing_runs() -> list[str]:
-    """The runs :func:`collect` needs that have not finished (``row/seed<k>``)."""
-    out = [f"{name}/seed{s}" for name in ROWS for s in SEEDS if finished(run_dir(name, s)) is None]
-    return out + ([] if finished(run_dir("timing", 0)) is not None else ["timing/seed0"])
+    """The runs :func:`collect` needs that have not finished with today's configuration (``row/seed<k>``)."""
+    out = [f"{name}/seed{s}" for name in ROWS for s in SEEDS if current(name, s) is None]
+    return out + ([] if current("timing", 0) is not None else ["timing/seed0"])
 
 
 def paper_figures() -> dict:

@@ -211,6 +211,27 @@ def test_ablation_collect_refuses_with_runs_missing(tmp_path, monkeypatch, capsy
     assert not (tmp_path / "results").exists() and (tmp_path / "README.md").read_text() == "x"
 
 
+def test_ablation_names_a_run_made_with_another_configuration(tmp_path):
+    """A finished run whose saved configuration is not what its row composes today (a default changed since) is
+    stale: the keys that differ are named (paths ignored), and today's configuration is not stale."""
+    import importlib.util
+
+    from omegaconf import OmegaConf
+
+    root = Path(__file__).resolve().parents[1]
+    spec = importlib.util.spec_from_file_location("_ablation_stale", root / "benchmarks" / "ablation.py")
+    ab = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(ab)
+    cfg = composed("seed=1", "gpc=paper")
+    (tmp_path / ".hydra").mkdir()
+    OmegaConf.save(OmegaConf.create({**cfg, "cache_dir": "/elsewhere"}), tmp_path / ".hydra" / "config.yaml")
+    assert ab.stale_keys(tmp_path, ["gpc=paper"], 1) == []
+    old = {**cfg, "gpc": {k: v for k, v in cfg["gpc"].items() if k != "refine_rounds"}, "seed": 1}
+    old["gp"] = {**cfg["gp"], "steps": 150}
+    OmegaConf.save(OmegaConf.create(old), tmp_path / ".hydra" / "config.yaml")
+    assert ab.stale_keys(tmp_path, ["gpc=paper"], 1) == ["gp.steps", "gpc.refine_rounds"]
+
+
 def test_experiment_full_is_the_default_before_its_time_bound():
     """``experiment=full``: the default run as it was before the 600 s bound (4 DAgger rounds of 50 steps,
     a first fit of 150 steps, timing over 10 environments, one start, no refinement); the default itself is the
