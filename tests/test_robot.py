@@ -163,15 +163,17 @@ def test_robot_group_picks_the_model_and_its_layout():
 
 @pytest.mark.slow
 def test_smoke_pipeline_runs_end_to_end_on_the_holonomic_robot(smoke_cache, tmp_path):
-    """``experiment=smoke robot=holonomic``: the scenarios, the MPC's data set, the GP, DAgger, the GPC, both
-    supervisors and the timing on a robot with six states and three inputs; the filter's keys are absent."""
+    """``experiment=smoke robot=holonomic``: the scenarios, the MPC's data set, the GP, DAgger, the closed-loop
+    refinement, the GPC, both supervisors and the timing on a robot with six states and three inputs; the filter's
+    keys are absent."""
     import json
 
     from gpcjax import dataset
     from gpcjax.cli import run_from_config
     from gpcjax.experiments.stages import dataset_spec
 
-    cfg = composed("experiment=smoke", "robot=holonomic", f"cache_dir={smoke_cache}")
+    over = ("gpc.refine_rounds=1", "gpc.refine_steps=2")  # the default's refinement, small
+    cfg = composed("experiment=smoke", "robot=holonomic", *over, f"cache_dir={smoke_cache}")
     run_from_config(cfg, tmp_path)
     m = json.loads((tmp_path / "metrics.json").read_text())
     ds = dataset.load(smoke_cache / "datasets" / dataset_spec(config.parse(cfg)).key)
@@ -182,4 +184,5 @@ def test_smoke_pipeline_runs_end_to_end_on_the_holonomic_robot(smoke_cache, tmp_
         assert np.isfinite([m[split]["cost_ratio_median"], m[split]["supervised_cost_ratio_median"]]).all()
         assert not any(k.startswith("barrier") for k in m[split])
     assert m["gp"]["n_train"] > 0 and np.isfinite(m["gp"]["test_nrmse"])
+    assert m["gp"]["refine_round"] in (0, 1) and len(m["gp"]["refine_val_collisions"]) == 2
     assert m["timing"]["mpc_step_ms_mean"] > 0 and "barrier_gpc_step_ms_mean" not in m["timing"]
