@@ -25,8 +25,9 @@ PLACEHOLDERS = {
 }
 
 # Documented keys that no smoke-sized run of the tests writes: the default run's choices on validation
-# environments (gpc.dagger_select=validation and six gains; experiment=smoke has last and [1.0]), and the
-# validation set built for the gain when DAgger's model comes from the cache. They are checked in the
+# environments (gpc.dagger_select=validation and six gains; experiment=smoke has last and [1.0]), the
+# closed-loop refinement (experiment=smoke has none), and the validation set built for the gain or the
+# refinement when DAgger's model comes from the cache. They are checked in the
 # package's source instead (test_keys_only_the_default_run_writes_are_in_the_source).
 DEFAULT_ONLY = {
     "gp.dagger_val_collisions",
@@ -39,6 +40,11 @@ DEFAULT_ONLY = {
     "stages.<split>/dagger/validation/validation_set",
     "stages.<split>/gain",
     "stages.<split>/gain/validation_set",
+    "gp.refine_round",
+    "gp.refine_val_collisions",
+    "gp.refine_val_cost_ratio_median",
+    "stages.<split>/refine",
+    "stages.<split>/refine/validation_set",
 }
 
 
