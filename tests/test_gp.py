@@ -83,16 +83,34 @@ def test_gram_equals_vmapped_pair_kernel(name):
         kernels.gram(name, kp, X[:, :2], Y[:, :2])
 
 
-def test_sgpr_bound_gradient_matches_finite_differences():
+@pytest.mark.parametrize("name", kernels.KERNELS)
+def test_sgpr_bound_gradient_matches_finite_differences(name):
     X, y = data(n=30)
     Z = jnp.asarray(X[:8]) + 0.1  # off the data rows (|x - z| = 0 is where the Matérn's r has its kink)
-    raw = M.unconstrain(LS, VAR, NOISE)
+    raw = M.unconstrain(LS, VAR, NOISE, ALPHA)
     flat, unravel = jax.flatten_util.ravel_pytree((raw, Z))  # hyperparameters and inducing inputs
-    f = jax.jit(lambda v: M.sgpr_elbo("matern52", *unravel(v), jnp.asarray(X), jnp.asarray(y)))
+    f = jax.jit(lambda v: M.sgpr_elbo(name, *unravel(v), jnp.asarray(X), jnp.asarray(y)))
     g = jax.grad(f)(flat)
     h = 1e-6
     fd = np.array([(f(flat.at[i].add(h)) - f(flat.at[i].add(-h))) / (2 * h) for i in range(flat.size)])
     np.testing.assert_allclose(g, fd, rtol=1e-5, atol=1e-7)
+
+
+@pytest.mark.parametrize("name, slope", [("rbf", -0.5), ("matern32", -1.5), ("matern52", -5.0 / 6.0)])
+def test_profile_slope_in_r2_is_finite_at_zero_and_matches_finite_differences(name, slope):
+    """The closed-form derivatives in r² (the Matérn kernels carry their own): at r = 0 the known
+    slope σ_f² κ'(0), elsewhere central differences of the profile."""
+    kp, _ = M.constrain(M.unconstrain(LS, VAR, NOISE, ALPHA))
+    prof = kernels.profile(name)
+    d = jax.grad(lambda r2: prof(kp, r2))
+    np.testing.assert_allclose(d(jnp.asarray(0.0)), slope * kp.variance, rtol=1e-12)
+    h = 1e-6
+    for r2 in (1e-3, 0.4, 2.0, 9.0):
+        fd = (prof(kp, jnp.asarray(r2 + h)) - prof(kp, jnp.asarray(r2 - h))) / (2 * h)
+        np.testing.assert_allclose(d(jnp.asarray(r2)), fd, rtol=1e-6)
+    # and in the variance: the profile is linear in it
+    dv = jax.grad(lambda v: prof(kp._replace(variance=v), jnp.asarray(0.7)))(kp.variance)
+    np.testing.assert_allclose(dv, prof(kp, jnp.asarray(0.7)) / kp.variance, rtol=1e-12)
 
 
 def test_sgpr_bound_below_exact_and_tight_at_m_equals_n():

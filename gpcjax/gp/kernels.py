@@ -43,6 +43,40 @@ def _safe_r(r2: Array) -> Array:
 
 # Each kernel is a profile of the scaled squared distance r²; ``pair(name)`` is the
 # single-pair kernel k(p, x, x'), ``gram`` evaluates the same profile on a matrix of r².
+# The Matérn shapes carry their derivative in r² in closed form, finite at r = 0 without a
+# division by r: d/dr² [(1 + √3 r) e^(−√3 r)] = −(3/2) e^(−√3 r) and
+# d/dr² [(1 + √5 r + 5r²/3) e^(−√5 r)] = −(5/6)(1 + √5 r) e^(−√5 r). Their gradients through a
+# Gram matrix then cost one pass over it, which the ML-II fit's gradient spends most of its time in.
+
+
+@jax.custom_jvp
+def _matern32_value(variance: Array, r2: Array) -> Array:
+    r = jnp.sqrt(3.0) * _safe_r(r2)
+    return variance * (1.0 + r) * jnp.exp(-r)
+
+
+@_matern32_value.defjvp
+def _matern32_jvp(primals, tangents):
+    (v, r2), (dv, dr2) = primals, tangents
+    r = jnp.sqrt(3.0) * _safe_r(r2)
+    e = jnp.exp(-r)
+    return v * (1.0 + r) * e, dv * (1.0 + r) * e - 1.5 * v * e * dr2
+
+
+@jax.custom_jvp
+def _matern52_value(variance: Array, r2: Array) -> Array:
+    r = jnp.sqrt(5.0) * _safe_r(r2)
+    return variance * (1.0 + r + 5.0 * r2 / 3.0) * jnp.exp(-r)
+
+
+@_matern52_value.defjvp
+def _matern52_jvp(primals, tangents):
+    (v, r2), (dv, dr2) = primals, tangents
+    r = jnp.sqrt(5.0) * _safe_r(r2)
+    e = jnp.exp(-r)
+    return v * (1.0 + r + 5.0 * r2 / 3.0) * e, dv * (1.0 + r + 5.0 * r2 / 3.0) * e - (5.0 / 6.0) * v * (
+        1.0 + r
+    ) * e * dr2
 
 
 def _rbf(p: KernelParams, r2: Array) -> Array:
@@ -50,13 +84,11 @@ def _rbf(p: KernelParams, r2: Array) -> Array:
 
 
 def _matern32(p: KernelParams, r2: Array) -> Array:
-    r = jnp.sqrt(3.0) * _safe_r(r2)
-    return p.variance * (1.0 + r) * jnp.exp(-r)
+    return _matern32_value(p.variance, r2)
 
 
 def _matern52(p: KernelParams, r2: Array) -> Array:
-    r = jnp.sqrt(5.0) * _safe_r(r2)
-    return p.variance * (1.0 + r + 5.0 * r2 / 3.0) * jnp.exp(-r)
+    return _matern52_value(p.variance, r2)
 
 
 def _rq(p: KernelParams, r2: Array) -> Array:

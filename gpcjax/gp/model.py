@@ -108,6 +108,25 @@ def exact_posterior(kernel: str, raw: RawParams, X: Array, y: Array, Xs: Array) 
 # --------------------------------------------------------------------------- sparse (SGPR)
 
 
+@jax.custom_vjp
+def _gram_product(K: Array) -> Array:
+    """``K Kᵀ``; its reverse-mode derivative is one product, ``(P̄ + P̄ᵀ) K``, where autodiff forms two
+    (``P̄ K`` and ``P̄ᵀ K``): the gradient of the SGPR bound spends most of its time in this product
+    over the n training columns."""
+    return K @ K.T
+
+
+def _gram_product_fwd(K: Array) -> tuple[Array, Array]:
+    return K @ K.T, K
+
+
+def _gram_product_bwd(K: Array, dP: Array) -> tuple[Array]:
+    return ((dP + dP.T) @ K,)
+
+
+_gram_product.defvjp(_gram_product_fwd, _gram_product_bwd)
+
+
 def _sgpr_terms(kernel: str, raw: RawParams, Z: Array, X: Array, y: Array):
     """The m × m quantities of SGPR without any n-column triangular solve:
     ``P = K_mn K_nm / σ²`` and ``b = K_mn y / σ²`` are two matrix products (fast), then
@@ -116,7 +135,7 @@ def _sgpr_terms(kernel: str, raw: RawParams, Z: Array, X: Array, y: Array):
     m = Z.shape[0]
     L = cholesky(kernels.gram(kernel, kp, Z, Z) + 1e-8 * kp.variance * jnp.eye(m))
     Kmn = kernels.gram(kernel, kp, Z, X)
-    Linv_P = _tri(L, Kmn @ Kmn.T)
+    Linv_P = _tri(L, _gram_product(Kmn))
     AAt = _tri(L, Linv_P.T) / s2
     AAt = 0.5 * (AAt + AAt.T)
     LB = cholesky(jnp.eye(m) + AAt)
