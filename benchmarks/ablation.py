@@ -17,7 +17,7 @@ and collecting never reads it); the ``timing`` row is
 reads the runs' ``metrics.json`` only, never a committed table, and writes
 ``benchmarks/results/ablation.json`` (every number) and ``ablation.md``; ``--readme`` fills the
 README's headline from that JSON, so every number there comes from a run's metrics. One default run
-takes 7 min on a 2-core AMD EPYC (422 s from empty caches, 2026-12-24).
+took 507 s from empty caches on a 2-core AMD EPYC (2026-12-25).
 """
 
 from __future__ import annotations
