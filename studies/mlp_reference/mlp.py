@@ -1,10 +1,11 @@
 """A neural-network reference for the GPC (`RULE.md`): an MLP on the GPC's features, trained by optax on the same
 MPC data and the same DAgger rounds, scored on the gate's cells and compared with the default's scores.
 
-``python studies/mlp_reference/mlp.py [--seeds 0,1,2] [--out studies/mlp_reference]`` writes ``scores.json`` (the
-gate's arm format, the network in the ``gpc`` rows; resumed cell by cell), ``latency.json`` and ``report.md``
-(against ``studies/training_cost/gradient_scores.json``, the default's scores). Needs the data sets and, for the
-latency, the default's seed-0 env-split GPC in ``runs/cache`` (the gate's cells put them there; else they are built).
+``python studies/mlp_reference/mlp.py [--seeds 0,1,2] [--out studies/mlp_reference] [--base-scores FILE]
+[--report NAME]`` writes ``scores.json`` (the gate's arm format, the network in the ``gpc`` rows; resumed cell by
+cell), ``latency.json`` and the report (default ``report.md``) against ``--base-scores`` (default
+``studies/training_cost/gradient_scores.json``, the default's). Needs the data sets and, for the latency, the
+default's seed-0 env-split GPC in ``runs/cache`` (the gate's cells put them there; else they are built).
 """
 
 from __future__ import annotations
@@ -151,7 +152,7 @@ def policy(spec: features.FeatureSpec, tau_max: float) -> sim.Policy:
 
 def rollout(rp, net: Net, envs: scenarios.Envs) -> sim.Record:
     pol = policy(rp.features, float(rp.tau_max))
-    return sim.rollout(pol, net, envs, rp.robot, rp.cost, sim_params(rp, rp.features), dataset.DatasetSpec.block)
+    return sim.rollout(pol, net, envs, rp.robot, rp.cost, sim_params(rp, rp.features))
 
 
 def aggregate(rp, net: Net, envs: scenarios.Envs):
@@ -253,11 +254,11 @@ def latency(rp, net: Net, n: int = 400) -> dict:
     return out
 
 
-def report(arm: dict, base: dict, lat: dict | None) -> str:
+def report(arm: dict, base: dict, lat: dict | None, base_name: str) -> str:
     rule = gate.Rule()
     lines = ["# The MLP reference against the default GPC (`RULE.md`)", ""]
     lines += [f"Network scored at {arm['machine']['commit'][:10]} on {arm['machine']['cpu']}; the default's scores "
-              f"`studies/training_cost/gradient_scores.json` at {base['machine']['commit'][:10]}.", ""]  # fmt: skip
+              f"`{base_name}` at {base['machine']['commit'][:10]}.", ""]  # fmt: skip
     lines += [
         "| set | GPC median | MLP median | diff [90 %] | GPC p90 | MLP p90 | diff [90 %] | GPC coll. | MLP coll. |"
     ]
@@ -301,12 +302,19 @@ def main() -> None:
     ap.add_argument("--cache-dir", type=Path, default=ROOT / "runs" / "cache")
     ap.add_argument("--out", type=Path, default=Path(__file__).resolve().parent)
     ap.add_argument("--base-scores", type=Path, default=ROOT / "studies" / "training_cost" / "gradient_scores.json")
+    ap.add_argument("--report", default="report.md", help="the report's file name under --out")
     opts = ap.parse_args()
     enable_compilation_cache(opts.cache_dir / "jax")
     path = opts.out / "scores.json"
     arm = json.loads(path.read_text()) if path.exists() else None
     if arm is None:
-        arm = {"overrides": ["mlp"], "judge_seed": JUDGE_SEED, "machine": gate_script.machine(), "cells": {}}
+        arm = {
+            "overrides": [],
+            "learner": "mlp",
+            "judge_seed": JUDGE_SEED,
+            "machine": gate_script.machine(),
+            "cells": {},
+        }
     seeds = [int(s) for s in opts.seeds.split(",")]
     lat = json.loads((opts.out / "latency.json").read_text()) if (opts.out / "latency.json").exists() else None
     for seed in seeds:
@@ -324,9 +332,9 @@ def main() -> None:
                 write_text(opts.out / "latency.json", json.dumps(lat, indent=1))
     base = json.loads(opts.base_scores.read_text())
     base["cells"] = {c: base["cells"][c] for c in arm["cells"]}
-    text = report(arm, base, lat)
+    text = report(arm, base, lat, str(opts.base_scores.resolve().relative_to(ROOT)))
     print(text)
-    write_text(opts.out / "report.md", text)
+    write_text(opts.out / opts.report, text)
 
 
 if __name__ == "__main__":
