@@ -8,32 +8,38 @@ from pathlib import Path
 
 import gpcjax
 
-gpcjax.setup()
+BUDGETS = (("adam", 100), ("lbfgs", 30), ("lbfgs", 60), ("adam", 200))
 
-from gpcjax import dataset  # noqa: E402
-from gpcjax.cli import composed  # noqa: E402
-from gpcjax.config import parse  # noqa: E402
-from gpcjax.experiments import stages, training  # noqa: E402
-from gpcjax.gp import fit as F  # noqa: E402
 
-rp = parse(composed("cache_dir=runs/cache"))
-ds, _ = stages.dataset_stage(rp, Path("runs/first_fit_budget"), figures=False)
-train, test = training.split_rows(ds, rp.scenario, rp.gpc.split, rp.gpc.test_fraction, rp.seed)
-X, Y = dataset.training_arrays(ds, rp.features, train)
-Xt, Yt = dataset.training_arrays(ds, rp.features, test)
-for opt, steps in [("adam", 100), ("lbfgs", 30), ("lbfgs", 60), ("adam", 200)]:
-    cfg = F.FitConfig(optimizer=opt, steps=steps)
-    t = time.perf_counter()
-    model, rep = F.fit(X, Y, cfg, progress=False)
-    sec = time.perf_counter() - t
-    acc = training.gp_accuracy(model, Xt, Yt)
-    ob = rep.objective
-    row = {
-        "opt": opt,
-        "steps": steps,
-        "s": round(sec, 1),
-        "obj": ob[-1].round(4).tolist(),
-        "obj_at": {k: ob[min(k, len(ob) - 1)].round(4).tolist() for k in (10, 25, 50, 100, 150)},
-        "acc": {k: round(v, 4) for k, v in acc.items()},
-    }
-    print(json.dumps(row), flush=True)
+def main() -> None:
+    gpcjax.setup()
+    from gpcjax import dataset
+    from gpcjax.cli import composed
+    from gpcjax.config import parse
+    from gpcjax.experiments import stages, training
+    from gpcjax.gp import fit as F
+
+    rp = parse(composed("cache_dir=runs/cache"))
+    ds, _ = stages.dataset_stage(rp, Path("runs/first_fit_budget"), figures=False)
+    train, test = training.split_rows(ds, rp.scenario, rp.gpc.split, rp.gpc.test_fraction, rp.seed)
+    X, Y = dataset.training_arrays(ds, rp.features, train)
+    Xt, Yt = dataset.training_arrays(ds, rp.features, test)
+    for opt, steps in BUDGETS:
+        t = time.perf_counter()
+        model, rep = F.fit(X, Y, F.FitConfig(optimizer=opt, steps=steps), progress=False)
+        sec = time.perf_counter() - t
+        acc = training.gp_accuracy(model, Xt, Yt)
+        ob = rep.objective
+        row = {
+            "opt": opt,
+            "steps": steps,
+            "s": round(sec, 1),
+            "obj": ob[-1].round(4).tolist(),
+            "obj_at": {k: ob[min(k, len(ob) - 1)].round(4).tolist() for k in (10, 25, 50, 100, 150)},
+            "acc": {k: round(v, 4) for k, v in acc.items()},
+        }
+        print(json.dumps(row), flush=True)
+
+
+if __name__ == "__main__":
+    main()
