@@ -55,24 +55,14 @@ def features(
             return v
 
     else:
-        # the frame's heading: the robot's (body) or the reference's tangent now (path)
-        ca, sa = (c, s) if frame == "body" else (xp.cos(ref_rows[0, 2]), xp.sin(ref_rows[0, 2]))
 
-        def body(v):  # world -> frame: R(θ)ᵀ v on the last axis (elementwise: no 2 × 2 matmul to dispatch)
-            return xp.stack([ca * v[..., 0] + sa * v[..., 1], ca * v[..., 1] - sa * v[..., 0]], axis=-1)
+        def body(v):  # world -> body: R(θ)ᵀ v on the last axis (elementwise: no 2 × 2 matmul to dispatch)
+            return xp.stack([c * v[..., 0] + s * v[..., 1], c * v[..., 1] - s * v[..., 0]], axis=-1)
 
         fwd = c * pd[0] + s * pd[1]
-        own = [fwd, c * pd[1] - s * pd[0], om] if lateral else [fwd, om]
-        if frame == "body":
-            robot = xp.stack(own)
-            dth = rows[:, 2] - th
-            refs = xp.column_stack([body(rows[:, :2] - p), xp.cos(dth), xp.sin(dth), body(rows[:, 3:5])])
-        else:  # path: the robot's tracking error and the preview's shape, both seen from the reference point now
-            err, eth = body(p - ref_rows[0, :2]), th - ref_rows[0, 2]
-            robot = xp.stack([err[0], err[1], xp.cos(eth), xp.sin(eth), *own])
-            dth = rows[:, 2] - ref_rows[0, 2]
-            speed = xp.sqrt(rows[:, 3] ** 2 + rows[:, 4] ** 2 + 1e-12)
-            refs = xp.column_stack([body(rows[:, :2] - ref_rows[0, :2]), xp.cos(dth), xp.sin(dth), speed, rows[:, 5]])
+        robot = xp.stack([fwd, c * pd[1] - s * pd[0], om]) if lateral else xp.stack([fwd, om])
+        dth = rows[:, 2] - th
+        refs = xp.column_stack([body(rows[:, :2] - p), xp.cos(dth), xp.sin(dth), body(rows[:, 3:5])])
         obs = w * body(xp.stack([po - p, vo])).ravel()
     parts = [robot, refs.ravel(), obs]
     if encounter:

@@ -2,7 +2,7 @@
 future points) and obstacle state e_t (paper ``sec:gpc``). The data set and the GP policy call
 the same :func:`features`, so training and control see identical inputs.
 
-Three frames:
+Two frames:
 
 * ``"world"`` (the paper's raw frame): robot ``(x, y, cos θ, sin θ, ẋ, ẏ, θ̇)``; each preview
   reference row ``(x_r, y_r, cos θ_r, sin θ_r, ẋ_r, ẏ_r)``; obstacle ``(x_o, y_o, v_ox, v_oy)``.
@@ -11,13 +11,6 @@ Three frames:
   robot ``(v, ω)``; per preview row the reference position ``Rᵀ(p_r − p)``, heading error
   ``(cos Δθ, sin Δθ)`` and velocity ``Rᵀ ṗ_r``; obstacle ``Rᵀ(p_o − p)`` and ``Rᵀ v_o``. It is
   invariant to where and in which direction a manoeuvre happens.
-
-* ``"path"`` (curve-invariant): everything seen from the current reference point ``p_r,0`` in the
-  reference's tangent frame ``θ_r,0``: robot ``(e_s, e_n, cos e_θ, sin e_θ, v, ω)`` — its tracking error
-  along and across the path, its heading error, its forward speed and yaw rate; per preview row the
-  path's shape ahead ``R(θ_r,0)ᵀ(p_r,k − p_r,0)``, ``(cos, sin)(θ_r,k − θ_r,0)``, the reference speed
-  ``|ṗ_r,k|`` and its turn rate ``θ̇_r,k`` (curvature × speed); the obstacle relative to the robot in that
-  frame. Two curves that bend alike ahead look alike, wherever and however the robot stands on them.
 
 ``obstacle_scale`` (metres, optional) multiplies the obstacle features by the proximity weight
 ``w(d) = exp(−(d / obstacle_scale)²)`` of the robot–obstacle distance ``d``. A far obstacle then
@@ -63,7 +56,7 @@ from gpcjax.constants import BARRIER_OFFSET, DT
 
 Array = jax.Array
 
-FRAMES = ("body", "world", "path")
+FRAMES = ("body", "world")
 
 
 class FeatureSpec(NamedTuple):
@@ -98,8 +91,7 @@ class FeatureSpec(NamedTuple):
     def dim(self) -> int:
         per_ref = 6 + (4 if self.encounter else 0)
         extra = (6 if self.cpa else 0) + (3 if self.barrier else 0)
-        own = 3 if self.lateral else 2
-        robot = {"body": own, "path": 4 + own, "world": 7}[self.frame]
+        robot = (3 if self.lateral else 2) if self.frame == "body" else 7
         return robot + per_ref * len(self.preview) + 4 + extra
 
     @classmethod

@@ -170,25 +170,3 @@ def test_barrier_features_are_the_look_ahead_points_polar_rates_by_finite_differ
     assert features.FeatureSpec().barrier_offset == barrier.BarrierParams().offset  # the defaults agree
     run = config.parse(composed("gpc.barrier_offset=0.2"))
     assert run.features.barrier_offset == 0.2  # the features look from the filter's point
-
-
-def test_path_features_are_invariant_to_rigid_motions_and_read_the_tracking_error():
-    x, ref, obs = scene()
-    path = features.FeatureSpec(frame="path")
-    x2, ref2, obs2 = rigid(x, ref, obs, -1.3, np.array([-4.0, 1.5]))
-    f = np.asarray(features.features(path, x, ref, obs))
-    assert f.shape == (path.dim,)
-    np.testing.assert_allclose(f, features.features(path, x2, ref2, obs2), atol=1e-12)
-    # the tracking error, by hand: the robot 0.2 m left of the reference point and 0.1 rad off its heading
-    ref[0, :3] = [1.0, 2.0, 0.5]
-    x[:3] = [1.0 - 0.2 * np.sin(0.5), 2.0 + 0.2 * np.cos(0.5), 0.6]
-    f = np.asarray(features.features(path, x, ref, obs))
-    np.testing.assert_allclose(f[:4], [0.0, 0.2, np.cos(0.1), np.sin(0.1)], atol=1e-12)
-    np.testing.assert_allclose(f[4:6], [np.cos(0.6) * x[5] + np.sin(0.6) * x[6], x[7]], atol=1e-12)
-    # the preview's block is the path's shape alone: moving or turning the robot leaves it as it is
-    block = slice(6, 6 + 6 * len(path.preview))
-    x3 = x.copy()
-    x3[:3] += [0.3, -0.4, 0.9]
-    np.testing.assert_array_equal(f[block], np.asarray(features.features(path, x3, ref, obs))[block])
-    k = path.preview[1]
-    np.testing.assert_allclose(f[6 + 6 : 6 + 12][4:], [np.hypot(ref[k, 3], ref[k, 4]), ref[k, 5]], atol=1e-9)

@@ -27,7 +27,7 @@ def scenes(n, rows):
     "frame, scale, encounter, cpa, barrier",
     [
         (f, s, e, c, b)
-        for f, s in itertools.product(("body", "world", "path"), (None, 1.0, 0.7))
+        for f, s in itertools.product(("body", "world"), (None, 1.0, 0.7))
         for e, c, b in (
             (False, False, False),
             (True, False, False),

@@ -15,8 +15,7 @@ hyper_subset: 6000        # ML-II on a seeded subset; the posterior conditions o
 refine_steps: 0           # then this many Adam steps of ML-II on every point (~1.2 s each at m=512)
 features:
   preview: [0, 5, 10]     # reference points ahead (steps) in the GP's input
-  frame: body             # body (relative to the robot) | world (the paper's raw frame) | path (the
-                          #   tracking error and the path's shape ahead, in the reference's frame)
+  frame: body             # body (relative to the robot) | world (the paper's raw frame)
   obstacle_scale: 1.0     # metres: weight obstacle features by exp(-(d/scale)^2); null = raw
   encounter: true         # + the obstacle predicted (eq:pred) at each preview time, relative to the
                           #   reference point and to the robot coasting (4 per preview offset)
