@@ -132,15 +132,47 @@ def machine() -> dict:
     return {"commit": commit, "cpu": cpu, "cores": os.cpu_count()}
 
 
+def package_code() -> str:
+    """A hash of every module of the package (its normalised source, :func:`gpcjax.fingerprint.source_digest`), its
+    shipped configuration and the process settings that change bits (:func:`gpcjax.fingerprint.settings`): what a
+    cell was scored with."""
+    import gpcjax
+    from gpcjax import fingerprint
+
+    h = hashlib.sha256(gpcjax.__version__.encode())
+    for k, v in sorted(fingerprint.settings(("gpcjax.gp.model",)).items()):
+        h.update(f"{k}={v};".encode())
+    pkg = Path(gpcjax.__file__).resolve().parent
+    for f in sorted(pkg.rglob("*.py")):
+        h.update(f.relative_to(pkg).as_posix().encode())
+        h.update(fingerprint.source_digest(f.read_text(encoding="utf-8")).encode())
+    for f in sorted(pkg.rglob("*.yaml")):  # the shipped configuration: its defaults are what a cell composes
+        h.update(f.relative_to(pkg).as_posix().encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def resumable(arm: dict, code: str) -> tuple[dict, list[str]]:
+    """``arm`` without the cells another package code scored (or that do not say which): ``(kept, dropped cells)``.
+    An arm's file in ``--out`` is resumed cell by cell, and a cell of other code would mix two codes' scores."""
+    dropped = sorted(c for c, v in arm["cells"].items() if v.get("code") != code)
+    return {**arm, "cells": {c: v for c, v in arm["cells"].items() if c not in dropped}}, dropped
+
+
 def score_arm(overrides: list[str], seeds: list[int], judge_seed: int, cache: Path, path: Path, log=print) -> dict:
-    """Every missing cell of the arm ``overrides`` (resumed from ``path``)."""
+    """Every missing cell of the arm ``overrides`` (resumed from ``path``: the cells the same package code scored)."""
     from gpcjax.cli import composed
     from gpcjax.config import parse
     from gpcjax.runio import write_text
 
+    code = package_code()
     arm = json.loads(path.read_text()) if path.exists() else None
     if arm is None or arm.get("overrides") != overrides or arm.get("judge_seed") != judge_seed:
         arm = {"overrides": overrides, "judge_seed": judge_seed, "machine": machine(), "cells": {}}
+    arm, dropped = resumable(arm, code)
+    if dropped:
+        log(f"gate: {path.name}: not resuming {dropped}, scored by other package code than this ({code})")
+        arm["machine"] = machine()
     for seed in seeds:
         for split in SPLITS:
             cell = f"{seed}/{split}"
@@ -148,7 +180,7 @@ def score_arm(overrides: list[str], seeds: list[int], judge_seed: int, cache: Pa
                 continue
             rp = parse(composed(f"seed={seed}", f"cache_dir={cache}", "figures=false", *overrides))
             log(f"gate: {path.stem} {cell} ...")
-            arm["cells"][cell] = score_cell(rp, split, judge_seed)
+            arm["cells"][cell] = {**score_cell(rp, split, judge_seed), "code": code}
             log(f"gate: {path.stem} {cell} done in {arm['cells'][cell]['stages']['total']:.0f} s")
             write_text(path, json.dumps(arm, indent=1))  # a temporary name, renamed
     return arm

@@ -136,3 +136,22 @@ def test_pairing_and_bad_input_are_named(base):
         gate.Rule(level=1.5)
     with pytest.raises(ValueError, match="paired rows"):
         gate.paired_bootstrap(np.ones(3), np.ones(4), 0.5)
+
+
+def test_the_gate_resumes_only_cells_scored_by_the_same_package_code():
+    """``benchmarks/gate.py`` resumes an arm's file cell by cell: cells another package code scored, or that do not
+    say, are dropped (and rescored), so one arm never mixes two codes' scores; the code hash follows the source."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "gate.py"
+    spec = importlib.util.spec_from_file_location("_gate_script_resume", path)
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    code = script.package_code()
+    assert len(code) == 16 and code == script.package_code()
+    arm = {"overrides": [], "cells": {"0/env": {"code": code}, "0/trajectory": {"code": "other"}, "1/env": {}}}
+    kept, dropped = script.resumable(arm, code)
+    assert list(kept["cells"]) == ["0/env"] and dropped == ["0/trajectory", "1/env"]
+    assert arm["cells"].keys() == {"0/env", "0/trajectory", "1/env"}  # the input is left as it was
+    assert script.resumable(arm, "another")[1] == ["0/env", "0/trajectory", "1/env"]
