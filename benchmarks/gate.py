@@ -133,23 +133,11 @@ def machine() -> dict:
 
 
 def package_code() -> str:
-    """A hash of every module of the package (its normalised source, :func:`gpcjax.fingerprint.source_digest`), its
-    shipped configuration and the process settings that change bits (:func:`gpcjax.fingerprint.settings`): what a
-    cell was scored with."""
-    import gpcjax
+    """What a cell was scored with: :func:`gpcjax.fingerprint.package` (the package's sources, its shipped
+    configuration and the bit-changing process settings)."""
     from gpcjax import fingerprint
 
-    h = hashlib.sha256(gpcjax.__version__.encode())
-    for k, v in sorted(fingerprint.settings(("gpcjax.gp.model",)).items()):
-        h.update(f"{k}={v};".encode())
-    pkg = Path(gpcjax.__file__).resolve().parent
-    for f in sorted(pkg.rglob("*.py")):
-        h.update(f.relative_to(pkg).as_posix().encode())
-        h.update(fingerprint.source_digest(f.read_text(encoding="utf-8")).encode())
-    for f in sorted(pkg.rglob("*.yaml")):  # the shipped configuration: its defaults are what a cell composes
-        h.update(f.relative_to(pkg).as_posix().encode())
-        h.update(f.read_bytes())
-    return h.hexdigest()[:16]
+    return fingerprint.package()
 
 
 def resumable(arm: dict, code: str) -> tuple[dict, list[str]]:

@@ -19,6 +19,7 @@ import importlib
 import os
 import re
 from functools import cache
+from pathlib import Path
 
 # modules whose code determines each artefact (the data set: everything the MPC closed loop
 # runs through, with the package's process settings and the device split; a GP fit: the data
@@ -94,18 +95,47 @@ def settings(modules: tuple[str, ...]) -> dict[str, str]:
     return out
 
 
+def _hash(settings_of: tuple[str, ...], parts) -> str:
+    """16 hex digits of sha256 over the gpcjax version, :func:`settings` of ``settings_of`` and ``parts`` (bytes)."""
+    import gpcjax
+
+    h = hashlib.sha256(gpcjax.__version__.encode())
+    for k, v in sorted(settings(settings_of).items()):
+        h.update(f"{k}={v};".encode())
+    for part in parts:
+        h.update(part)
+    return h.hexdigest()[:16]
+
+
 @cache
 def code(modules: tuple[str, ...]) -> str:
     """A 16-hex-digit hash of the gpcjax version, :func:`settings` and the :func:`source_digest`
     of every module in ``modules``."""
+
+    def parts():
+        for name in modules:
+            mod = importlib.import_module(name)
+            yield name.encode()
+            with open(mod.__file__, encoding="utf-8") as f:
+                yield source_digest(f.read()).encode()
+
+    return _hash(modules, parts())
+
+
+def package() -> str:
+    """:func:`code` of the whole package, read from its files (no module imported, so optional dependencies need
+    not be there): every module's normalised source and the shipped configuration, with the settings of a GP fit.
+    What ``benchmarks/gate.py`` records per cell."""
     import gpcjax
 
-    h = hashlib.sha256(gpcjax.__version__.encode())
-    for k, v in sorted(settings(modules).items()):
-        h.update(f"{k}={v};".encode())
-    for name in modules:
-        mod = importlib.import_module(name)
-        h.update(name.encode())
-        with open(mod.__file__, encoding="utf-8") as f:
-            h.update(source_digest(f.read()).encode())
-    return h.hexdigest()[:16]
+    pkg = Path(gpcjax.__file__).resolve().parent
+
+    def parts():
+        for f in sorted(pkg.rglob("*.py")):
+            yield f.relative_to(pkg).as_posix().encode()
+            yield source_digest(f.read_text(encoding="utf-8")).encode()
+        for f in sorted(pkg.rglob("*.yaml")):  # the shipped configuration: its defaults are what a run composes
+            yield f.relative_to(pkg).as_posix().encode()
+            yield f.read_bytes()
+
+    return _hash(("gpcjax.gp.model",), parts())
