@@ -82,12 +82,8 @@ class MPCState(NamedTuple):
 
 
 @partial(jax.jit, static_argnums=0)  # jitted for the same reason as _step: one trace per solver configuration
-def solve(
-    mp: MPCParams, robot: Robot, cp: Cost, data: OCPData, U0: Array, cap: Array | None = None
-) -> tuple[Array, SolveInfo, Array]:
-    """Solve one OCP from the warm start ``U0`` (N, nu), in at most ``cap`` iterations (default ``mp.iters``;
-    traced, so that one compiled solver serves several caps; only the second-order solvers, ``gauss_newton`` and
-    ``newton``, take it: the others always run ``mp.iters``).
+def solve(mp: MPCParams, robot: Robot, cp: Cost, data: OCPData, U0: Array) -> tuple[Array, SolveInfo, Array]:
+    """Solve one OCP from the warm start ``U0`` (N, nu).
 
     Returns ``(U, info, fallback)``: if the solver returns a non-finite solution or cost, or a
     cost above the warm start's, ``U`` is the clipped warm start and ``fallback`` is True.
@@ -97,11 +93,9 @@ def solve(
     z0 = jnp.clip(U0.ravel(), -1.0, 1.0)
     if mp.solver == "gauss_newton" and least_squares(cp):
         model = lambda z: gauss_newton_model(mp, robot, cp, data, z)  # noqa: E731
-        z, info = projected_second_order(f, model, z0, mp, psd=True, cap=cap)
-    elif mp.solver in ("gauss_newton", "newton"):  # a cost without the least-squares structure: gauss_newton is newton
-        z, info = SOLVER_FNS["newton"](f, z0, mp, cap=cap)
-    else:
-        z, info = SOLVER_FNS[mp.solver](f, z0, mp)
+        z, info = projected_second_order(f, model, z0, mp, psd=True)
+    else:  # a cost without the least-squares structure: gauss_newton is newton
+        z, info = SOLVER_FNS["newton" if mp.solver == "gauss_newton" else mp.solver](f, z0, mp)
     f0 = f(z0)
     bad = ~(jnp.all(jnp.isfinite(z)) & jnp.isfinite(info.cost)) | (info.cost > f0)
     z = jnp.where(bad, z0, jnp.clip(z, -1.0, 1.0))
@@ -145,7 +139,9 @@ def solve_starts(
 ) -> tuple[Array, SolveInfo, Array, Array]:
     """:func:`solve_multistart` and whether this step solved the turned starts (a bool)."""
     if mp.starts > 1 and mp.encounter_dist is not None:
-        return _encounter_starts(mp)(robot, cp, data, U0)
+        first = solve(mp, robot, cp, data, U0)
+        near = plan_clearance(mp, robot, data, first[0]) < mp.encounter_dist
+        return *_encounter_starts(mp)(robot, cp, data, U0, near, first), near
     solves = jax.vmap(lambda u: solve(mp, robot, cp, data, u))(warm_starts(mp, robot, U0))
     return *_cheapest(solves), jnp.asarray(mp.starts > 1)
 
@@ -156,91 +152,51 @@ def _cheapest(solves: tuple[Array, SolveInfo, Array]) -> tuple[Array, SolveInfo,
     return jax.tree.map(lambda a: a[best], solves)
 
 
-def _rounds(mp: MPCParams, lanes: int, batched: tuple[bool, bool], robot, cp, data: OCPData, U0: Array):
-    """The gated multi-start of ``lanes`` environments (``data`` and ``U0`` with a leading axis; ``robot`` and ``cp``
-    too where ``batched`` says so), through **one** call of the solver: a ``while_loop`` whose every round solves a
-    block of ``block`` instances. The first rounds solve every lane's shifted start (at most ``mp.iters``
-    iterations); then the lanes whose plan passes within ``mp.encounter_dist`` of the obstacle are gathered and
-    their two turned starts solved, ``block / 2`` lanes a round (at most ``mp.encounter_iters``), as many rounds as
-    needed, none when no lane needs them; a lane's result does not depend on the other lanes. One solver in the
-    program, not two: the compile and trace time of every program holding the MPC halves."""
-    slots = max(1, int(np.ceil(mp.encounter_share * lanes)))
-    block = min(lanes, 2 * slots)
-    first_rounds = -(-lanes // block)
-    starts = jax.vmap(lambda r, u: warm_starts(mp, r, u), in_axes=(0 if batched[0] else None, 0))(robot, U0)
-    solve_block = jax.vmap(
-        lambda r, c, d, u, cap: solve(mp, r, c, d, u, cap),
-        in_axes=(0 if batched[0] else None, 0 if batched[1] else None, 0, 0, None),
-    )
-    clear = jax.vmap(lambda r, d, u: plan_clearance(mp, r, d, u), in_axes=(0 if batched[0] else None, 0, 0))
-    take = lambda tree, idx, yes=True: jax.tree.map(lambda a: a[idx], tree) if yes else tree  # noqa: E731
-
-    def items(r, near):
-        """The block of round ``r``: lanes, which start (0 shifted, 1 and 2 turned) and whether each slot is used."""
-        turned = r >= first_rounds
-        k = jnp.where(turned, r - first_rounds, r) * block + jnp.arange(block)
-        order = jnp.argsort(~near, stable=True)  # lanes that need the turned starts first
-        lane = jnp.where(turned, order[jnp.minimum(k // 2, lanes - 1)], jnp.minimum(k, lanes - 1))
-        used = jnp.where(turned, k // 2 < jnp.sum(near), k < lanes)
-        return lane, jnp.where(turned, 1 + k % 2, 0), used, turned
-
-    def body(carry):
-        r, first, other, near = carry
-        lane, start, used, turned = items(r, near)
-        cap = jnp.where(turned, mp.encounter_iters, mp.iters)
-        d = take(data, lane)
-        out = solve_block(take(robot, lane, batched[0]), take(cp, lane, batched[1]), d, starts[lane, start], cap)
-        near_b = clear(take(robot, lane, batched[0]), d, out[0]) < mp.encounter_dist
-        dest = jnp.where(used & ~turned, lane, lanes)  # beyond the batch: dropped
-        first = jax.tree.map(lambda o, v: o.at[dest].set(v, mode="drop"), first, out)
-        near = near.at[dest].set(near_b, mode="drop")
-        dest = jnp.where(used & turned, lane, lanes)
-        other = jax.tree.map(lambda o, v: o.at[dest, start - 1].set(v, mode="drop"), other, out)
-        return r + 1, first, other, near
-
-    def cond(carry):
-        r, _, _, near = carry
-        return (r < first_rounds) | ((r - first_rounds) * block < 2 * jnp.sum(near))
-
-    shape = jax.eval_shape(solve_block, take(robot, jnp.zeros(block, int), batched[0]),
-                           take(cp, jnp.zeros(block, int), batched[1]), take(data, jnp.zeros(block, int)),
-                           starts[:block, 0], jnp.asarray(mp.iters))  # fmt: skip
-    first = jax.tree.map(lambda a: jnp.zeros((lanes, *a.shape[1:]), a.dtype), shape)
-    other = jax.tree.map(lambda a: jnp.zeros((lanes, 2, *a.shape[1:]), a.dtype), shape)
-    init = (jnp.asarray(0), first, other, jnp.zeros(lanes, bool))
-    _, first, other, near = jax.lax.while_loop(cond, body, init)
-    stacked = jax.tree.map(lambda a, b: jnp.concatenate([a[:, None], b], axis=1), first, other)
-    best = jnp.where(near, jnp.argmin(stacked[1].cost, axis=1), 0)
-    U, info, fallback = jax.tree.map(lambda a: a[jnp.arange(lanes), best], stacked)
-    return U, info, fallback, near
+def _turned_starts(mp: MPCParams, robot, cp, data: OCPData, U0: Array, first):
+    """The cheapest of ``first`` (the shifted start's solve) and the turned starts' solves."""
+    capped = mp._replace(iters=mp.encounter_iters)
+    turned = jax.vmap(lambda u: solve(capped, robot, cp, data, u))(warm_starts(mp, robot, U0)[1:])
+    return _cheapest(jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), first, turned))
 
 
 @cache
 def _encounter_starts(mp: MPCParams):
-    """``f(robot, cp, data, U0) -> (U, info, fallback, near)``: the shifted start's solve, and where its plan passes
-    within ``mp.encounter_dist`` of the obstacle (``near``) the cheapest of it and the turned starts' solves
-    (:func:`_rounds`). One environment: one lane, a round each (a step with no encounter solves one start). Under
-    ``vmap`` its batching rule solves the batch's lanes in rounds of ``2 ceil(encounter_share × lanes)``
-    instances, the turned starts only of the lanes that need them."""
+    """``f(robot, cp, data, U0, near, first)``: :func:`_turned_starts` where ``near``, ``first``
+    elsewhere. One environment: a ``lax.cond``, so a step with no encounter skips the extra
+    solves. Under ``vmap``, where a ``cond`` would run both branches in every lane, its batching
+    rule gathers the lanes that need the extra starts, solves them in rounds of
+    ``ceil(encounter_share × lanes)`` lanes (as many rounds as needed, none when no lane does)
+    and scatters the results back; a lane's result does not depend on the other lanes."""
 
-    def one(robot, cp, data, U0):
-        lift = lambda t: jax.tree.map(lambda a: a[None], t)  # noqa: E731
-        return jax.tree.map(lambda a: a[0], _rounds(mp, 1, (False, False), robot, cp, lift(data), lift(U0)))
+    def one(robot, cp, data, U0, near, first):
+        return jax.lax.cond(near, lambda: _turned_starts(mp, robot, cp, data, U0, first), lambda: first)
 
     f = custom_vmap(one)
 
     @f.def_vmap
-    def batched(axis_size, in_batched, robot, cp, data, U0):
-        b_robot, b_cp = (any(jax.tree.leaves(b)) for b in in_batched[:2])
-        robot, cp = (
-            jax.tree.map(lambda a, b: a if b else jnp.broadcast_to(a, (axis_size, *jnp.shape(a))), t, bt) if yes else t
-            for t, bt, yes in ((robot, in_batched[0], b_robot), (cp, in_batched[1], b_cp))
+    def batched(axis_size, in_batched, robot, cp, data, U0, near, first):
+        args = (robot, cp, data, U0, near, first)
+        args = jax.tree.map(
+            lambda a, b: a if b else jnp.broadcast_to(a, (axis_size, *jnp.shape(a))), args, tuple(in_batched)
         )
-        data, U0 = (
-            jax.tree.map(lambda a, b: a if b else jnp.broadcast_to(a, (axis_size, *jnp.shape(a))), t, bt)
-            for t, bt in ((data, in_batched[2]), (U0, in_batched[3]))
-        )
-        out = _rounds(mp, axis_size, (b_robot, b_cp), robot, cp, data, U0)
+        robot, cp, data, U0, near, first = args
+        slots = max(1, int(np.ceil(mp.encounter_share * axis_size)))
+        n_rounds = -(-axis_size // slots)
+        order = jnp.argsort(~near, stable=True)  # lanes that need the extra starts first
+        order = jnp.concatenate([order, jnp.zeros(n_rounds * slots - axis_size, order.dtype)])
+        n_near = jnp.sum(near)
+
+        def body(carry):
+            i, out = carry
+            lane = i * slots + jnp.arange(slots)
+            idx = jax.lax.dynamic_slice_in_dim(order, i * slots, slots)
+            take = lambda t: jax.tree.map(lambda a: a[idx], t)  # noqa: E731
+            res = jax.vmap(partial(_turned_starts, mp))(take(robot), take(cp), take(data), take(U0), take(first))
+            dest = jnp.where(lane < n_near, idx, axis_size)  # beyond the batch: dropped
+            out = jax.tree.map(lambda o, r: o.at[dest].set(r, mode="drop"), out, res)
+            return i + 1, out
+
+        _, out = jax.lax.while_loop(lambda c: c[0] * slots < n_near, body, (jnp.asarray(0), first))
         return out, jax.tree.map(lambda _: True, out)
 
     return f

@@ -61,10 +61,8 @@ class MPCParams(NamedTuple):
             ``q_c``; it does not follow ``cost.k`` (``cost=soft``, k = 6, would ask ~1.33 m).
         encounter_share: with ``encounter_dist`` set, under ``vmap``, the extra starts of the
             environments that need them are solved in rounds of this share of the batch's lanes
-            (two starts each), the shifted starts in rounds of the same size
-            (:func:`gpcjax.mpc._rounds`: one solver in the program).
-        encounter_iters: with ``encounter_dist`` set, the turned starts' iteration cap (the
-            second-order solvers', ``gauss_newton`` and ``newton``; the others solve them to ``iters``).
+            (:func:`_encounter_starts`).
+        encounter_iters: with ``encounter_dist`` set, the turned starts' iteration cap.
     """
 
     horizon: int = 10

@@ -39,7 +39,6 @@ def projected_second_order(
     z0: Array,
     mp,
     psd: bool = False,
-    cap: Array | int | None = None,
 ) -> tuple[Array, SolveInfo]:
     """Two-metric projected Newton on the box [−1, 1]ⁿ with a curvature model ``model(z) -> (g, H)``.
 
@@ -48,17 +47,15 @@ def projected_second_order(
     semi-definite, as Gauss–Newton's), by a small Levenberg–Marquardt shift and a Cholesky solve.
     Each iteration tries Newton steps along the projection arc and curvature-scaled
     projected-gradient steps (a parallel line search on the exact cost) and keeps the best. A
-    ``while_loop`` of at most ``cap`` iterations (default ``mp.iters``; it may be traced, so that one
-    compiled solver serves several caps) that stops once the projected gradient is below ``mp.tol``
-    or no candidate improves; under ``vmap`` the batch runs until its last lane stops (finished lanes
-    are masked).
+    ``while_loop`` of at most ``mp.iters`` iterations that stops once the projected gradient is
+    below ``mp.tol`` or no candidate improves; under ``vmap`` the batch runs until its last lane
+    stops (finished lanes are masked).
     """
-    cap = mp.iters if cap is None else cap
     alphas = jnp.array([1.0, 0.5, 0.25, 0.1, 0.02])
     betas = jnp.array([1.0, 8.0])
 
     def cond(carry):
-        return (carry[2] < cap) & ~carry[3]
+        return (carry[2] < mp.iters) & ~carry[3]
 
     def body(carry):
         z, fz, it, _ = carry
@@ -95,11 +92,10 @@ def projected_second_order(
     return z, SolveInfo(cost=fz, iters=it, converged=proj_grad_norm(z, jax.grad(f)(z)) < mp.tol)
 
 
-def newton(f, z0, mp, cap=None):
-    """Projected Newton with the exact Hessian (forward-over-reverse); ``cap`` as
-    :func:`projected_second_order`'s."""
+def newton(f, z0, mp):
+    """Projected Newton with the exact Hessian (forward-over-reverse)."""
     grad, hess = jax.grad(f), jax.hessian(f)
-    return projected_second_order(f, lambda z: (grad(z), hess(z)), z0, mp, cap=cap)
+    return projected_second_order(f, lambda z: (grad(z), hess(z)), z0, mp)
 
 
 def pgd(f, z0, mp):

@@ -185,18 +185,12 @@ def test_encounter_starts_batched_equal_each_environment_alone(paper_envs):
 
 
 def test_one_environment_skips_the_turned_starts_outright(paper_envs):
-    """The gated multi-start holds the solver once (its rounds share one call): its programs, one environment or a
-    batch, have fewer than twice the loops of the single start's; at ``encounter_dist=0`` no step solves the
-    turned starts and the decision is the single start's."""
+    """Unbatched, the turned starts sit in one branch of a ``cond`` (not computed at a step with no
+    encounter); at ``encounter_dist=0`` no step solves them and the decision is the single start's."""
     data, U0 = encounter_case(paper_envs[1])
     d0 = jax.tree.map(lambda a: a[3], data)
     gated = MP._replace(starts=3, encounter_dist=1.0)
-    for fn, args in ((lambda f: f, (d0, U0[3])), (jax.vmap, (data, U0))):
-        loops = [
-            jax.jit(fn(lambda d, u: mpc.solve_starts(mp, ROBOT, COST, d, u))).lower(*args).as_text().count("hlo.while")  # noqa: B023
-            for mp in (gated, MP)
-        ]
-        assert loops[1] < loops[0] < 2 * loops[1], loops  # the rounds' loop, not a second solver
+    assert "cond[" in str(jax.make_jaxpr(lambda d, u: mpc.solve_starts(gated, ROBOT, COST, d, u))(d0, U0[3]))
     never = jax.jit(jax.vmap(lambda d, u: mpc.solve_starts(gated._replace(encounter_dist=0.0), ROBOT, COST, d, u)))
     U, info, _, extra = never(data, U0)
     _, one, _, _ = jax.jit(jax.vmap(lambda d, u: mpc.solve_starts(MP, ROBOT, COST, d, u)))(data, U0)
