@@ -1,7 +1,8 @@
-"""The side of passing of the default GPC alone against the MPC's, on the gate's loops (``README.md``).
+"""The side of passing of the default GPC alone against the MPC's, on all the gate's loops (``README.md``).
 
-``PYTHONPATH=<worktree of a1ea32d> python studies/side_of_passing/side.py [--cache-dir runs/cache] [--seeds 0,1,2]
-[--out studies/side_of_passing]`` writes ``loops.json`` (one row per loop, resumed cell by cell) and ``result.md``.
+``PYTHONPATH=<worktree of a1ea32d> python studies/side_of_passing/gate_sides.py [--cache-dir runs/cache] [--seeds 0,1,2]
+[--out studies/side_of_passing]`` writes ``gate_loops.json`` (one row per loop, resumed cell by cell) and
+``gate_result.md``.
 """
 
 from __future__ import annotations
@@ -95,7 +96,7 @@ def report(rows: list[dict], commit: str) -> str:
     lines = [
         "# The side of passing: result",
         "",
-        f"Computed at `{commit}` (`side.py`, the gate's models from `runs/cache`).",
+        f"Computed at `{commit}` (`gate_sides.py`, the gate's models from `runs/cache`).",
         "",
     ]
     lines += [
@@ -178,7 +179,7 @@ def main() -> None:
     a = ap.parse_args()
     cache, out = Path(a.cache_dir).resolve(), Path(a.out)
     enable_compilation_cache(cache / "jax")
-    path = out / "loops.json"
+    path = out / "gate_loops.json"
     done = json.loads(path.read_text()) if path.exists() else {"cells": {}}
     import gpcjax as pkg
 
@@ -197,7 +198,7 @@ def main() -> None:
             write_text(path, json.dumps(done, indent=1))
     rows = [x for c in done["cells"].values() for x in c]
     check(rows, json.loads(Path(a.scores).read_text())["cells"])
-    write_text(out / "result.md", report(rows, commit))
+    write_text(out / "gate_result.md", report(rows, commit))
     print(json.dumps(summary(rows)))
 
 
