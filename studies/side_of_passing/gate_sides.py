@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import subprocess
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +18,8 @@ import numpy as np
 import gpcjax
 
 gpcjax.setup()
+
+from sides import closest_side  # noqa: E402  (this folder's first diagnostic)
 
 from gpcjax import dataset, scenarios  # noqa: E402
 from gpcjax.cli import composed, enable_compilation_cache  # noqa: E402
@@ -30,14 +34,10 @@ JUDGE_SEED = 2000  # the gate's
 
 def passing(x: np.ndarray, obstacle: np.ndarray, planar) -> dict[str, np.ndarray]:
     """Per loop (leading axis E) of states ``x`` (E, T, nx) and obstacle states (E, T, 4): the closest approach's
-    step, distance and side (the sign of ``ṗ × (p_o − p)`` there)."""
+    step, distance and side (:func:`sides.closest_side` against the robot's own direction of motion)."""
     p, v = x[..., [planar[0], planar[1]]], x[..., [planar[3], planar[4]]]
-    d = obstacle[..., :2] - p
-    dist = np.linalg.norm(d, axis=-1)
-    t = dist.argmin(axis=1)
-    e = np.arange(len(t))
-    cross = v[e, t, 0] * d[e, t, 1] - v[e, t, 1] * d[e, t, 0]
-    return {"t": t, "dist": dist[e, t], "side": np.sign(cross).astype(int)}
+    t, dist, side = closest_side(p, obstacle[..., :2], np.arctan2(v[..., 1], v[..., 0]))
+    return {"t": t, "dist": dist, "side": side.astype(int)}
 
 
 def cell_rows(rp, split: str) -> list[dict]:
@@ -48,8 +48,6 @@ def cell_rows(rp, split: str) -> list[dict]:
     train, test = training.split_rows(ds, rp.scenario, split, rp.gpc.test_fraction, rp.seed)
     model, _ = training.train_gpc(rp, ds, envs, train, rp.gp, rp.features, rp.gpc, spec.key, log=quiet)
     judge = training.validation_set(rp, ds, train, JUDGE_SEED, log=quiet)
-    from dataclasses import replace
-
     jds = dataset.generate(replace(spec, modified_seed=JUDGE_SEED), rp.cache_dir / "datasets", progress=False)
     jrows = np.nonzero(np.isin(jds.env_id, ds.env_id[train]))[0]
     planar = tuple(rp.robot.planar)
@@ -169,8 +167,6 @@ def check(rows: list[dict], cells: dict) -> None:
 
 
 def main() -> None:
-    import subprocess
-
     ap = argparse.ArgumentParser()
     ap.add_argument("--cache-dir", default="runs/cache")
     ap.add_argument("--seeds", default="0,1,2")
@@ -181,10 +177,8 @@ def main() -> None:
     enable_compilation_cache(cache / "jax")
     path = out / "gate_loops.json"
     done = json.loads(path.read_text()) if path.exists() else {"cells": {}}
-    import gpcjax as pkg
-
     commit = subprocess.run(
-        ["git", "rev-parse", "--short", "HEAD"], cwd=Path(pkg.__file__).parent, capture_output=True, text=True
+        ["git", "rev-parse", "--short", "HEAD"], cwd=Path(gpcjax.__file__).parent, capture_output=True, text=True
     ).stdout.strip()
     done["commit"] = commit
     for seed in [int(s) for s in a.seeds.split(",")]:
